@@ -1,0 +1,57 @@
+"""casml: learn a robot's dynamics from a handful of trajectories (CASML).
+
+The public names are resolved lazily, so ``import casml`` stays fast and never
+loads a simulator or the Rerun SDK.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+# public name -> "module:attribute" (relative to the casml package)
+_LAZY = {
+    "Trajectory": "trajectory:Trajectory",
+    "Successors": "successors:Successors",
+    "SuccessorsBatch": "successors:SuccessorsBatch",
+    "CaseBase": "case_base:CaseBase",
+    "CASML": "model:CASML",
+    "approximate": "approximate:approximate",
+    "approximate_many": "approximate:approximate_many",
+    "metrics": "metrics",
+    "errors": "errors",
+    "CasmlError": "errors:CasmlError",
+    "ConfigError": "errors:ConfigError",
+    "NoPrediction": "errors:NoPrediction",
+    "NotFittedError": "errors:NotFittedError",
+    "PluginLoadError": "errors:PluginLoadError",
+    "BackendUnavailable": "errors:BackendUnavailable",
+    "ConvergenceWarning": "errors:ConvergenceWarning",
+    "hookimpl": "plugins.hookspecs:hookimpl",
+    "load_config": "schemas.loading:load_config",
+    "run": "runner:run",
+    "RunResult": "runner:RunResult",
+    "make_backend": "backends:make_backend",
+    "rollout": "rollout:rollout",
+    "sample_trajectories": "rollout:sample_trajectories",
+}
+
+__all__ = ["__version__", *sorted(_LAZY)]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        target = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'casml' has no attribute {name!r}") from None
+    module_name, _, attribute = target.partition(":")
+    module = importlib.import_module(f"casml.{module_name}")
+    value = getattr(module, attribute) if attribute else module
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

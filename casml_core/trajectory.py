@@ -1,0 +1,125 @@
+"""One episode of experience: states visited and the actions taken."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["Trajectory", "as_finite_array"]
+
+
+def as_finite_array(value: ArrayLike, name: str, ndim: int, dim: int | None = None) -> NDArray:
+    """Convert ``value`` to a finite float64 array of a given rank, or raise.
+
+    Parameters
+    ----------
+    value : array-like
+        The input.
+    name : str
+        The argument's name, used in the error message.
+    ndim : int
+        Required number of dimensions.
+    dim : int or None
+        Required size of the last axis, if fixed.
+
+    Returns
+    -------
+    ndarray of float64
+        A C-contiguous copy-or-view of ``value``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the expected form, for a wrong rank, wrong last
+        dimension, a non-numeric value or a NaN/inf entry.
+    """
+    try:
+        array = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if array.ndim != ndim:
+        form = {1: "(dim,)", 2: "(n, dim)", 3: "(m, n, dim)"}.get(ndim, f"{ndim}-D")
+        raise ValueError(
+            f"{name} must be a {ndim}-D array of shape {form}, got shape {array.shape}"
+        )
+    if dim is not None and array.shape[-1] != dim:
+        raise ValueError(
+            f"{name} must have last dimension {dim}, got shape {array.shape}"
+        )
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite; it contains NaN or inf")
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """An episode: ``n_steps + 1`` states and the ``n_steps`` actions between them.
+
+    ``actions[t]`` is taken in ``states[t]`` and leads to ``states[t + 1]``.
+    Shapes and finiteness are checked on construction; the arrays are stored
+    as read-only float64 copies.
+
+    Parameters
+    ----------
+    states : array-like of shape (n_steps + 1, state_dim)
+        States visited, in the backend's units (metres for the Nao arm).
+    actions : array-like of shape (n_steps, action_dim)
+        Actions taken (metres of commanded displacement for the Nao arm).
+
+    Attributes
+    ----------
+    n_steps : int
+        Number of actions (transitions), at least 1.
+    """
+
+    states: NDArray
+    actions: NDArray
+
+    def __post_init__(self) -> None:
+        states = as_finite_array(self.states, "states", 2).copy()
+        actions = as_finite_array(self.actions, "actions", 2).copy()
+        if actions.shape[0] < 1:
+            raise ValueError(
+                "actions must hold at least one step: an empty trajectory has no transition"
+            )
+        if states.shape[0] != actions.shape[0] + 1:
+            raise ValueError(
+                "states must have exactly one row more than actions (n_steps + 1, state_dim) "
+                f"against (n_steps, action_dim); got states {states.shape} and "
+                f"actions {actions.shape}"
+            )
+        states.setflags(write=False)
+        actions.setflags(write=False)
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "actions", actions)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of transitions in the episode."""
+        return int(self.actions.shape[0])
+
+    @property
+    def state_dim(self) -> int:
+        """Dimension of a state vector."""
+        return int(self.states.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        """Dimension of an action vector."""
+        return int(self.actions.shape[1])
+
+    @property
+    def deltas(self) -> NDArray:
+        """State changes ``states[t + 1] - states[t]``, shape (n_steps, state_dim)."""
+        return np.diff(self.states, axis=0)
+
+    def __len__(self) -> int:
+        return self.n_steps
+
+    def __repr__(self) -> str:
+        return (
+            f"Trajectory(n_steps={self.n_steps}, state_dim={self.state_dim}, "
+            f"action_dim={self.action_dim})"
+        )
