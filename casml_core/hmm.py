@@ -1,0 +1,256 @@
+"""Gaussian HMM over states: fitting (GMM-initialised) and a vectorised two-step forward pass.
+
+CASML scores a candidate successor ``s'`` of a state ``s`` by the HMM
+log-likelihood of the two-observation sequence ``⟨s, s'⟩``.  By the forward
+algorithm,
+
+    log p(s, s') = logsumexp_j [ t_j(s) + log b_j(s') ],
+    t_j(s)       = logsumexp_i [ log π_i + log b_i(s) + log A_ij ],
+
+so ``t(s)`` is computed once per query and every candidate costs one
+emission evaluation: the whole candidate set is scored in one vectorised
+pass (:class:`TwoStepForward`), equal to hmmlearn's ``score`` of each
+sequence.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from hmmlearn.hmm import GaussianHMM
+from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
+from sklearn.mixture import GaussianMixture
+
+from casml.errors import ConvergenceWarning
+
+__all__ = ["TwoStepForward", "fit_gaussian_hmm", "logsumexp", "variance_scale"]
+
+COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")
+
+
+def logsumexp(a: NDArray, axis: int) -> NDArray:
+    """``log Σ exp(a)`` along ``axis``, stable; rows of all ``-inf`` give ``-inf``.
+
+    A lean replacement for :func:`scipy.special.logsumexp`, whose per-call
+    overhead dominates the tiny arrays of a successor query.
+    """
+    peak = a.max(axis=axis, keepdims=True)
+    peak = np.where(np.isfinite(peak), peak, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.exp(a - peak).sum(axis=axis, keepdims=True)) + peak
+    return np.squeeze(out, axis=axis)
+
+
+def variance_scale(states: NDArray) -> float:
+    """The data's variance scale: mean per-axis variance of ``states`` (units²).
+
+    Regularisation is a fraction of this, so it adapts to states in metres
+    and steps in millimetres alike.  Falls back to the mean squared state
+    (then 1) when the states do not vary.
+    """
+    scale = float(np.var(states, axis=0).mean())
+    if scale > 0:
+        return scale
+    scale = float(np.mean(states**2))
+    return scale if scale > 0 else 1.0
+
+
+def _start_and_transitions(
+    posteriors: NDArray, lengths: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Start probabilities and transition matrix from per-observation posteriors.
+
+    ``startprob ∝ Σ_episodes γ(first state)``; ``A_ij ∝ Σ_t γ_i(x_t) γ_j(x_{t+1})``
+    over consecutive observations of one episode.  A state never left gets a
+    uniform row.
+    """
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    startprob = posteriors[starts].sum(axis=0)
+    startprob /= startprob.sum()
+    follows = np.ones(len(posteriors), dtype=bool)
+    follows[ends - 1] = False  # the last observation of an episode has no successor
+    prev = posteriors[follows]
+    nxt = posteriors[np.flatnonzero(follows) + 1]
+    counts = prev.T @ nxt
+    rows = counts.sum(axis=1, keepdims=True)
+    k = posteriors.shape[1]
+    transmat = np.where(rows > 0, counts / np.where(rows > 0, rows, 1.0), 1.0 / k)
+    return startprob, transmat
+
+
+def _is_valid(hmm: GaussianHMM) -> bool:
+    try:
+        covars = hmm.covars_
+        np.linalg.cholesky(covars)
+    except np.linalg.LinAlgError:
+        return False
+    arrays = (hmm.startprob_, hmm.transmat_, hmm.means_, covars)
+    return all(np.isfinite(a).all() for a in arrays)
+
+
+def fit_gaussian_hmm(
+    states: NDArray,
+    lengths: NDArray,
+    *,
+    n_states: int,
+    covariance_type: str = "full",
+    n_iter: int = 10,
+    regularization: float = 1e-6,
+    random_state: int = 0,
+) -> GaussianHMM:
+    """Fit a :class:`hmmlearn.hmm.GaussianHMM`, initialised from a Gaussian mixture.
+
+    A :class:`sklearn.mixture.GaussianMixture` is fitted to all observed
+    states; its posteriors give the start probabilities (episodes' first
+    states) and the transition matrix (consecutive states), its means and
+    covariances the emissions.  ``n_iter`` Baum–Welch iterations refine it.
+
+    Never raises for degenerate data: with fewer distinct states than
+    ``n_states`` the number of states is reduced, and a Baum–Welch run that
+    fails or ends with an invalid covariance is replaced by the mixture
+    initialisation; both emit a :class:`casml.ConvergenceWarning`.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n_observations, state_dim)
+        Every observed state, episodes concatenated.
+    lengths : ndarray of int, shape (n_episodes,)
+        Number of observations in each episode; sums to ``n_observations``.
+    n_states : int
+        Hidden states requested.
+    covariance_type : {"full", "diag", "spherical", "tied"}
+    n_iter : int
+        Baum–Welch iterations after initialisation (0: the mixture alone).
+    regularization : float
+        Variance added to every covariance's diagonal, as a fraction of
+        :func:`variance_scale` of the states (also hmmlearn's ``min_covar``).
+    random_state : int
+        Seed of the mixture's k-means initialisation.
+
+    Returns
+    -------
+    GaussianHMM
+    """
+    reg = regularization * variance_scale(states)
+    n_distinct = len(np.unique(states, axis=0))
+    k = min(n_states, n_distinct)
+    if k < n_states:
+        warnings.warn(
+            f"only {n_distinct} distinct states observed: fitting {k} HMM states "
+            f"instead of n_states={n_states}",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    gmm = GaussianMixture(
+        n_components=k, covariance_type=covariance_type, reg_covar=reg, random_state=random_state
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # sklearn's own convergence chatter; checked below
+        gmm.fit(states)
+    startprob, transmat = _start_and_transitions(gmm.predict_proba(states), lengths)
+
+    def initialised(iterations: int) -> GaussianHMM:
+        hmm = GaussianHMM(
+            n_components=k,
+            covariance_type=covariance_type,
+            min_covar=reg,
+            n_iter=max(iterations, 1),
+            init_params="",
+            params="stmc",
+            random_state=random_state,
+        )
+        hmm.n_features = states.shape[1]
+        hmm.startprob_ = startprob
+        hmm.transmat_ = transmat
+        hmm.means_ = gmm.means_
+        hmm.covars_ = gmm.covariances_
+        return hmm
+
+    hmm = initialised(n_iter)
+    if n_iter > 0:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                hmm.fit(states, lengths)
+            if not _is_valid(hmm):
+                raise ValueError("Baum-Welch produced a non-finite or singular parameter")
+        except ValueError as exc:
+            warnings.warn(
+                f"Baum-Welch refinement failed ({exc}); using the Gaussian-mixture "
+                "initialisation of the HMM instead",
+                ConvergenceWarning,
+                stacklevel=3,
+            )
+            hmm = initialised(0)
+    return hmm
+
+
+@dataclass(frozen=True)
+class TwoStepForward:
+    """Precomputed quantities of a fitted HMM for scoring two-step sequences.
+
+    Attributes
+    ----------
+    log_startprob : ndarray of shape (n_states,)
+    log_transmat : ndarray of shape (n_states, n_states)
+    precision_chol : ndarray of shape (state_dim, n_states * state_dim)
+        Column block j is ``P_j`` with ``Σ_j^{-1} = P_j P_j^T`` (upper triangular).
+    mean_proj : ndarray of shape (n_states * state_dim,)
+        ``μ_j P_j`` for every j, concatenated.
+    log_norm : ndarray of shape (n_states,)
+        ``log det P_j - d/2 log 2π``.
+    """
+
+    log_startprob: NDArray
+    log_transmat: NDArray
+    precision_chol: NDArray
+    mean_proj: NDArray
+    log_norm: NDArray
+
+    @classmethod
+    def from_hmm(cls, hmm: GaussianHMM) -> TwoStepForward:
+        """Extract the scoring quantities of ``hmm`` (any covariance type)."""
+        covars = np.asarray(hmm.covars_)  # hmmlearn returns (n_states, d, d) for every type
+        k, d, _ = covars.shape
+        blocks = np.empty((k, d, d))
+        log_det = np.empty(k)
+        for j in range(k):  # n_states is small: one Cholesky per hidden state
+            chol = np.linalg.cholesky(covars[j])
+            blocks[j] = solve_triangular(chol, np.eye(d), lower=True).T
+            log_det[j] = -np.log(np.diag(chol)).sum()
+        precision_chol = blocks.transpose(1, 0, 2).reshape(d, k * d)
+        mean_proj = np.einsum("kd,kde->ke", hmm.means_, blocks).ravel()
+        with np.errstate(divide="ignore"):
+            log_startprob = np.log(hmm.startprob_)
+            log_transmat = np.log(hmm.transmat_)
+        return cls(
+            log_startprob=log_startprob,
+            log_transmat=log_transmat,
+            precision_chol=np.ascontiguousarray(precision_chol),
+            mean_proj=mean_proj,
+            log_norm=log_det - 0.5 * d * np.log(2 * np.pi),
+        )
+
+    def log_emission(self, x: NDArray) -> NDArray:
+        """``log b_j(x)`` for observations of shape (n, state_dim): shape (n, n_states)."""
+        k = len(self.log_norm)
+        y = x @ self.precision_chol - self.mean_proj
+        y = y.reshape(len(x), k, -1)
+        return self.log_norm - 0.5 * np.einsum("nkd,nkd->nk", y, y)
+
+    def first_step(self, states: NDArray) -> NDArray:
+        """``t_j(s)`` of each query state (shape (n_queries, n_states))."""
+        alpha = self.log_startprob + self.log_emission(states)
+        return logsumexp(alpha[:, :, None] + self.log_transmat[None], axis=1)
+
+    def log_likelihood(
+        self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
+    ) -> NDArray:
+        """Log-likelihood of ⟨states[query_index[c]], candidates[c]⟩ for every candidate c."""
+        t = self.first_step(states)
+        t = t[0] if query_index is None else t[query_index]
+        return logsumexp(t + self.log_emission(candidates), axis=1)

@@ -1,0 +1,409 @@
+"""CASML, the Continuous Action and State Model Learner (paper §3, Algorithm 1)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+from hmmlearn.hmm import GaussianHMM
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel
+from sklearn.base import BaseEstimator
+from sklearn.utils.validation import check_is_fitted
+
+from casml.case_base import CaseBase
+from casml.errors import ConfigError, ConfigIssue, NoPrediction
+from casml.strategies import Strategy
+from casml.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
+from casml.trajectory import Trajectory, as_finite_array
+
+__all__ = ["CASML"]
+
+_EMPTY_INDEX = np.empty(0, dtype=np.intp)
+
+
+class CASML(BaseEstimator):
+    """Learn a successor-state distribution from experiences ``⟨s, a, s'⟩``.
+
+    A case base keeps the experiences it cannot yet predict (retention); a
+    query ``(s, a)`` retrieves the cases near ``s``, reuses those whose action
+    is similar to ``a``, and proposes ``s + Δs_c`` for each; a scorer (by
+    default a Gaussian HMM over states) weighs the candidates.
+
+    Each strategy is given as a registered name (``"radius"``), a config
+    section (``{"name": "radius", "radius": 0.001}``) or a strategy object;
+    it is resolved and validated on the first :meth:`fit` or :meth:`observe`,
+    so :func:`sklearn.base.clone` and ``set_params`` work as for any
+    estimator.  The defaults are the paper's Figure-4 settings.
+
+    Parameters
+    ----------
+    retrieval : str, mapping or Strategy, default="radius"
+        Finds cases near a state: ``radius`` (radius 1 mm) or ``knn``.
+    reuse : str, mapping or Strategy, default="cosine"
+        Keeps cases with similar actions: ``cosine`` (rho 0.97).
+    retention : str, mapping or Strategy, default="casml"
+        Decides what to keep: ``casml`` (tau 5 mm, sigma 1 mm).
+    scoring : str, mapping or Strategy, default="hmm"
+        Weighs candidates: ``hmm`` (2 states, full covariances).
+    random_state : int, default=0
+        Seed of every random choice made while fitting (the HMM's mixture
+        initialisation).  Sampling takes its own ``rng`` argument.
+    brute_force_threshold : int, default=4096
+        Case count below which retrieval scans all cases instead of a KD-tree.
+
+    Attributes
+    ----------
+    case_base : CaseBase
+        The retained cases (read-only property over ``case_base_``).
+    hmm : hmmlearn.hmm.GaussianHMM
+        The fitted HMM of the ``hmm`` scorer, refitted here if experiences
+        arrived since the last fit.
+    initial_states : ndarray of shape (n_episodes, state_dim)
+        ``D``, the first state of every observed episode.
+    n_observations_ : int
+        Experiences observed (retained or not).
+    state_dim_, action_dim_ : int
+        Dimensions fixed by the first experience.
+
+    See Also
+    --------
+    casml.approximate : roll a policy out through the model.
+
+    Examples
+    --------
+    >>> import numpy as np, casml
+    >>> actions = np.full((20, 3), 0.002)
+    >>> states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
+    >>> model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(
+    ...     [casml.Trajectory(states, actions)])
+    >>> model.successors(states[3], actions[3]).states.round(3)
+    array([[0.008, 0.008, 0.008]])
+    """
+
+    def __init__(
+        self,
+        *,
+        retrieval: Any = "radius",
+        reuse: Any = "cosine",
+        retention: Any = "casml",
+        scoring: Any = "hmm",
+        random_state: int = 0,
+        brute_force_threshold: int = 4096,
+    ) -> None:
+        self.retrieval = retrieval
+        self.reuse = reuse
+        self.retention = retention
+        self.scoring = scoring
+        self.random_state = random_state
+        self.brute_force_threshold = brute_force_threshold
+
+    # -- construction ------------------------------------------------------------
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any] | BaseModel, **kwargs: Any) -> CASML:
+        """Build a model from the ``model`` section of a run config.
+
+        Parameters
+        ----------
+        config : mapping or pydantic model
+            ``{retrieval: {name, ...}, reuse: ..., retention: ..., scoring: ...}``;
+            missing sections take the defaults.
+        **kwargs
+            Further constructor arguments (``random_state``, ...).
+        """
+        if isinstance(config, BaseModel):
+            config = config.model_dump()
+        if not isinstance(config, Mapping):
+            raise ConfigError(
+                [ConfigIssue("model", f"expected a mapping of sections, got {type(config).__name__}")]
+            )
+        unknown = set(config) - {"retrieval", "reuse", "retention", "scoring"}
+        if unknown:
+            raise ConfigError(
+                [ConfigIssue(f"model.{k}", "unknown section; expected retrieval, reuse, "
+                             "retention or scoring") for k in sorted(unknown)]
+            )
+        model = cls(**dict(config), **kwargs)
+        model._resolve_strategies(prefix="model.")
+        return model
+
+    def _resolve_strategies(self, prefix: str = "") -> dict[str, Strategy]:
+        """Validate every parameter and build fresh strategy objects; raise one ConfigError."""
+        from casml.plugins import get_strategy_registry
+
+        registry = get_strategy_registry()
+        issues: list[ConfigIssue] = []
+        built: dict[str, Strategy] = {}
+        for kind in ("retrieval", "reuse", "retention", "scoring"):
+            try:
+                built[kind] = registry.create(kind, getattr(self, kind), path=prefix + kind)
+            except ConfigError as exc:
+                issues.extend(exc.errors)
+        for name in ("random_state", "brute_force_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                issues.append(ConfigIssue(prefix + name, f"expected an integer >= 0, got {value!r}"))
+        if issues:
+            raise ConfigError(issues)
+        return built
+
+    def get_config(self) -> dict[str, dict[str, Any]]:
+        """The resolved model section: every strategy with all its parameters."""
+        return {k: s.get_config() for k, s in self._resolve_strategies().items()}
+
+    def _initialize(self, state_dim: int, action_dim: int) -> None:
+        strategies = self._resolve_strategies()
+        self.retrieval_ = strategies["retrieval"]
+        self.reuse_ = strategies["reuse"]
+        self.retention_ = strategies["retention"]
+        self.scoring_ = strategies["scoring"]
+        self.state_dim_ = state_dim
+        self.action_dim_ = action_dim
+        self.case_base_ = CaseBase(
+            state_dim, action_dim, brute_force_threshold=self.brute_force_threshold
+        )
+        self.n_observations_ = 0
+        self._observed = np.empty((256, state_dim))  # every observed state, for the scorer
+        self._n_observed = 0
+        self._lengths: list[int] = []
+        self._last_next: NDArray | None = None
+        self._scorer_stale = True
+
+    # -- learning ------------------------------------------------------------------
+    def fit(self, trajectories: Iterable[Trajectory]) -> CASML:
+        """Learn from whole episodes, discarding anything learned before.
+
+        Parameters
+        ----------
+        trajectories : iterable of Trajectory
+            One episode each; all of one state and action dimension.
+
+        Returns
+        -------
+        self
+        """
+        episodes = list(trajectories)
+        if not episodes:
+            raise ValueError("trajectories must hold at least one Trajectory, got none")
+        for i, episode in enumerate(episodes):
+            if not isinstance(episode, Trajectory):
+                raise ValueError(
+                    f"trajectories[{i}] must be a casml.Trajectory, got {type(episode).__name__}"
+                )
+            if (episode.state_dim, episode.action_dim) != (
+                episodes[0].state_dim,
+                episodes[0].action_dim,
+            ):
+                raise ValueError(
+                    f"trajectories[{i}] has state/action dimensions "
+                    f"({episode.state_dim}, {episode.action_dim}); trajectories[0] has "
+                    f"({episodes[0].state_dim}, {episodes[0].action_dim})"
+                )
+        self._initialize(episodes[0].state_dim, episodes[0].action_dim)
+        for episode in episodes:
+            self._learn_episode(episode.states, episode.actions)
+        return self
+
+    def observe(
+        self,
+        state: ArrayLike,
+        action: ArrayLike,
+        next_state: ArrayLike,
+        *,
+        new_episode: bool | None = None,
+    ) -> CASML:
+        """Learn one experience ``⟨s, a, s'⟩`` (online; casml's ``partial_fit``).
+
+        Parameters
+        ----------
+        state, next_state : array-like of shape (state_dim,)
+        action : array-like of shape (action_dim,)
+        new_episode : bool or None
+            Whether ``state`` starts an episode (and joins ``D``).  None: it
+            does when it is the first experience or differs from the previous
+            experience's ``next_state``.
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape or a non-finite value; the model is unchanged.
+        """
+        first = not hasattr(self, "case_base_")
+        s = as_finite_array(state, "state", 1, None if first else self.state_dim_)
+        a = as_finite_array(action, "action", 1, None if first else self.action_dim_)
+        s_next = as_finite_array(next_state, "next_state", 1, len(s))
+        if first:
+            self._initialize(len(s), len(a))
+        starts = (
+            self._last_next is None or not np.array_equal(s, self._last_next)
+            if new_episode is None
+            else bool(new_episode)
+        )
+        if starts:
+            self._start_episode(s)
+        self._learn(s, a, s_next)
+        return self
+
+    def _start_episode(self, state: NDArray) -> None:
+        self._append_observed(state[None])
+        self._lengths.append(1)
+
+    def _append_observed(self, states: NDArray) -> None:
+        n = self._n_observed + len(states)
+        if n > len(self._observed):
+            grown = np.empty((max(n, 2 * len(self._observed)), self.state_dim_))
+            grown[: self._n_observed] = self._observed[: self._n_observed]
+            self._observed = grown
+        self._observed[self._n_observed : n] = states
+        self._n_observed = n
+
+    def _learn_episode(self, states: NDArray, actions: NDArray) -> None:
+        self._start_episode(states[0])
+        self._append_observed(states[1:])
+        self._lengths[-1] += len(actions)
+        deltas = np.diff(states, axis=0)
+        for t in range(len(actions)):  # sequential: each retention decision sees the last
+            self._retain(states[t], actions[t], deltas[t])
+        self.n_observations_ += len(actions)
+        self._last_next = states[-1]
+        self._scorer_stale = True
+
+    def _learn(self, s: NDArray, a: NDArray, s_next: NDArray) -> None:
+        self._append_observed(s_next[None])
+        self._lengths[-1] += 1
+        self._retain(s, a, s_next - s)
+        self.n_observations_ += 1
+        self._last_next = s_next
+        self._scorer_stale = True
+
+    def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
+        cb = self.case_base_
+        if len(cb):
+            reused = self._reused(s, a)
+            if not self.retention_.should_retain(cb, reused, s, delta):
+                return
+        cb.append(s, a, delta)
+
+    def _reused(self, s: NDArray, a: NDArray) -> NDArray:
+        """C_A: retrieved cases near ``s`` whose action is similar to ``a``."""
+        cb = self.case_base_
+        retrieved = self.retrieval_.retrieve(cb, s)
+        if len(retrieved) == 0:
+            return _EMPTY_INDEX
+        return retrieved[self.reuse_.similar(cb.actions[retrieved], a)]
+
+    # -- fitted state ------------------------------------------------------------
+    @property
+    def case_base(self) -> CaseBase:
+        """The case base of retained cases."""
+        check_is_fitted(self, "case_base_")
+        return self.case_base_
+
+    @property
+    def initial_states(self) -> NDArray:
+        """``D``: the first state of each episode, shape (n_episodes, state_dim)."""
+        check_is_fitted(self, "case_base_")
+        ends = np.cumsum(self._lengths)
+        firsts = self._observed[ends - np.asarray(self._lengths)]
+        firsts.flags.writeable = False
+        return firsts
+
+    def _fitted_scorer(self) -> Strategy:
+        check_is_fitted(self, "case_base_")
+        if self._scorer_stale:
+            rng = np.random.default_rng(self.random_state)
+            self.scoring_.fit(
+                self._observed[: self._n_observed], np.asarray(self._lengths), rng
+            )
+            self._scorer_stale = False
+        return self.scoring_
+
+    @property
+    def hmm(self) -> GaussianHMM:
+        """The fitted :class:`hmmlearn.hmm.GaussianHMM` (refitted lazily when stale)."""
+        scorer = self._fitted_scorer()
+        if not hasattr(scorer, "hmm"):
+            raise AttributeError(f"the {scorer.name!r} scorer has no HMM")
+        return scorer.hmm
+
+    # -- prediction ----------------------------------------------------------------
+    def successors(self, state: ArrayLike, action: ArrayLike) -> Successors:
+        """The successor distribution of ``(state, action)`` (Algorithm 1).
+
+        Parameters
+        ----------
+        state : array-like of shape (state_dim,)
+        action : array-like of shape (action_dim,)
+
+        Returns
+        -------
+        Successors
+            ``states`` of shape (n_candidates, state_dim) and ``probs`` summing
+            to 1; empty (n_candidates = 0) when no case is similar, which is a
+            prediction failure.
+        """
+        scorer = self._fitted_scorer()
+        s = as_finite_array(state, "state", 1, self.state_dim_)
+        a = as_finite_array(action, "action", 1, self.action_dim_)
+        cases = self._reused(s, a)
+        candidates = s + self.case_base_.deltas[cases]
+        if len(cases) == 0:
+            return Successors(candidates, np.empty(0), np.empty(0), cases)
+        ll = scorer.log_likelihood(s[None], candidates)
+        probs = normalize_log_likelihoods(ll, np.array([0, len(ll)]))
+        return Successors(candidates, probs, ll, cases)
+
+    def successors_batch(self, states: ArrayLike, actions: ArrayLike) -> SuccessorsBatch:
+        """Successor distributions of many queries at once, vectorised.
+
+        Parameters
+        ----------
+        states : array-like of shape (n_queries, state_dim)
+        actions : array-like of shape (n_queries, action_dim)
+
+        Returns
+        -------
+        SuccessorsBatch
+            ``batch[q]`` equals ``successors(states[q], actions[q])``.
+        """
+        scorer = self._fitted_scorer()
+        S = as_finite_array(states, "states", 2, self.state_dim_)
+        A = as_finite_array(actions, "actions", 2, self.action_dim_)
+        if len(S) != len(A):
+            raise ValueError(
+                f"states and actions must have the same number of rows, got {len(S)} and {len(A)}"
+            )
+        cb = self.case_base_
+        qi, ci = self.retrieval_.retrieve_batch(cb, S)
+        if len(ci):
+            keep = self.reuse_.similar(cb.actions[ci], A[qi])
+            qi, ci = qi[keep], ci[keep]
+        offsets = np.zeros(len(S) + 1, dtype=np.intp)
+        np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
+        candidates = S[qi] + cb.deltas[ci]
+        ll = scorer.log_likelihood(S, candidates, qi) if len(ci) else np.empty(0)
+        probs = normalize_log_likelihoods(ll, offsets)
+        return SuccessorsBatch(candidates, probs, ll, ci, offsets)
+
+    def sample(self, state: ArrayLike, action: ArrayLike, rng: np.random.Generator) -> NDArray:
+        """Draw a next state from the successor distribution.
+
+        Raises
+        ------
+        casml.NoPrediction
+            When there is no candidate.
+        """
+        return self.successors(state, action).sample(rng)
+
+    def sample_initial(self, rng: np.random.Generator) -> NDArray:
+        """Draw a start state uniformly from ``D``, shape (state_dim,)."""
+        initial = self.initial_states
+        return initial[int(rng.integers(len(initial)))].copy()
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "case_base_")

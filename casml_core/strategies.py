@@ -1,0 +1,150 @@
+"""The four strategy protocols of the CBR cycle and the base class of strategies.
+
+CASML's retrieve, reuse, retain and score steps are pluggable.  A strategy is
+a small value object: it is built from a frozen pydantic ``Params`` model
+(validated at construction) and holds no fitted state, except the scorer,
+which is fitted to the observed states.  The built-in strategies live in
+:mod:`casml.plugins`; third-party ones register through the plugin hooks.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from casml.errors import ConfigError
+from casml.validation import issues_from_validation_error
+
+if TYPE_CHECKING:
+    from casml.case_base import CaseBase
+
+__all__ = [
+    "Params",
+    "Retention",
+    "Retrieval",
+    "Reuse",
+    "Scorer",
+    "Strategy",
+    "STRATEGY_KINDS",
+]
+
+STRATEGY_KINDS = ("retrieval", "reuse", "retention", "scoring")
+
+
+class Params(BaseModel):
+    """Base of every strategy's parameter model: frozen, unknown keys forbidden."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Strategy:
+    """Base class of strategies: validated parameters, value semantics.
+
+    Subclasses set ``kind`` (one of ``STRATEGY_KINDS``), ``name`` (the name a
+    config uses) and ``Params`` (a :class:`Params` subclass).
+
+    Parameters
+    ----------
+    params : Params, optional
+        A ready parameter model; otherwise ``**kwargs`` are validated into one.
+    **kwargs
+        Parameter values by name.
+
+    Raises
+    ------
+    casml.ConfigError
+        (a ``ValueError``) naming ``<kind>.<parameter>`` and the expected form.
+    """
+
+    kind: ClassVar[str] = ""
+    name: ClassVar[str] = ""
+    Params: ClassVar[type[Params]] = Params
+
+    def __init__(self, params: BaseModel | None = None, /, **kwargs: Any) -> None:
+        if params is not None and kwargs:
+            raise TypeError("pass either a Params model or keyword parameters, not both")
+        if params is None or not isinstance(params, self.Params):
+            values = kwargs if params is None else params.model_dump()
+            try:
+                params = self.Params(**values)
+            except ValidationError as exc:
+                raise ConfigError(issues_from_validation_error(exc, prefix=self.kind)) from None
+        self.params = params
+
+    def __getattr__(self, item: str) -> Any:
+        # parameters read as attributes: strategy.radius
+        params = self.__dict__.get("params")
+        if params is not None and item in type(params).model_fields:
+            return getattr(params, item)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {item!r}")
+
+    def get_config(self) -> dict[str, Any]:
+        """The config section that rebuilds this strategy: ``{"name": ..., **params}``."""
+        return {"name": self.name, **self.params.model_dump()}
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and other.params == self.params  # type: ignore[attr-defined]
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.params))
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params.model_dump().items())
+        return f"{type(self).__name__}({args})"
+
+
+@runtime_checkable
+class Retrieval(Protocol):
+    """Finds the cases whose state is near a query state (C_S)."""
+
+    def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
+        """Indices of the retrieved cases for one state of shape (state_dim,)."""
+        ...
+
+    def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
+        """(query index, case index) pairs for states of shape (n_queries, state_dim), sorted by query."""
+        ...
+
+
+@runtime_checkable
+class Reuse(Protocol):
+    """Keeps the retrieved cases whose action is similar to the query's (C_A)."""
+
+    def similar(self, case_actions: NDArray, actions: NDArray) -> NDArray:
+        """Boolean mask of shape (n,): row i of ``case_actions`` is similar to row i of
+        ``actions`` (or to ``actions`` itself when it has shape (action_dim,))."""
+        ...
+
+
+@runtime_checkable
+class Retention(Protocol):
+    """Decides whether a new experience is added to the case base."""
+
+    def should_retain(
+        self, case_base: CaseBase, reused: NDArray, state: NDArray, delta: NDArray
+    ) -> bool:
+        """True to add ``⟨state, action, delta⟩``; ``reused`` is C_A of the new case."""
+        ...
+
+
+@runtime_checkable
+class Scorer(Protocol):
+    """Scores candidate successors; probabilities are a softmax of the scores."""
+
+    def fit(self, states: NDArray, lengths: NDArray, rng: np.random.Generator) -> Self:
+        """Fit to observed states of shape (n_observations, state_dim), split into
+        episodes of the given lengths."""
+        ...
+
+    def log_likelihood(
+        self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
+    ) -> NDArray:
+        """Log-likelihood of each two-step sequence ⟨states[query_index[j]], candidates[j]⟩.
+
+        ``states`` has shape (n_queries, state_dim), ``candidates`` (n_candidates,
+        state_dim); ``query_index`` None means every candidate belongs to query 0.
+        """
+        ...

@@ -1,0 +1,39 @@
+"""Turning pydantic validation errors into casml's dotted-path issues."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import ValidationError
+
+from casml.errors import ConfigIssue
+
+__all__ = ["dotted_path", "issues_from_validation_error"]
+
+
+def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
+    """Join a pydantic ``loc`` into ``a.b[0].c``, after ``prefix``."""
+    path = prefix
+    for part in loc:
+        if isinstance(part, int):
+            path += f"[{part}]"
+        else:
+            path = f"{path}.{part}" if path else str(part)
+    return path
+
+
+def _describe(error: dict[str, Any]) -> str:
+    message = error["msg"]
+    if error["type"] == "extra_forbidden":
+        return "unknown key (not a parameter here)"
+    if error["type"] == "missing":
+        return "required, but missing"
+    value = error.get("input")
+    if isinstance(value, dict | list) or value is None:
+        return message
+    return f"{message} (got {value!r})"
+
+
+def issues_from_validation_error(exc: ValidationError, prefix: str = "") -> list[ConfigIssue]:
+    """One :class:`casml.errors.ConfigIssue` per error in ``exc``, paths under ``prefix``."""
+    return [ConfigIssue(dotted_path(tuple(e["loc"]), prefix), _describe(e)) for e in exc.errors()]

@@ -1,0 +1,60 @@
+"""Built-in retention strategy: ``casml`` (the paper's τ/σ rule)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from casml.case_base import CaseBase
+from casml.strategies import Params, Strategy
+
+__all__ = ["CASMLRetention"]
+
+
+class CASMLRetention(Strategy):
+    """Retain a new case unless the case base already predicts it.
+
+    With ``C_A`` the cases retrieved for the new case's state and reused for
+    its action, the case is *not* retained only when all of these hold:
+
+    * ``C_A`` is non-empty;
+    * the nearest state in ``C_A`` is within ``tau`` of the new state
+      (``min ‖s_c - s‖ <= tau``);
+    * some case in ``C_A`` predicts the change: ``‖Δs_c - Δs‖ <= sigma``.
+
+    So a tie at exactly ``tau`` or ``sigma`` counts as predicted (not
+    retained), matching the paper's "retained if d > τ / d > σ".  An empty
+    case base always retains.
+
+    Parameters
+    ----------
+    tau : float, default=0.005
+        State-distance threshold in metres, >= 0.
+    sigma : float, default=0.001
+        Transition-error threshold in metres, >= 0.
+    """
+
+    kind = "retention"
+    name = "casml"
+
+    class Params(Params):
+        tau: float = Field(
+            0.005, ge=0, allow_inf_nan=False,
+            description="Distance (metres) within which the nearest reused case counts as the same state.",
+        )
+        sigma: float = Field(
+            0.001, ge=0, allow_inf_nan=False,
+            description="Error (metres) within which a reused case's state change predicts the new one.",
+        )
+
+    def should_retain(
+        self, case_base: CaseBase, reused: NDArray, state: NDArray, delta: NDArray
+    ) -> bool:
+        if len(reused) == 0:
+            return True
+        ds = case_base.states[reused] - state
+        if np.sqrt(np.einsum("ij,ij->i", ds, ds).min()) > self.params.tau:
+            return True
+        dd = case_base.deltas[reused] - delta
+        return bool(np.sqrt(np.einsum("ij,ij->i", dd, dd).min()) > self.params.sigma)

@@ -1,0 +1,88 @@
+"""Built-in scoring strategy: ``hmm``, the paper's Gaussian-HMM forward scorer."""
+
+from __future__ import annotations
+
+from typing import Literal, Self
+
+import numpy as np
+from hmmlearn.hmm import GaussianHMM
+from numpy.typing import NDArray
+from pydantic import Field
+
+from casml.errors import NotFittedError
+from casml.hmm import TwoStepForward, fit_gaussian_hmm
+from casml.strategies import Params, Strategy
+
+__all__ = ["HMMScorer"]
+
+
+class HMMScorer(Strategy):
+    """Score a candidate ``s'`` of ``s`` by the Gaussian-HMM log-likelihood of ``⟨s, s'⟩``.
+
+    The HMM is fitted to every observed state (not only the retained cases),
+    initialised from a Gaussian mixture and refined by Baum–Welch; see
+    :func:`casml.hmm.fit_gaussian_hmm`.  Scoring is one vectorised forward
+    pass over all candidates (:class:`casml.hmm.TwoStepForward`).
+
+    Parameters
+    ----------
+    n_states : int, default=2
+        Hidden states; >= 1.  (The authors' code defaults to 10 but crashes
+        above 2; 2 is what their published runs could use.)
+    covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
+    n_iter : int, default=10
+        Baum–Welch iterations after the mixture initialisation; >= 0.
+    regularization : float, default=1e-6
+        Variance floor as a fraction of the states' variance scale; > 0.
+
+    Attributes
+    ----------
+    hmm_ : hmmlearn.hmm.GaussianHMM
+        The fitted HMM.
+    """
+
+    kind = "scoring"
+    name = "hmm"
+
+    class Params(Params):
+        n_states: int = Field(2, ge=1, description="Number of hidden states (>= 1).")
+        covariance_type: Literal["full", "diag", "spherical", "tied"] = Field(
+            "full", description="Shape of each state's emission covariance."
+        )
+        n_iter: int = Field(
+            10, ge=0, description="Baum-Welch iterations after the GMM initialisation (>= 0)."
+        )
+        regularization: float = Field(
+            1e-6, gt=0, allow_inf_nan=False,
+            description="Covariance floor as a fraction of the states' mean per-axis variance "
+            "(unitless, > 0).",
+        )
+
+    def fit(self, states: NDArray, lengths: NDArray, rng: np.random.Generator) -> Self:
+        """Fit the HMM to ``states`` (n_observations, state_dim) split into ``lengths``."""
+        p = self.params
+        self.hmm_ = fit_gaussian_hmm(
+            states,
+            lengths,
+            n_states=p.n_states,
+            covariance_type=p.covariance_type,
+            n_iter=p.n_iter,
+            regularization=p.regularization,
+            random_state=int(rng.integers(2**31 - 1)),
+        )
+        self._forward = TwoStepForward.from_hmm(self.hmm_)
+        return self
+
+    @property
+    def hmm(self) -> GaussianHMM:
+        """The fitted HMM; raises :class:`casml.NotFittedError` before :meth:`fit`."""
+        if "hmm_" not in self.__dict__:
+            raise NotFittedError("this HMMScorer is not fitted yet; call fit first")
+        return self.hmm_
+
+    def log_likelihood(
+        self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
+    ) -> NDArray:
+        if "_forward" not in self.__dict__:
+            raise NotFittedError("this HMMScorer is not fitted yet; call fit first")
+        return self._forward.log_likelihood(states, candidates, query_index)
