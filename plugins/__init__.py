@@ -21,15 +21,13 @@ __all__ = [
 
 BUILTIN_STRATEGIES = (RadiusRetrieval, KNNRetrieval, CosineReuse, CASMLRetention, HMMScorer)
 
-_registry: StrategyRegistry | None = None
-
 
 def get_strategy_registry() -> StrategyRegistry:
-    """The process-wide registry of strategies: the built-ins (and loaded plugins)."""
-    global _registry
-    if _registry is None:
-        registry = StrategyRegistry()
-        for cls in BUILTIN_STRATEGIES:
-            registry.add(cls, plugin="casml")
-        _registry = registry
-    return _registry
+    """The process-wide registry of strategies: the built-ins and those of loaded plugins.
+
+    It is :attr:`casml.plugins.manager.PluginManager.strategies` of
+    :func:`casml.plugins.manager.get_plugin_manager`.
+    """
+    from casml.plugins.manager import get_plugin_manager
+
+    return get_plugin_manager().strategies
