@@ -47,7 +47,9 @@ def approximate(
         At the first step with no candidate successor; ``.step`` is the index
         of that action and ``.partial`` the states reached before it.
     """
-    acts = as_finite_array(actions, "actions", 2, model.action_dim_ if hasattr(model, "action_dim_") else None)
+    acts = as_finite_array(
+        actions, "actions", 2, model.action_dim_ if hasattr(model, "action_dim_") else None
+    )
     if len(acts) == 0:
         raise ValueError("actions must hold at least one step, got shape (0, action_dim)")
     s = (
@@ -61,7 +63,9 @@ def approximate(
         successors = model.successors(states[t], a)
         if successors.empty:
             raise NoPrediction(
-                f"no candidate successor at step {t} of {len(acts)}", step=t, partial=states[: t + 1]
+                f"no candidate successor at step {t} of {len(acts)}",
+                step=t,
+                partial=states[: t + 1],
             )
         states[t + 1] = successors.sample(rng)
     return Trajectory(states, acts)

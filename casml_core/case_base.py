@@ -35,6 +35,10 @@ class CaseBase:
         Read-only view of the actions ``a``.
     deltas : ndarray of shape (n_cases, state_dim)
         Read-only view of the state changes ``Δs = s' - s``.
+    action_norms : ndarray of shape (n_cases,)
+        Read-only view of ``‖a‖``, kept for cosine reuse.
+    action_units : ndarray of shape (n_cases, action_dim)
+        Read-only view of ``a / ‖a‖`` (zero for a zero action).
     index : NeighborIndex
         Euclidean index over ``states``.
     """
@@ -57,6 +61,8 @@ class CaseBase:
         self._actions = np.empty((capacity, action_dim))
         self._deltas = np.empty((capacity, state_dim))
         self._sq = np.empty(capacity)
+        self._action_norms = np.empty(capacity)
+        self._action_units = np.empty((capacity, action_dim))
         self._n = 0
         self.index = NeighborIndex(state_dim, brute_force_threshold)
 
@@ -65,8 +71,7 @@ class CaseBase:
 
     def __repr__(self) -> str:
         return (
-            f"CaseBase(n_cases={self._n}, state_dim={self.state_dim}, "
-            f"action_dim={self.action_dim})"
+            f"CaseBase(n_cases={self._n}, state_dim={self.state_dim}, action_dim={self.action_dim})"
         )
 
     @staticmethod
@@ -90,12 +95,22 @@ class CaseBase:
         """Case state changes, shape (n_cases, state_dim), read-only."""
         return self._view(self._deltas, self._n)
 
+    @property
+    def action_norms(self) -> NDArray:
+        """Euclidean norms of the case actions, shape (n_cases,), read-only."""
+        return self._view(self._action_norms, self._n)
+
+    @property
+    def action_units(self) -> NDArray:
+        """Case actions scaled to unit norm (zero rows stay zero), shape (n_cases, action_dim)."""
+        return self._view(self._action_units, self._n)
+
     def _grow(self, needed: int) -> None:
         capacity = len(self._sq)
         if needed <= capacity:
             return
         new_capacity = max(needed, 2 * capacity)
-        for name in ("_states", "_actions", "_deltas", "_sq"):
+        for name in ("_states", "_actions", "_deltas", "_sq", "_action_norms", "_action_units"):
             old = getattr(self, name)
             new = np.empty((new_capacity, *old.shape[1:]))
             new[: self._n] = old[: self._n]
@@ -113,6 +128,9 @@ class CaseBase:
         self._actions[i] = action
         self._deltas[i] = delta
         self._sq[i] = state @ state
+        norm = np.sqrt(action @ action)
+        self._action_norms[i] = norm
+        self._action_units[i] = action / norm if norm > 0 else 0.0
         self._n = i + 1
         self.index.sync(self._states, self._sq, self._n)
         return i

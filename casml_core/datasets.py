@@ -11,8 +11,12 @@ __all__ = ["smooth_actions", "synthetic_benchmark"]
 
 
 def smooth_actions(
-    n_steps: int, random_state: np.random.RandomState, *, min_norm: float = 0.002,
-    max_norm: float = 0.004, turn: float = 0.3,
+    n_steps: int,
+    random_state: np.random.RandomState,
+    *,
+    min_norm: float = 0.002,
+    max_norm: float = 0.004,
+    turn: float = 0.3,
 ) -> NDArray:
     """A 3-D action sequence whose direction turns slowly.
 
@@ -27,7 +31,11 @@ def smooth_actions(
     elevation = np.cumsum(random_state.uniform(-turn, turn, n_steps))
     norms = random_state.uniform(min_norm, max_norm, n_steps)
     direction = np.column_stack(
-        [np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)]
+        [
+            np.cos(azimuth) * np.cos(elevation),
+            np.sin(azimuth) * np.cos(elevation),
+            np.sin(elevation),
+        ]
     )
     return norms[:, None] * direction
 

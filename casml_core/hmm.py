@@ -26,7 +26,13 @@ from sklearn.mixture import GaussianMixture
 
 from casml.errors import ConvergenceWarning
 
-__all__ = ["TwoStepForward", "fit_gaussian_hmm", "logsumexp", "variance_scale"]
+__all__ = [
+    "RegularizedGaussianHMM",
+    "TwoStepForward",
+    "fit_gaussian_hmm",
+    "logsumexp",
+    "variance_scale",
+]
 
 COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")
 
@@ -58,9 +64,84 @@ def variance_scale(states: NDArray) -> float:
     return scale if scale > 0 else 1.0
 
 
-def _start_and_transitions(
-    posteriors: NDArray, lengths: NDArray
-) -> tuple[NDArray, NDArray]:
+class RegularizedGaussianHMM(GaussianHMM):
+    """hmmlearn's :class:`~hmmlearn.hmm.GaussianHMM` with a covariance floor in every M-step.
+
+    hmmlearn regularises Baum–Welch only through ``covars_prior`` (default
+    0.01, added to *every* entry of a full covariance and then divided by the
+    state's occupancy), a fixed floor far above the millimetre scale of
+    robot-arm steps.  This subclass sets that prior to zero and instead adds
+    ``covars_floor`` to the diagonal after each M-step, as
+    :class:`sklearn.mixture.GaussianMixture` does with ``reg_covar``.  It
+    also keeps spherical variances in hmmlearn's documented shape
+    ``(n_states,)`` after an M-step (hmmlearn 0.3.3 leaves them tiled).
+
+    Parameters
+    ----------
+    covars_floor : float, default=0.0
+        Variance added to each covariance's diagonal, in squared state units.
+    **others
+        As :class:`hmmlearn.hmm.GaussianHMM`; ``covars_prior`` defaults to 0
+        and ``implementation`` to ``"scaling"`` (3x faster than ``"log"`` here).
+    """
+
+    def __init__(
+        self,
+        n_components: int = 1,
+        covariance_type: str = "full",
+        covars_floor: float = 0.0,
+        min_covar: float = 1e-3,
+        startprob_prior: float = 1.0,
+        transmat_prior: float = 1.0,
+        means_prior: float = 0,
+        means_weight: float = 0,
+        covars_prior: float = 0.0,
+        covars_weight: float = 1,
+        algorithm: str = "viterbi",
+        random_state: int | None = None,
+        n_iter: int = 10,
+        tol: float = 1e-2,
+        verbose: bool = False,
+        params: str = "stmc",
+        init_params: str = "stmc",
+        implementation: str = "scaling",
+    ) -> None:
+        super().__init__(
+            n_components=n_components,
+            covariance_type=covariance_type,
+            min_covar=min_covar,
+            startprob_prior=startprob_prior,
+            transmat_prior=transmat_prior,
+            means_prior=means_prior,
+            means_weight=means_weight,
+            covars_prior=covars_prior,
+            covars_weight=covars_weight,
+            algorithm=algorithm,
+            random_state=random_state,
+            n_iter=n_iter,
+            tol=tol,
+            verbose=verbose,
+            params=params,
+            init_params=init_params,
+            implementation=implementation,
+        )
+        self.covars_floor = covars_floor
+
+    def _do_mstep(self, stats: dict) -> None:
+        super()._do_mstep(stats)
+        if "c" in self.params and self.covariance_type == "spherical" and self._covars_.ndim == 2:
+            # hmmlearn 0.3.3 leaves spherical variances tiled to (n_states, state_dim),
+            # which its covars_ property then expands to a wrong shape; keep (n_states,)
+            self._covars_ = self._covars_[:, 0].copy()
+        if "c" in self.params and self.covars_floor > 0:
+            if self.covariance_type in ("full", "tied"):
+                d = self._covars_.shape[-1]
+                self._covars_ = self._covars_ + self.covars_floor * np.eye(d)
+            else:
+                self._covars_ = self._covars_ + self.covars_floor
+
+
+def _start_and_transitions(posteriors: NDArray, lengths: NDArray) -> tuple[NDArray, NDArray]:
     """Start probabilities and transition matrix from per-observation posteriors.
 
     ``startprob ∝ Σ_episodes γ(first state)``; ``A_ij ∝ Σ_t γ_i(x_t) γ_j(x_{t+1})``
@@ -98,7 +179,7 @@ def fit_gaussian_hmm(
     *,
     n_states: int,
     covariance_type: str = "full",
-    n_iter: int = 10,
+    n_iter: int = 0,
     regularization: float = 1e-6,
     random_state: int = 0,
 ) -> GaussianHMM:
@@ -126,14 +207,16 @@ def fit_gaussian_hmm(
     n_iter : int
         Baum–Welch iterations after initialisation (0: the mixture alone).
     regularization : float
-        Variance added to every covariance's diagonal, as a fraction of
-        :func:`variance_scale` of the states (also hmmlearn's ``min_covar``).
+        Variance added to every covariance's diagonal, in the mixture and in
+        every Baum–Welch M-step, as a fraction of :func:`variance_scale` of
+        the states.
     random_state : int
         Seed of the mixture's k-means initialisation.
 
     Returns
     -------
-    GaussianHMM
+    RegularizedGaussianHMM
+        A :class:`hmmlearn.hmm.GaussianHMM`.
     """
     reg = regularization * variance_scale(states)
     n_distinct = len(np.unique(states, axis=0))
@@ -154,9 +237,10 @@ def fit_gaussian_hmm(
     startprob, transmat = _start_and_transitions(gmm.predict_proba(states), lengths)
 
     def initialised(iterations: int) -> GaussianHMM:
-        hmm = GaussianHMM(
+        hmm = RegularizedGaussianHMM(
             n_components=k,
             covariance_type=covariance_type,
+            covars_floor=reg,
             min_covar=reg,
             n_iter=max(iterations, 1),
             init_params="",
@@ -198,9 +282,12 @@ class TwoStepForward:
     log_startprob : ndarray of shape (n_states,)
     log_transmat : ndarray of shape (n_states, n_states)
     precision_chol : ndarray of shape (state_dim, n_states * state_dim)
-        Column block j is ``P_j`` with ``Σ_j^{-1} = P_j P_j^T`` (upper triangular).
+        Column block j is ``P_j / sqrt(2)`` with ``Σ_j^{-1} = P_j P_j^T``.
     mean_proj : ndarray of shape (n_states * state_dim,)
-        ``μ_j P_j`` for every j, concatenated.
+        ``μ_j P_j / sqrt(2)`` for every j, concatenated.
+    block_sum : ndarray of shape (n_states * state_dim, n_states)
+        Sums the squared entries of each block: ``y² @ block_sum`` gives
+        ``½ (x - μ_j)^T Σ_j^{-1} (x - μ_j)``.
     log_norm : ndarray of shape (n_states,)
         ``log det P_j - d/2 log 2π``.
     """
@@ -209,6 +296,7 @@ class TwoStepForward:
     log_transmat: NDArray
     precision_chol: NDArray
     mean_proj: NDArray
+    block_sum: NDArray
     log_norm: NDArray
 
     @classmethod
@@ -222,6 +310,7 @@ class TwoStepForward:
             chol = np.linalg.cholesky(covars[j])
             blocks[j] = solve_triangular(chol, np.eye(d), lower=True).T
             log_det[j] = -np.log(np.diag(chol)).sum()
+        blocks *= np.sqrt(0.5)  # fold the ½ of the quadratic form into the projection
         precision_chol = blocks.transpose(1, 0, 2).reshape(d, k * d)
         mean_proj = np.einsum("kd,kde->ke", hmm.means_, blocks).ravel()
         with np.errstate(divide="ignore"):
@@ -232,25 +321,44 @@ class TwoStepForward:
             log_transmat=log_transmat,
             precision_chol=np.ascontiguousarray(precision_chol),
             mean_proj=mean_proj,
+            block_sum=np.repeat(np.eye(k), d, axis=0),
             log_norm=log_det - 0.5 * d * np.log(2 * np.pi),
         )
 
     def log_emission(self, x: NDArray) -> NDArray:
         """``log b_j(x)`` for observations of shape (n, state_dim): shape (n, n_states)."""
-        k = len(self.log_norm)
         y = x @ self.precision_chol - self.mean_proj
-        y = y.reshape(len(x), k, -1)
-        return self.log_norm - 0.5 * np.einsum("nkd,nkd->nk", y, y)
+        y *= y
+        return self.log_norm - y @ self.block_sum
 
     def first_step(self, states: NDArray) -> NDArray:
         """``t_j(s)`` of each query state (shape (n_queries, n_states))."""
         alpha = self.log_startprob + self.log_emission(states)
-        return logsumexp(alpha[:, :, None] + self.log_transmat[None], axis=1)
+        return np.logaddexp.reduce(alpha[:, :, None] + self.log_transmat, axis=1)
 
     def log_likelihood(
         self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
     ) -> NDArray:
-        """Log-likelihood of ⟨states[query_index[c]], candidates[c]⟩ for every candidate c."""
-        t = self.first_step(states)
-        t = t[0] if query_index is None else t[query_index]
-        return logsumexp(t + self.log_emission(candidates), axis=1)
+        """Log-likelihood of ⟨states[query_index[c]], candidates[c]⟩ for every candidate c.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_queries, state_dim)
+        candidates : ndarray of shape (n_candidates, state_dim)
+        query_index : ndarray of intp, shape (n_candidates,), optional
+            The query of each candidate; None when there is one query.
+
+        Returns
+        -------
+        ndarray of shape (n_candidates,)
+        """
+        if query_index is None:
+            emission = self.log_emission(np.concatenate([states[:1], candidates]))
+            alpha = self.log_startprob + emission[0]
+            t = np.logaddexp.reduce(alpha[:, None] + self.log_transmat, axis=0)
+            emission = emission[1:]
+        else:
+            t = self.first_step(states)[query_index]
+            emission = self.log_emission(candidates)
+        emission += t
+        return np.logaddexp.reduce(emission, axis=1)

@@ -59,7 +59,9 @@ def _sampled(value: Sequence[Trajectory] | ArrayLike, like: NDArray) -> NDArray:
     return array
 
 
-def position(approximated: Trajectory | ArrayLike, sampled: Sequence[Trajectory] | ArrayLike) -> float:
+def position(
+    approximated: Trajectory | ArrayLike, sampled: Sequence[Trajectory] | ArrayLike
+) -> float:
     """Mean distance between the approximated and the mean sampled states.
 
     ``position = 1/(T+1) Σ_{t=0}^{T} ‖s_s,t − s_a,t‖₂``
@@ -130,16 +132,16 @@ def action(
         actions = approximated.actions
     acts = as_finite_array(actions, "actions", 2, approx.shape[1])
     if len(acts) != len(approx) - 1:
-        raise ValueError(
-            f"actions must have n_steps = {len(approx) - 1} rows, got {len(acts)}"
-        )
+        raise ValueError(f"actions must have n_steps = {len(approx) - 1} rows, got {len(acts)}")
     mean = _sampled(sampled, approx).mean(axis=0)
     dev_s = np.linalg.norm(acts - np.diff(mean, axis=0), axis=1).mean()
     dev_a = np.linalg.norm(acts - np.diff(approx, axis=0), axis=1).mean()
     return float(abs(dev_s - dev_a))
 
 
-def minmax(approximated: Trajectory | ArrayLike, sampled: Sequence[Trajectory] | ArrayLike) -> float:
+def minmax(
+    approximated: Trajectory | ArrayLike, sampled: Sequence[Trajectory] | ArrayLike
+) -> float:
     """Mean distance of the approximated states outside the sampled per-step box.
 
     With ``lo_t``/``hi_t`` the per-axis minimum/maximum of the sampled states

@@ -13,7 +13,7 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
 from casml.case_base import CaseBase
-from casml.errors import ConfigError, ConfigIssue, NoPrediction
+from casml.errors import ConfigError, ConfigIssue
 from casml.strategies import Strategy
 from casml.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
 from casml.trajectory import Trajectory, as_finite_array
@@ -116,13 +116,22 @@ class CASML(BaseEstimator):
             config = config.model_dump()
         if not isinstance(config, Mapping):
             raise ConfigError(
-                [ConfigIssue("model", f"expected a mapping of sections, got {type(config).__name__}")]
+                [
+                    ConfigIssue(
+                        "model", f"expected a mapping of sections, got {type(config).__name__}"
+                    )
+                ]
             )
         unknown = set(config) - {"retrieval", "reuse", "retention", "scoring"}
         if unknown:
             raise ConfigError(
-                [ConfigIssue(f"model.{k}", "unknown section; expected retrieval, reuse, "
-                             "retention or scoring") for k in sorted(unknown)]
+                [
+                    ConfigIssue(
+                        f"model.{k}",
+                        "unknown section; expected retrieval, reuse, retention or scoring",
+                    )
+                    for k in sorted(unknown)
+                ]
             )
         model = cls(**dict(config), **kwargs)
         model._resolve_strategies(prefix="model.")
@@ -143,7 +152,9 @@ class CASML(BaseEstimator):
         for name in ("random_state", "brute_force_threshold"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
-                issues.append(ConfigIssue(prefix + name, f"expected an integer >= 0, got {value!r}"))
+                issues.append(
+                    ConfigIssue(prefix + name, f"expected an integer >= 0, got {value!r}")
+                )
         if issues:
             raise ConfigError(issues)
         return built
@@ -295,7 +306,7 @@ class CASML(BaseEstimator):
         retrieved = self.retrieval_.retrieve(cb, s)
         if len(retrieved) == 0:
             return _EMPTY_INDEX
-        return retrieved[self.reuse_.similar(cb.actions[retrieved], a)]
+        return retrieved[self.reuse_.similar(cb, retrieved, a)]
 
     # -- fitted state ------------------------------------------------------------
     @property
@@ -314,12 +325,11 @@ class CASML(BaseEstimator):
         return firsts
 
     def _fitted_scorer(self) -> Strategy:
-        check_is_fitted(self, "case_base_")
+        if "case_base_" not in self.__dict__:
+            check_is_fitted(self, "case_base_")  # raises NotFittedError with sklearn's message
         if self._scorer_stale:
             rng = np.random.default_rng(self.random_state)
-            self.scoring_.fit(
-                self._observed[: self._n_observed], np.asarray(self._lengths), rng
-            )
+            self.scoring_.fit(self._observed[: self._n_observed], np.asarray(self._lengths), rng)
             self._scorer_stale = False
         return self.scoring_
 
@@ -381,7 +391,7 @@ class CASML(BaseEstimator):
         cb = self.case_base_
         qi, ci = self.retrieval_.retrieve_batch(cb, S)
         if len(ci):
-            keep = self.reuse_.similar(cb.actions[ci], A[qi])
+            keep = self.reuse_.similar(cb, ci, A[qi])
             qi, ci = qi[keep], ci[keep]
         offsets = np.zeros(len(S) + 1, dtype=np.intp)
         np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])

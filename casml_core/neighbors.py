@@ -73,13 +73,28 @@ class NeighborIndex:
         return self._n
 
     # -- single queries --------------------------------------------------------
-    def _candidates_within(self, lo: int, q: NDArray, radius: float) -> NDArray:
-        """Indices in ``[lo, n)`` that may lie within ``radius`` of ``q`` (a superset)."""
-        pts = self._points[lo : self._n]
+    def _within_scan(self, lo: int, q: NDArray, radius: float) -> NDArray:
+        """Indices in ``[lo, n)`` within ``radius`` of ``q`` by a vectorised scan.
+
+        The expanded form ``|p|^2 - 2 p.q`` is compared with a bound widened by
+        a rounding slack; only points inside the slack band are re-checked with
+        the exact distance, so the result equals the exact predicate.
+        """
+        d2 = self._points[lo : self._n] @ q
+        d2 *= -2.0
+        d2 += self._sq[lo : self._n]
         qq = float(q @ q)
-        d2 = self._sq[lo : self._n] - 2.0 * (pts @ q)
-        bound = radius * radius - qq + 1e-9 * (qq + radius * radius) + 1e-300
-        return np.flatnonzero(d2 <= bound) + lo
+        r2 = radius * radius
+        slack = 1e-9 * (qq + r2) + 1e-300
+        cand = np.flatnonzero(d2 <= r2 - qq + slack)
+        borderline = d2[cand] > r2 - qq - slack
+        if borderline.any():
+            diff = self._points[lo + cand[borderline]] - q
+            exact = np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius
+            keep = ~borderline
+            keep[borderline] = exact
+            cand = cand[keep]
+        return cand + lo if lo else cand
 
     def within(self, q: NDArray, radius: float) -> NDArray:
         """Indices of points within Euclidean distance ``radius`` of ``q``, ascending.
@@ -97,15 +112,14 @@ class NeighborIndex:
         if self._n == 0:
             return _EMPTY
         if self._tree is None:
-            cand = self._candidates_within(0, q, radius)
-        else:
-            head = np.asarray(
-                self._tree.query_ball_point(q, radius * (1 + 1e-9) + 1e-300), dtype=np.intp
-            )
-            head.sort()
-            cand = np.concatenate([head, self._candidates_within(self._n_tree, q, radius)])
-        diff = self._points[cand] - q
-        return cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius]
+            return self._within_scan(0, q, radius)
+        head = np.asarray(
+            self._tree.query_ball_point(q, radius * (1 + 1e-9) + 1e-300), dtype=np.intp
+        )
+        head.sort()
+        diff = self._points[head] - q
+        head = head[np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius]
+        return np.concatenate([head, self._within_scan(self._n_tree, q, radius)])
 
     def nearest(self, q: NDArray, k: int) -> NDArray:
         """Indices of the ``k`` points nearest ``q`` (all points if fewer), nearest first.
@@ -148,9 +162,7 @@ class NeighborIndex:
         if n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
         if self._tree is not None:
-            return self._pairs_from_lists(
-                [self.within(q, radius) for q in queries]
-            )
+            return self._pairs_from_lists([self.within(q, radius) for q in queries])
         qi_parts, pi_parts = [], []
         pts, sq = self._points[:n], self._sq[:n]
         block = max(1, _BLOCK_ENTRIES // n)

@@ -22,13 +22,13 @@ if TYPE_CHECKING:
     from casml.case_base import CaseBase
 
 __all__ = [
+    "STRATEGY_KINDS",
     "Params",
     "Retention",
     "Retrieval",
     "Reuse",
     "Scorer",
     "Strategy",
-    "STRATEGY_KINDS",
 ]
 
 STRATEGY_KINDS = ("retrieval", "reuse", "retention", "scoring")
@@ -113,9 +113,10 @@ class Retrieval(Protocol):
 class Reuse(Protocol):
     """Keeps the retrieved cases whose action is similar to the query's (C_A)."""
 
-    def similar(self, case_actions: NDArray, actions: NDArray) -> NDArray:
-        """Boolean mask of shape (n,): row i of ``case_actions`` is similar to row i of
-        ``actions`` (or to ``actions`` itself when it has shape (action_dim,))."""
+    def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
+        """Boolean mask of shape (n,): case ``cases[i]``'s action is similar to row i of
+        ``actions`` of shape (n, action_dim), or to ``actions`` itself when it has
+        shape (action_dim,)."""
         ...
 
 

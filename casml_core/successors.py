@@ -12,9 +12,7 @@ from casml.errors import NoPrediction
 __all__ = ["Successors", "SuccessorsBatch", "normalize_log_likelihoods"]
 
 
-def normalize_log_likelihoods(
-    log_likelihoods: NDArray, offsets: NDArray
-) -> NDArray:
+def normalize_log_likelihoods(log_likelihoods: NDArray, offsets: NDArray) -> NDArray:
     """Softmax within each segment ``[offsets[q], offsets[q + 1])``, by log-sum-exp.
 
     Parameters
@@ -32,6 +30,12 @@ def normalize_log_likelihoods(
     n = len(log_likelihoods)
     if n == 0:
         return np.empty(0)
+    if len(offsets) == 2:  # one query: the lean path of CASML.successors
+        peak = log_likelihoods.max()
+        if not np.isfinite(peak):
+            return np.full(n, 1.0 / n)
+        weights = np.exp(log_likelihoods - peak)
+        return weights / weights.sum()
     counts = np.diff(offsets)
     owner = np.repeat(np.arange(len(counts)), counts)
     nonempty = counts > 0

@@ -45,9 +45,7 @@ def as_finite_array(value: ArrayLike, name: str, ndim: int, dim: int | None = No
             f"{name} must be a {ndim}-D array of shape {form}, got shape {array.shape}"
         )
     if dim is not None and array.shape[-1] != dim:
-        raise ValueError(
-            f"{name} must have last dimension {dim}, got shape {array.shape}"
-        )
+        raise ValueError(f"{name} must have last dimension {dim}, got shape {array.shape}")
     if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite; it contains NaN or inf")
     return array

@@ -98,8 +98,12 @@ class StrategyRegistry:
         except KeyError:
             known = ", ".join(repr(n) for n in self.names(kind)) or "none"
             raise ConfigError(
-                [ConfigIssue(f"{path or kind}.name", f"unknown {kind} strategy {name!r}; "
-                             f"registered: {known}")]
+                [
+                    ConfigIssue(
+                        f"{path or kind}.name",
+                        f"unknown {kind} strategy {name!r}; registered: {known}",
+                    )
+                ]
             ) from None
 
     def create(self, kind: str, spec: Any, path: str | None = None) -> Strategy:
@@ -127,8 +131,13 @@ class StrategyRegistry:
             spec = spec.model_dump()
         if not isinstance(spec, Mapping):
             raise ConfigError(
-                [ConfigIssue(path, f"expected a strategy name, a {{name: ..., ...}} mapping or a "
-                             f"{kind} strategy object, got {type(spec).__name__}")]
+                [
+                    ConfigIssue(
+                        path,
+                        f"expected a strategy name, a {{name: ..., ...}} mapping or a "
+                        f"{kind} strategy object, got {type(spec).__name__}",
+                    )
+                ]
             )
         values = dict(spec)
         name = values.pop("name", None)
@@ -139,5 +148,5 @@ class StrategyRegistry:
             return cls(**values)
         except ConfigError as exc:
             raise ConfigError(
-                [ConfigIssue(path + issue.path[len(kind):], issue.message) for issue in exc.errors]
+                [ConfigIssue(path + issue.path[len(kind) :], issue.message) for issue in exc.errors]
             ) from None

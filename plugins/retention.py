@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
@@ -40,11 +42,15 @@ class CASMLRetention(Strategy):
 
     class Params(Params):
         tau: float = Field(
-            0.005, ge=0, allow_inf_nan=False,
+            0.005,
+            ge=0,
+            allow_inf_nan=False,
             description="Distance (metres) within which the nearest reused case counts as the same state.",
         )
         sigma: float = Field(
-            0.001, ge=0, allow_inf_nan=False,
+            0.001,
+            ge=0,
+            allow_inf_nan=False,
             description="Error (metres) within which a reused case's state change predicts the new one.",
         )
 
@@ -54,7 +60,7 @@ class CASMLRetention(Strategy):
         if len(reused) == 0:
             return True
         ds = case_base.states[reused] - state
-        if np.sqrt(np.einsum("ij,ij->i", ds, ds).min()) > self.params.tau:
+        if math.sqrt(np.einsum("ij,ij->i", ds, ds).min()) > self.params.tau:
             return True
         dd = case_base.deltas[reused] - delta
-        return bool(np.sqrt(np.einsum("ij,ij->i", dd, dd).min()) > self.params.sigma)
+        return math.sqrt(np.einsum("ij,ij->i", dd, dd).min()) > self.params.sigma

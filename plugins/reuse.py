@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml.case_base import CaseBase
 from casml.strategies import Params, Strategy
 
 __all__ = ["CosineReuse"]
@@ -29,18 +30,27 @@ class CosineReuse(Strategy):
 
     class Params(Params):
         rho: float = Field(
-            0.97, ge=-1.0, le=1.0, allow_inf_nan=False,
+            0.97,
+            ge=-1.0,
+            le=1.0,
+            allow_inf_nan=False,
             description="Cosine-similarity threshold in [-1, 1] (unitless).",
         )
 
-    def similar(self, case_actions: NDArray, actions: NDArray) -> NDArray:
-        dots = np.einsum("ij,ij->i", case_actions, np.broadcast_to(actions, case_actions.shape))
-        norm_c = np.sqrt(np.einsum("ij,ij->i", case_actions, case_actions))
+    def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
+        rho = self.params.rho
+        units = case_base.action_units[cases]
         if actions.ndim == 1:
-            norm_a = np.full(len(case_actions), np.sqrt(actions @ actions))
-        else:
-            norm_a = np.sqrt(np.einsum("ij,ij->i", actions, actions))
-        zero_c, zero_a = norm_c == 0.0, norm_a == 0.0
-        denom = np.where(zero_c | zero_a, 1.0, norm_c * norm_a)
-        cos = np.clip(dots / denom, -1.0, 1.0)
-        return np.where(zero_c | zero_a, zero_c & zero_a, cos >= self.params.rho)
+            query_norm = np.sqrt(actions @ actions)
+            if query_norm == 0.0:
+                return case_base.action_norms[cases] == 0.0
+            similar = (units @ actions) / query_norm >= rho
+            if rho <= 0.0:  # a zero case action has cos 0 here, but is never similar
+                similar &= case_base.action_norms[cases] > 0.0
+            return similar
+        query_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
+        nonzero = query_norms > 0.0
+        cos = np.einsum("ij,ij->i", units, actions) / np.where(nonzero, query_norms, 1.0)
+        case_nonzero = case_base.action_norms[cases] > 0.0
+        # a zero against a zero is similar; a zero against a non-zero never is
+        return np.where(nonzero & case_nonzero, cos >= rho, ~nonzero & ~case_nonzero)

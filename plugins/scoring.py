@@ -30,8 +30,10 @@ class HMMScorer(Strategy):
         Hidden states; >= 1.  (The authors' code defaults to 10 but crashes
         above 2; 2 is what their published runs could use.)
     covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
-    n_iter : int, default=10
-        Baum–Welch iterations after the mixture initialisation; >= 0.
+    n_iter : int, default=0
+        Baum–Welch iterations after the mixture initialisation; >= 0.  The
+        paper sets the HMM from the mixture alone (0); refinement raises the
+        training likelihood but barely changes the candidates' weights.
     regularization : float, default=1e-6
         Variance floor as a fraction of the states' variance scale; > 0.
 
@@ -50,10 +52,15 @@ class HMMScorer(Strategy):
             "full", description="Shape of each state's emission covariance."
         )
         n_iter: int = Field(
-            10, ge=0, description="Baum-Welch iterations after the GMM initialisation (>= 0)."
+            0,
+            ge=0,
+            description="Baum-Welch iterations after the GMM initialisation (>= 0; 0 is the "
+            "paper's GMM-only initialisation).",
         )
         regularization: float = Field(
-            1e-6, gt=0, allow_inf_nan=False,
+            1e-6,
+            gt=0,
+            allow_inf_nan=False,
             description="Covariance floor as a fraction of the states' mean per-axis variance "
             "(unitless, > 0).",
         )
