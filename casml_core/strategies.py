@@ -105,7 +105,10 @@ class Retrieval(Protocol):
         ...
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
-        """(query index, case index) pairs for states of shape (n_queries, state_dim), sorted by query."""
+        """(query index, case index) pairs for states of shape (n_queries, state_dim).
+
+        The pairs are sorted by query index.
+        """
         ...
 
 

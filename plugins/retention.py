@@ -45,13 +45,15 @@ class CASMLRetention(Strategy):
             0.005,
             ge=0,
             allow_inf_nan=False,
-            description="Distance (metres) within which the nearest reused case counts as the same state.",
+            description="Distance (metres) within which the nearest reused case counts as "
+            "the same state (>= 0).",
         )
         sigma: float = Field(
             0.001,
             ge=0,
             allow_inf_nan=False,
-            description="Error (metres) within which a reused case's state change predicts the new one.",
+            description="Error (metres) within which a reused case's state change predicts "
+            "the new one (>= 0).",
         )
 
     def should_retain(
