@@ -1,0 +1,292 @@
+"""The backend protocol and the template-method base class every backend shares.
+
+A backend is a simulated robot seen through states and actions::
+
+    state = backend.reset(seed=0)        # ndarray of shape (state_dim,)
+    state = backend.step(action)         # action: ndarray of shape (action_dim,)
+    backend.close()
+
+:class:`BaseBackend` owns ``reset`` and ``step``: it seeds, validates and
+clips actions, and keeps the simulation untouched when an action is refused.
+A subclass fills in :meth:`BaseBackend._reset_sim` and
+:meth:`BaseBackend._apply_action`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+__all__ = ["Backend", "BaseBackend", "BaseParams", "clip_norm", "validate_params"]
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What casml needs from a simulated robot.
+
+    Attributes
+    ----------
+    state_dim : int
+        Length of a state vector.
+    action_dim : int
+        Length of an action vector.
+    """
+
+    state_dim: int
+    action_dim: int
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode; an int reseeds, None keeps the current generator."""
+        ...
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Apply one action and return the next state."""
+        ...
+
+    def close(self) -> None:
+        """Release the simulator; idempotent."""
+        ...
+
+
+class BaseParams(BaseModel):
+    """Base of every backend's ``Params`` model: frozen, unknown keys refused."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) -> BaseModel:
+    """Validate keyword parameters against a pydantic model.
+
+    Parameters
+    ----------
+    model : type of pydantic.BaseModel
+        The ``Params`` model.
+    params : dict
+        Keyword parameters.
+    owner : str
+        Prefix of each parameter in the message, e.g. ``"backend"``.
+
+    Returns
+    -------
+    pydantic.BaseModel
+        The validated parameters.
+
+    Raises
+    ------
+    ValueError
+        Listing each invalid parameter as ``owner.name: problem (got value)``.
+    """
+    try:
+        return model(**params)
+    except ValidationError as exc:
+        problems = []
+        for err in exc.errors():
+            where = ".".join(str(p) for p in err["loc"]) or "<params>"
+            got = f" (got {err['input']!r})" if err["type"] != "missing" else ""
+            problems.append(f"{owner}.{where}: {err['msg']}{got}")
+        raise ValueError("invalid backend parameters:\n  " + "\n  ".join(problems)) from None
+
+
+def clip_norm(action: NDArray, cap: float) -> NDArray:
+    """Scale ``action`` down so its Euclidean norm is at most ``cap``.
+
+    Parameters
+    ----------
+    action : ndarray of shape (action_dim,)
+        A displacement.
+    cap : float
+        Largest allowed norm, same unit as ``action``.
+
+    Returns
+    -------
+    ndarray of shape (action_dim,)
+        ``action`` itself when within the cap, else a rescaled copy with the
+        same direction.
+    """
+    norm = math.sqrt(float(action @ action))
+    if norm <= cap:
+        return action
+    return action * (cap / norm)
+
+
+class BaseBackend(ABC):
+    """Template method for backends: seeding, validation and clipping live here.
+
+    Subclasses define ``Params`` (a :class:`BaseParams` subclass), set
+    ``state_dim`` and ``action_dim``, and implement :meth:`_reset_sim`,
+    :meth:`_apply_action` and, when they hold resources, :meth:`_close_sim`.
+
+    Parameters
+    ----------
+    **params
+        Validated by ``type(self).Params``; an invalid value raises
+        ``ValueError`` naming it (``backend.servo_noise: ...``).
+
+    Attributes
+    ----------
+    params : BaseParams
+        The validated parameters.
+    action_cap : float or None
+        Largest Euclidean norm of an action; ``step`` scales a longer one down
+        to it, keeping its direction.  None: no cap.
+    last_action : ndarray of shape (action_dim,) or None
+        The action the last ``step`` applied, after clipping.
+    """
+
+    Params: ClassVar[type[BaseParams]] = BaseParams
+    state_dim: int
+    action_dim: int
+    action_cap: float | None = None
+
+    def __init__(self, **params: Any) -> None:
+        self.params = validate_params(type(self).Params, params, "backend")
+        self._np_random: np.random.Generator | None = None
+        self._needs_reset = True
+        self._closed = False
+        self.last_action: NDArray | None = None
+
+    # ------------------------------------------------------------------ seeding
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The episode generator; built unseeded on first use (gym's rule)."""
+        if self._np_random is None:
+            self._np_random = np.random.default_rng()
+        return self._np_random
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, seed: int | None = None) -> NDArray:
+        """Start an episode.
+
+        Parameters
+        ----------
+        seed : int or None
+            An int reseeds the backend's generator (so one seed gives one
+            trajectory, bit for bit); None keeps the current generator, so
+            consecutive episodes differ.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            The first state.
+        """
+        self._check_open()
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+                raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+            self._np_random = np.random.default_rng(int(seed))
+        state = self._reset_sim(self.np_random)
+        self._needs_reset = False
+        self.last_action = None
+        return state
+
+    def clip_action(self, action: ArrayLike) -> NDArray:
+        """Validate an action and clip it to the cap, without touching the simulation.
+
+        Parameters
+        ----------
+        action : array-like of shape (action_dim,)
+            The commanded action.
+
+        Returns
+        -------
+        ndarray of shape (action_dim,)
+            The action ``step`` would apply.
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape or a NaN/inf entry.
+        """
+        array = np.asarray(action)
+        if array.shape != (self.action_dim,):
+            raise ValueError(
+                f"action must be an array of shape ({self.action_dim},), got shape {array.shape}"
+            )
+        if array.dtype != np.float64:
+            if array.dtype.kind not in "biuf":
+                raise ValueError(f"action must be real-valued, got dtype {array.dtype}")
+            array = array.astype(np.float64)
+        if not np.isfinite(array).all():
+            raise ValueError(f"action must be finite; got {array.tolist()}")
+        if self.action_cap is not None:
+            return clip_norm(array, self.action_cap)
+        return array
+
+    def step(self, action: ArrayLike) -> NDArray:
+        """Apply one action and return the next state.
+
+        Parameters
+        ----------
+        action : array-like of shape (action_dim,)
+            The commanded action; a longer one than ``action_cap`` is scaled
+            down to it.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            The next state.
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape or a NaN/inf entry; the simulation (and the
+            random generator) is left unchanged.
+        RuntimeError
+            When called before :meth:`reset` or after :meth:`close`.
+        """
+        if self._needs_reset:
+            self._check_open()
+            raise RuntimeError(f"{type(self).__name__}.step called before reset()")
+        applied = self.clip_action(action)
+        if applied is action:
+            applied = applied.copy()
+        state = self._apply_action(applied)
+        self.last_action = applied
+        return state
+
+    def close(self) -> None:
+        """Release the simulator; calling it again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        self._needs_reset = True
+        self._close_sim()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, "_closed", True) is False:
+            with contextlib.suppress(Exception):  # never raise from a finaliser
+                self.close()
+
+    # ------------------------------------------------------------------ to implement
+    @abstractmethod
+    def _reset_sim(self, rng: np.random.Generator) -> NDArray:
+        """Put the simulation into a (randomised) start state; return the first state."""
+        raise NotImplementedError(f"{type(self).__name__}._reset_sim is not implemented")
+
+    @abstractmethod
+    def _apply_action(self, action: NDArray) -> NDArray:
+        """Simulate one step for a validated, clipped action; return the next state."""
+        raise NotImplementedError(f"{type(self).__name__}._apply_action is not implemented")
+
+    def _close_sim(self) -> None:
+        """Release simulator resources (nothing by default)."""
+        return None
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"{type(self).__name__} is closed")
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"

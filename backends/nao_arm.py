@@ -1,0 +1,209 @@
+"""What the MuJoCo and PyBullet Nao arms share: parameters, the step, the noise.
+
+State: the left end effector's position (x, y, z) in the torso frame, metres.
+Action: a Cartesian displacement (dx, dy, dz) of it in metres, at most
+``max_step`` long (Euclidean norm; a longer one is scaled down, direction kept).
+
+One :meth:`~casml.backends.BaseBackend.step` is one 20 ms ALMotion cycle:
+
+1. damped-least-squares IK at the current joint command turns the
+   displacement into the next command (:class:`~.arm_control.CartesianIK`:
+   position limits, then velocity limits);
+2. the servo targets are the command plus the servo error of
+   :class:`~.noise.ArmNoise` (drift + white noise), clipped to the limits;
+3. the simulator runs 20 ms of physics with gravity under position servos;
+4. the state is the simulated end-effector position plus sensor noise.
+
+A simulator subclass implements only ``_sim_reset``, ``_sim_cycle``,
+``_sim_effector``, ``_sim_joints`` and ``_sim_close``.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field, model_validator
+
+from .arm_control import CYCLE, CartesianIK
+from .base import BaseBackend, BaseParams
+from .nao_model import ARM_JOINTS, ArmModel, load_arm_model
+from .noise import ArmNoise
+
+__all__ = ["START_POSE", "NaoArmBackend", "NaoArmParams"]
+
+START_POSE = (0.8, 0.3, -1.2, -1.3, 0.0)
+"""Default start pose (rad, ARM_JOINTS order): arm down-forward, elbow bent ~75°."""
+
+DEFAULT_SERVO_DRIFT = (2.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 0.0)
+
+Float5 = tuple[float, float, float, float, float]
+
+
+class NaoArmParams(BaseParams):
+    """Parameters every Nao arm backend has, with the same meaning in each.
+
+    The noise defaults are calibrated to the paper's Webots data; see
+    ``docs/backends.md``.
+    """
+
+    max_step: float = Field(
+        0.004, gt=0, le=0.05,
+        description="Cap on the Euclidean norm of one action (end-effector displacement), m.",
+    )  # fmt: skip
+    start_pose: Float5 = Field(
+        START_POSE,
+        description="Joint angles at reset before perturbation, rad, in the order "
+        + ", ".join(ARM_JOINTS) + ".",
+    )  # fmt: skip
+    start_perturbation: float = Field(
+        0.004, ge=0, le=0.2,
+        description="Std of the Gaussian perturbation added to each start joint angle per "
+        "episode, rad.",
+    )  # fmt: skip
+    servo_drift: Float5 = Field(
+        DEFAULT_SERVO_DRIFT,
+        description="Per-joint std of the per-episode servo drift rate, rad per 20 ms cycle "
+        "(the servo offset grows by a rate drawn at reset, every cycle).",
+    )  # fmt: skip
+    servo_noise: float = Field(
+        2.0e-4, ge=0, le=0.1,
+        description="Std of the white noise added to each servo target every cycle, rad.",
+    )  # fmt: skip
+    sensor_noise: float = Field(
+        1.0e-4, ge=0, le=0.01,
+        description="Std of the noise on each axis of the reported end-effector position, m.",
+    )  # fmt: skip
+    dls_damping: float = Field(
+        0.005, gt=0, le=0.1,
+        description="Damping λ of the damped-least-squares IK, m.",
+    )  # fmt: skip
+    physics_timestep: float = Field(
+        0.002, gt=0, le=CYCLE,
+        description="Physics timestep, s; must divide the 0.02 s control cycle.",
+    )  # fmt: skip
+    settle_cycles: int = Field(
+        3, ge=0, le=100,
+        description="Cycles simulated at reset, servos holding the start pose, so the "
+        "arm has sagged under gravity before the first state is read; cycles.",
+    )  # fmt: skip
+
+    @model_validator(mode="after")
+    def _check(self) -> NaoArmParams:
+        model = load_arm_model()
+        pose = np.asarray(self.start_pose)
+        bad = [
+            f"{name}={angle} not in [{j.lower}, {j.upper}]"
+            for name, angle, j in zip(ARM_JOINTS, pose, model.joints, strict=True)
+            if not j.lower <= angle <= j.upper
+        ]
+        if bad:
+            raise ValueError("start_pose outside the joint limits: " + "; ".join(bad))
+        if any(d < 0 for d in self.servo_drift):
+            raise ValueError(f"servo_drift must be >= 0 per joint, got {self.servo_drift}")
+        n = CYCLE / self.physics_timestep
+        if abs(n - round(n)) > 1e-9 * n:
+            raise ValueError(
+                f"physics_timestep must divide the {CYCLE} s cycle, got {self.physics_timestep}"
+            )
+        return self
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per 20 ms control cycle."""
+        return round(CYCLE / self.physics_timestep)
+
+
+class NaoArmBackend(BaseBackend):
+    """The Nao's left arm under Cartesian control; base of the simulator backends.
+
+    Parameters
+    ----------
+    **params
+        Fields of :class:`NaoArmParams` (or the subclass's ``Params``).
+
+    Attributes
+    ----------
+    model : ArmModel
+        Kinematics, limits and inertias of the arm.
+    joint_command : ndarray of shape (5,)
+        The current joint command (before servo noise), rad.
+    """
+
+    Params: ClassVar[type[BaseParams]] = NaoArmParams
+    state_dim = 3
+    action_dim = 3
+    params: NaoArmParams
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self.action_cap = self.params.max_step
+        self.model: ArmModel = load_arm_model()
+        self._ik = CartesianIK(self.model, self.params.dls_damping)
+        self._noise = ArmNoise(
+            np.asarray(self.params.servo_drift), self.params.servo_noise, self.params.sensor_noise
+        )
+        self._lower = self.model.lower
+        self._upper = self.model.upper
+        self.joint_command = np.asarray(self.params.start_pose, dtype=np.float64)
+
+    # ------------------------------------------------------------------ template
+    def _reset_sim(self, rng: np.random.Generator) -> NDArray:
+        perturb = self.params.start_perturbation * rng.standard_normal(self.model.n_joints)
+        q0 = np.clip(np.asarray(self.params.start_pose) + perturb, self._lower, self._upper)
+        self._noise.reset(rng)
+        self.joint_command = q0
+        self._sim_reset(q0)
+        return self._sim_effector() + self._noise.sensor
+
+    def _apply_action(self, action: NDArray) -> NDArray:
+        self.joint_command = self._ik.solve(self.joint_command, action)
+        target = self.joint_command + self._noise.cycle(self.np_random)
+        np.clip(target, self._lower, self._upper, out=target)
+        self._sim_cycle(target)
+        return self._sim_effector() + self._noise.sensor
+
+    # ------------------------------------------------------------------ extras
+    def joint_positions(self) -> NDArray:
+        """Measured joint angles, ndarray of shape (5,), rad."""
+        return self._sim_joints()
+
+    def effector_position(self) -> NDArray:
+        """Noise-free end-effector position in the torso frame, ndarray of shape (3,), m."""
+        return self._sim_effector()
+
+    @abstractmethod
+    def forward_kinematics(self, q: NDArray) -> NDArray:
+        """End-effector position at joint angles ``q`` by the simulator's own kinematics.
+
+        Leaves the episode's state as it was.
+
+        Parameters
+        ----------
+        q : ndarray of shape (5,)
+            Joint angles, rad.
+
+        Returns
+        -------
+        ndarray of shape (3,)
+            Position in the torso frame, m.
+        """
+
+    # ------------------------------------------------------------------ simulator hooks
+    @abstractmethod
+    def _sim_reset(self, q: NDArray) -> None:
+        """Place the arm at rest at ``q``, servos holding ``q``, and let it settle."""
+
+    @abstractmethod
+    def _sim_cycle(self, target: NDArray) -> None:
+        """Hold the servo targets ``target`` (rad) for one 20 ms cycle of physics."""
+
+    @abstractmethod
+    def _sim_effector(self) -> NDArray:
+        """Current end-effector position, torso frame, m, ndarray of shape (3,)."""
+
+    @abstractmethod
+    def _sim_joints(self) -> NDArray:
+        """Current joint angles, rad, ndarray of shape (5,)."""
