@@ -1,0 +1,73 @@
+"""Tagged unions whose errors read like config paths.
+
+pydantic puts the tag of a discriminated union into an error's ``loc``
+(``model.retrieval.radius.radius``).  The unions built here use tags of the
+form ``"<field>=<value>"`` that :func:`is_tag` recognises, so the error
+conversion in :mod:`casml.schemas.errors` can drop them and report
+``model.retrieval.radius``; an unknown or missing tag raises the custom error
+type :data:`UNKNOWN_CHOICE`, whose context lists the names that exist.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated, Any, Union
+
+from pydantic import BaseModel, Discriminator, Tag
+
+__all__ = ["UNKNOWN_CHOICE", "is_tag", "tagged_union"]
+
+UNKNOWN_CHOICE = "casml_unknown_choice"
+"""pydantic error type of a section whose discriminating key is missing or unknown."""
+
+_TAGS: set[str] = set()
+
+
+def is_tag(part: object) -> bool:
+    """True if a ``loc`` element is the tag of a union built by :func:`tagged_union`."""
+    return isinstance(part, str) and part in _TAGS
+
+
+def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) -> Any:
+    """An annotated union of ``members`` chosen by the value of key ``field``.
+
+    Parameters
+    ----------
+    field : str
+        The discriminating key, e.g. ``"name"`` or ``"kind"``.
+    what : str
+        What the choices are, for messages: ``"retrieval strategy"``.
+    members : mapping of str to pydantic model class
+        Choice value to the model that validates the section.
+
+    Returns
+    -------
+    typing.Annotated
+        A type to annotate a field with.
+    """
+    if not members:
+        raise ValueError(f"a union of {what}s needs at least one member")
+    tags = {value: f"{field}={value}" for value in members}
+    _TAGS.update(tags.values())
+
+    def pick(value: Any) -> str | None:
+        if isinstance(value, Mapping):
+            choice = value.get(field)
+        elif isinstance(value, BaseModel):
+            choice = getattr(value, field, None)
+        else:
+            return None
+        return tags.get(choice) if isinstance(choice, str) else None
+
+    choices = sorted(members)
+    options = tuple(Annotated[model, Tag(tags[value])] for value, model in members.items())
+    union = options[0] if len(options) == 1 else Union[options]  # noqa: UP007
+    return Annotated[
+        union,
+        Discriminator(
+            pick,
+            custom_error_type=UNKNOWN_CHOICE,
+            custom_error_message=f"unknown {what}",
+            custom_error_context={"field": field, "what": what, "choices": ", ".join(choices)},
+        ),
+    ]
