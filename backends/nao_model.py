@@ -373,14 +373,18 @@ def _mjcf_inertial(link: Link, indent: str) -> str:
     )
 
 
-def mjcf(model: ArmModel | None = None, *, timestep: float = 0.002) -> str:
+def mjcf(
+    model: ArmModel | None = None, *, timestep: float = 0.002, servo_timeconst: float = 0.003
+) -> str:
     """Render the arm as MJCF text.
 
     The torso is welded to the world (a body without a joint); inertials are
     taken about the centre of mass (``fullinertia`` with ``pos`` = CoM); each
     joint has a position actuator whose force is limited to the joint's
-    effort limit.  The gains are placeholders (``kp = 1``) that the MuJoCo
-    backend scales to each joint's inertia at load time.
+    effort limit and whose target passes through a first-order filter of
+    time constant ``servo_timeconst`` (it softens the step in the target at
+    the start of each 20 ms cycle).  The gains are placeholders (``kp = 1``)
+    that the MuJoCo backend scales to each joint's inertia every cycle.
 
     Parameters
     ----------
@@ -388,6 +392,8 @@ def mjcf(model: ArmModel | None = None, *, timestep: float = 0.002) -> str:
         Defaults to :func:`load_arm_model`.
     timestep : float
         Physics timestep in seconds.
+    servo_timeconst : float
+        Time constant of the servo target filter in seconds.
 
     Returns
     -------
@@ -427,6 +433,7 @@ def mjcf(model: ArmModel | None = None, *, timestep: float = 0.002) -> str:
     for joint in model.joints:
         lines.append(
             f'    <position name="{joint.name}" joint="{joint.name}" kp="1" '
+            f'timeconst="{_fmt(servo_timeconst)}" '
             f'ctrlrange="{_fmt(joint.lower, joint.upper)}" '
             f'forcerange="{_fmt(-joint.effort, joint.effort)}"/>'
         )

@@ -35,10 +35,10 @@
     </body>
   </worldbody>
   <actuator>
-    <position name="LShoulderPitch" joint="LShoulderPitch" kp="1" ctrlrange="-2.08567 2.08567" forcerange="-1.329 1.329"/>
-    <position name="LShoulderRoll" joint="LShoulderRoll" kp="1" ctrlrange="-0.314159 1.32645" forcerange="-1.7835 1.7835"/>
-    <position name="LElbowYaw" joint="LElbowYaw" kp="1" ctrlrange="-2.08567 2.08567" forcerange="-1.547 1.547"/>
-    <position name="LElbowRoll" joint="LElbowRoll" kp="1" ctrlrange="-1.54462 -0.0349066" forcerange="-1.532 1.532"/>
-    <position name="LWristYaw" joint="LWristYaw" kp="1" ctrlrange="-1.82387 1.82387" forcerange="-0.4075 0.4075"/>
+    <position name="LShoulderPitch" joint="LShoulderPitch" kp="1" timeconst="0.003" ctrlrange="-2.08567 2.08567" forcerange="-1.329 1.329"/>
+    <position name="LShoulderRoll" joint="LShoulderRoll" kp="1" timeconst="0.003" ctrlrange="-0.314159 1.32645" forcerange="-1.7835 1.7835"/>
+    <position name="LElbowYaw" joint="LElbowYaw" kp="1" timeconst="0.003" ctrlrange="-2.08567 2.08567" forcerange="-1.547 1.547"/>
+    <position name="LElbowRoll" joint="LElbowRoll" kp="1" timeconst="0.003" ctrlrange="-1.54462 -0.0349066" forcerange="-1.532 1.532"/>
+    <position name="LWristYaw" joint="LWristYaw" kp="1" timeconst="0.003" ctrlrange="-1.82387 1.82387" forcerange="-0.4075 0.4075"/>
   </actuator>
 </mujoco>

@@ -1,0 +1,351 @@
+"""Action sequences (policies) for the arm: files, scripted motions, smooth random ones.
+
+A policy is a fixed action sequence, an ndarray of shape ``(n_steps, 3)`` of
+Cartesian end-effector displacements in metres, as in the paper, where it was
+recorded from a gamepad: two thumb sticks give values in [-1, 1] on three
+axes, scaled so that no displacement exceeds ``max_step`` (4 mm).  The cap is
+on the Euclidean norm (see :func:`sticks_to_actions`), as the backends apply it.
+
+Simulator-agnostic: nothing here imports a simulator.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .trajectory import as_finite_array
+
+__all__ = [
+    "SCRIPTED_POLICIES",
+    "load_actions",
+    "save_actions",
+    "scripted",
+    "smooth_random",
+    "sticks_to_actions",
+]
+
+ACTION_DIM = 3
+CSV_HEADER = ("dx", "dy", "dz")
+
+
+# --------------------------------------------------------------------------- sticks
+
+
+def sticks_to_actions(sticks: ArrayLike, *, max_step: float = 0.004) -> NDArray:
+    """Turn thumb-stick values into displacements, as the gamepad teleoperation does.
+
+    ``action = max_step * u / max(1, ‖u‖)``: each axis is scaled by
+    ``max_step``, and a stick vector longer than 1 (a diagonal push) is
+    shortened to length 1, so no displacement is longer than ``max_step`` in
+    any direction and the direction is the one pushed.
+
+    Parameters
+    ----------
+    sticks : array-like of shape (n_steps, 3)
+        Stick values in [-1, 1] (left stick x/y → dx/dy, right stick → dz).
+    max_step : float
+        Cap on the displacement's norm, metres.
+
+    Returns
+    -------
+    ndarray of shape (n_steps, 3)
+        Displacements in metres.
+
+    Raises
+    ------
+    ValueError
+        If ``sticks`` is not finite, not (n, 3), or outside [-1, 1].
+    """
+    u = as_finite_array(sticks, "sticks", 2, ACTION_DIM)
+    if np.abs(u).max(initial=0.0) > 1.0:
+        raise ValueError("sticks must lie in [-1, 1] on every axis")
+    _check_max_step(max_step)
+    norm = np.linalg.norm(u, axis=1, keepdims=True)
+    return max_step * u / np.maximum(norm, 1.0)
+
+
+def _check_max_step(max_step: float) -> None:
+    if not (isinstance(max_step, int | float) and math.isfinite(max_step) and max_step > 0):
+        raise ValueError(f"max_step must be a positive number of metres, got {max_step!r}")
+
+
+# --------------------------------------------------------------------------- scripted
+
+
+def _segments(*parts: tuple[int, tuple[float, float, float]]) -> NDArray:
+    """Constant stick vectors held for a number of steps each."""
+    return np.vstack([np.tile(np.asarray(v, dtype=float), (n, 1)) for n, v in parts])
+
+
+def _reach_forward() -> NDArray:
+    # slowly forward and up to ~0.2 m from the shoulder, pause, back: 68 steps
+    return _segments((30, (0.3, 0.0, 0.45)), (8, (0.0, 0.0, 0.0)), (30, (-0.3, 0.0, -0.45)))
+
+
+def _lift() -> NDArray:
+    # the hand rises, swings outward, comes back down and in: 74 steps
+    return _segments(
+        (25, (0.3, 0.0, 0.78)), (12, (0.0, 0.8, 0.25)), (12, (0.0, -0.8, -0.25)),
+        (25, (-0.3, 0.0, -0.78)),
+    )  # fmt: skip
+
+
+def _wave() -> NDArray:
+    # raise the hand, wave sideways three times, lower it: 120 steps
+    t = np.arange(72)
+    wave = np.column_stack([np.zeros(72), 0.85 * np.cos(2 * np.pi * t / 24), np.zeros(72)])
+    up = _segments((24, (0.2, 0.0, 0.85)))
+    return np.vstack([up, wave, -up[::-1]])
+
+
+def _circle() -> NDArray:
+    # one circle of radius ~40 mm in the y-z plane, speed 0.8 of the cap: 80 steps
+    t = np.arange(80)
+    angle = 2 * np.pi * t / 80
+    return np.column_stack([np.zeros(80), -0.8 * np.sin(angle), 0.8 * np.cos(angle)])
+
+
+_SCRIPTS: dict[str, Callable[[], NDArray]] = {
+    "reach_forward": _reach_forward,
+    "lift": _lift,
+    "wave": _wave,
+    "circle": _circle,
+}
+
+SCRIPTED_POLICIES: tuple[str, ...] = tuple(_SCRIPTS)
+"""Names accepted by :func:`scripted`."""
+
+
+def scripted(name: str, *, max_step: float = 0.004) -> NDArray:
+    """A named, hand-designed arm motion from the default start pose.
+
+    ``"reach_forward"`` (68 steps): slowly forward and up, a pause, and back.
+    ``"lift"`` (74 steps, mean step 3.3 mm at the default cap, the length
+    and speed of the paper's recorded policy): up, out to the side, back.
+    ``"wave"`` (120 steps): raise the hand, three sideways waves, lower it.
+    ``"circle"`` (80 steps): a circle of about 40 mm radius in the y-z plane.
+    All stay clear of the joint limits from the default start pose.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`SCRIPTED_POLICIES`.
+    max_step : float
+        Cap on the displacement norm, metres; stick values scale with it.
+
+    Returns
+    -------
+    ndarray of shape (n_steps, 3)
+        Displacements in metres, each at most ``max_step`` long.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (listing the known ones) or a bad ``max_step``.
+    """
+    try:
+        make = _SCRIPTS[name]
+    except (KeyError, TypeError):
+        known = ", ".join(repr(n) for n in SCRIPTED_POLICIES)
+        raise ValueError(f"unknown scripted policy {name!r}; known: {known}") from None
+    return sticks_to_actions(make(), max_step=max_step)
+
+
+# --------------------------------------------------------------------------- random
+
+
+def smooth_random(
+    n_steps: int,
+    rng: np.random.Generator,
+    *,
+    max_step: float = 0.004,
+    smoothness: float = 0.92,
+    intensity: float = 0.7,
+    bias: float = 0.3,
+) -> NDArray:
+    """Thumb-stick signals that drift smoothly, as a person's hand would, as actions.
+
+    Each stick axis is ``m + x_t``: ``m ~ N(0, bias²)`` is a per-sequence
+    intention (where the operator means to go), and ``x_t`` an AR(1) process
+    ``x_t = smoothness · x_{t-1} + sqrt(1 - smoothness²) · intensity · ξ_t``
+    (stationary std ``intensity``).  The sum is clipped to [-1, 1] per axis
+    and mapped by :func:`sticks_to_actions`.  Different generators give
+    distinct policies, for training sets of many policies.
+
+    Parameters
+    ----------
+    n_steps : int
+        Length of the sequence, at least 1.
+    rng : numpy.random.Generator
+        Source of every draw; one seed, one sequence.
+    max_step : float
+        Cap on the displacement norm, metres.
+    smoothness : float
+        AR(1) coefficient per step in [0, 1): 0.92 gives a correlation time
+        of about 12 steps (0.25 s).
+    intensity : float
+        Stationary std of the drifting part of each stick value, >= 0.
+    bias : float
+        Std of each axis's per-sequence constant part, >= 0.
+
+    Returns
+    -------
+    ndarray of shape (n_steps, 3)
+        Displacements in metres, each at most ``max_step`` long.
+    """
+    if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 1:
+        raise ValueError(f"n_steps must be an int >= 1, got {n_steps!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not 0.0 <= smoothness < 1.0:
+        raise ValueError(f"smoothness must be in [0, 1), got {smoothness!r}")
+    if intensity < 0 or bias < 0:
+        raise ValueError(f"intensity and bias must be >= 0, got {intensity!r}, {bias!r}")
+    _check_max_step(max_step)
+    mean = bias * rng.standard_normal(ACTION_DIM)
+    shocks = intensity * math.sqrt(1.0 - smoothness**2) * rng.standard_normal((n_steps, 3))
+    x = np.empty((n_steps, ACTION_DIM))
+    x[0] = intensity * rng.standard_normal(ACTION_DIM)
+    for t in range(1, n_steps):
+        x[t] = smoothness * x[t - 1] + shocks[t]
+    return sticks_to_actions(np.clip(mean + x, -1.0, 1.0), max_step=max_step)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _validate(actions: object, where: str) -> NDArray:
+    try:
+        array = as_finite_array(actions, "actions", 2, ACTION_DIM)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    if array.shape[0] < 1:
+        raise ValueError(f"{where}: actions must have at least one row, got shape {array.shape}")
+    return array
+
+
+def load_actions(path: str | os.PathLike[str]) -> NDArray:
+    """Read an action sequence from a ``.csv`` or ``.npy`` file.
+
+    A CSV file has one action per row, three numeric columns in metres, and
+    an optional header row (``dx,dy,dz``).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    ndarray of shape (n_steps, 3)
+        Displacements in metres.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the problem: unknown suffix, unreadable
+        content, not 2-D, not 3 columns, no rows, NaN or inf.
+    FileNotFoundError
+        If the file does not exist.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        try:
+            data = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"{path}: not a readable .npy array ({exc})") from None
+    elif suffix == ".csv":
+        data = _read_csv(path)
+    else:
+        raise ValueError(f"{path}: unknown action file type {suffix!r}; use .csv or .npy")
+    return _validate(data, str(path))
+
+
+def _read_csv(path: Path) -> list[list[float]]:
+    with path.open(newline="", encoding="utf-8") as handle:
+        rows = [row for row in csv.reader(handle) if row and any(c.strip() for c in row)]
+    if rows and not _is_numeric_row(rows[0]):
+        rows = rows[1:]  # header
+    widths = {len(row) for row in rows}
+    if len(widths) > 1:
+        raise ValueError(f"{path}: rows have different numbers of columns {sorted(widths)}")
+    data = []
+    for line, row in enumerate(rows, start=1):
+        try:
+            data.append([float(cell) for cell in row])
+        except ValueError:
+            raise ValueError(f"{path}: data row {line} is not numeric: {row}") from None
+    if not data:
+        raise ValueError(f"{path}: actions must have at least one row; the file has none")
+    return data
+
+
+def _is_numeric_row(row: list[str]) -> bool:
+    try:
+        [float(cell) for cell in row]
+    except ValueError:
+        return False
+    return True
+
+
+def save_actions(path: str | os.PathLike[str], actions: ArrayLike) -> Path:
+    """Write an action sequence to a ``.csv`` or ``.npy`` file, atomically.
+
+    The data goes to a temporary file in the same folder, which then replaces
+    ``path`` (``os.replace``), so a reader never sees a half-written file.
+    CSV files get a ``dx,dy,dz`` header and values with 17 significant
+    digits, so they load back bit for bit.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Target file; its suffix picks the format.
+    actions : array-like of shape (n_steps, 3)
+        Displacements in metres.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For an unknown suffix or invalid actions (naming the file).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".npy"):
+        raise ValueError(f"{path}: unknown action file type {suffix!r}; use .csv or .npy")
+    array = _validate(actions, str(path))
+    if suffix == ".npy":
+        buffer = io.BytesIO()
+        np.save(buffer, array, allow_pickle=False)
+        payload = buffer.getvalue()
+    else:
+        text = io.StringIO()
+        writer = csv.writer(text, lineterminator="\n")
+        writer.writerow(CSV_HEADER)
+        writer.writerows([[repr(float(v)) for v in row] for row in array])
+        payload = text.getvalue().encode("utf-8")
+    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(payload)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
