@@ -59,7 +59,7 @@ def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) 
             return None
         return tags.get(choice) if isinstance(choice, str) else None
 
-    choices = sorted(members)
+    choices = ", ".join(repr(value) for value in sorted(members))
     options = tuple(Annotated[model, Tag(tags[value])] for value, model in members.items())
     union = options[0] if len(options) == 1 else Union[options]  # noqa: UP007
     return Annotated[
@@ -68,6 +68,10 @@ def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) 
             pick,
             custom_error_type=UNKNOWN_CHOICE,
             custom_error_message=f"unknown {what}",
-            custom_error_context={"field": field, "what": what, "choices": ", ".join(choices)},
+            custom_error_context={
+                "field": field,
+                "what": what,
+                "choices": choices,
+            },
         ),
     ]

@@ -1,0 +1,163 @@
+"""pydantic validation errors of a run config as :class:`casml.errors.ConfigIssue` lists.
+
+Each issue names the dotted config path (``model.retrieval.radius``, without
+pydantic's union tags), the expected form (the field's description), the
+value received and, when the config came from YAML, the line.
+"""
+
+from __future__ import annotations
+
+import difflib
+import typing
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
+
+from casml.errors import ConfigIssue
+from casml.schemas.sections import FIELD_ERROR
+from casml.schemas.unions import UNKNOWN_CHOICE, is_tag
+from casml.validation import dotted_path
+
+__all__ = ["issues_from_error", "line_for"]
+
+Loc = tuple[str | int, ...]
+
+SELF_DESCRIBING = frozenset({"output_is_file", "file_not_found", "unknown_policy"})
+"""Error types of casml's own validators, whose messages already name the value."""
+
+
+def line_for(lines: Mapping[Loc, int], loc: Loc) -> int | None:
+    """The YAML line of ``loc`` or, failing that, of its nearest enclosing key."""
+    for end in range(len(loc), 0, -1):
+        line = lines.get(loc[:end])
+        if line is not None:
+            return line
+    return None
+
+
+def _model_of(annotation: Any, tag: object = None) -> type[BaseModel] | None:
+    """The pydantic model class an annotation stands for (the union member of ``tag``)."""
+    stack = [annotation]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, type) and issubclass(item, BaseModel):
+            if tag is None or _tag_of(item) == tag:
+                return item
+            continue
+        metadata = getattr(item, "__metadata__", ())
+        if tag is not None and any(getattr(m, "tag", None) == tag for m in metadata):
+            return _model_of(typing.get_args(item)[0])
+        stack.extend(reversed(typing.get_args(item)))
+    return None
+
+
+def _tag_of(model: type[BaseModel]) -> str | None:
+    for field in ("name", "kind"):
+        info = model.model_fields.get(field)
+        if info is not None:
+            args = typing.get_args(info.annotation)
+            if len(args) == 1:
+                return f"{field}={args[0]}"
+    return None
+
+
+def _resolve(root: type[BaseModel], loc: Loc) -> tuple[type[BaseModel] | None, FieldInfo | None]:
+    """The model holding the last field of ``loc`` (a pydantic loc, tags included) and its info."""
+    model: type[BaseModel] | None = root
+    annotation: Any = None
+    last = len(loc) - 1
+    for i, part in enumerate(loc):
+        if is_tag(part):
+            model = _model_of(annotation, part)
+        elif isinstance(part, str):
+            if model is None:
+                return None, None
+            info = model.model_fields.get(part)
+            if i == last or info is None:
+                return model, info
+            annotation = info.annotation
+            model = _model_of(annotation)
+    return model, None
+
+
+def _got(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _describe(error: Mapping[str, Any], root: type[BaseModel], loc: Loc) -> tuple[str, str]:
+    """(path suffix, message) for one pydantic error."""
+    kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
+    if kind == UNKNOWN_CHOICE:
+        field, what, choices = ctx["field"], ctx["what"], ctx["choices"]
+        if not isinstance(value, Mapping):
+            return "", (
+                f"expected a mapping {{{field}: ..., ...}} selecting a {what} "
+                f"(one of {choices}), got {_got(value)}"
+            )
+        if field not in value:
+            return f".{field}", f"required: the {what}, one of {choices}"
+        return f".{field}", f"unknown {what} {_got(value[field])}; expected one of {choices}"
+    if kind == FIELD_ERROR:
+        return f".{ctx['field']}", ctx["message"]
+    if kind in SELF_DESCRIBING:
+        return "", error["msg"]
+    if kind == "missing":
+        _, info = _resolve(root, loc)
+        hint = f" ({info.description})" if info is not None and info.description else ""
+        return "", f"required, but missing{hint}"
+    if kind == "extra_forbidden":
+        holder, _ = _resolve(root, (*loc[:-1], "__none__"))
+        if holder is None:
+            return "", "unknown key"
+        known = list(holder.model_fields)
+        close = difflib.get_close_matches(str(loc[-1]), known, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        return "", f"unknown key{hint}; the keys here are: {', '.join(known)}"
+    _, info = _resolve(root, loc)
+    expected = f"; expected: {info.description}" if info is not None and info.description else ""
+    got = "" if isinstance(value, Mapping | list) else f" (got {_got(value)})"
+    return "", f"{error['msg']}{got}{expected}"
+
+
+def issues_from_error(
+    exc: ValidationError,
+    root: type[BaseModel],
+    *,
+    lines: Mapping[Loc, int] | None = None,
+    note: Callable[[Loc], str] | None = None,
+) -> list[ConfigIssue]:
+    """One issue per error of ``exc``, raised by validating ``root``.
+
+    Parameters
+    ----------
+    exc : pydantic.ValidationError
+        The error.
+    root : type of pydantic.BaseModel
+        The model that was validated (to look fields up).
+    lines : mapping of loc tuple to int, optional
+        YAML line of each key path.
+    note : callable, optional
+        Extra text for an issue at a data path (e.g. " (set by an override)"); an
+        issue with a note gets no line.
+
+    Returns
+    -------
+    list of ConfigIssue
+        Sorted by line, then path.
+    """
+    issues = []
+    for error in exc.errors():
+        loc = tuple(error["loc"])
+        suffix, message = _describe(error, root, loc)
+        data_loc = tuple(part for part in loc if not is_tag(part))
+        path = (dotted_path(data_loc) + suffix).lstrip(".")
+        full_loc = data_loc + tuple(p for p in suffix.split(".") if p)
+        extra = note(full_loc) if note is not None else ""
+        # a value set by an override has no line in the file
+        line = line_for(lines, full_loc) if lines and not extra else None
+        message += extra
+        issues.append(ConfigIssue(path, message, line))
+    return sorted(issues, key=lambda i: (i.line or 0, i.path))
