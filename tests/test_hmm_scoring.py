@@ -1,0 +1,129 @@
+"""The vectorised HMM scorer against hmmlearn's own forward algorithm."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import casml
+from casml.datasets import synthetic_benchmark
+from casml.errors import ConvergenceWarning
+from casml.hmm import RegularizedGaussianHMM, TwoStepForward, fit_gaussian_hmm
+
+COVARIANCE_TYPES = ["full", "diag", "spherical", "tied"]
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_benchmark(n_train=12, n_states=40)
+
+
+@pytest.mark.parametrize("n_iter", [0, 3])
+@pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
+def test_scores_equal_hmmlearn_score(data, covariance_type, n_iter):
+    train, held = data
+    model = casml.CASML(
+        retrieval={"name": "radius", "radius": 0.01},
+        scoring={
+            "name": "hmm",
+            "n_states": 3,
+            "covariance_type": covariance_type,
+            "n_iter": n_iter,
+        },
+    ).fit(train)
+    checked = 0
+    for s, a in zip(held.states[:-1], held.actions, strict=True):
+        succ = model.successors(s, a)
+        reference = np.array([model.hmm.score(np.vstack([s, c])) for c in succ.states])
+        np.testing.assert_allclose(succ.log_likelihoods, reference, rtol=0, atol=1e-9)
+        if len(succ):
+            shifted = np.exp(reference - reference.max())
+            np.testing.assert_allclose(succ.probs, shifted / shifted.sum(), rtol=0, atol=1e-12)
+            assert succ.probs.sum() == pytest.approx(1.0, abs=1e-12)
+        checked += len(succ)
+    assert checked > 50  # the comparison covered many candidates
+
+
+@pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
+def test_batch_scores_equal_single_scores(data, covariance_type):
+    train, held = data
+    model = casml.CASML(
+        retrieval={"name": "radius", "radius": 0.01},
+        scoring={"name": "hmm", "n_states": 2, "covariance_type": covariance_type},
+    ).fit(train)
+    S, A = held.states[:-1], held.actions
+    batch = model.successors_batch(S, A)
+    assert len(batch) == len(S)
+    for q in range(len(S)):
+        single = model.successors(S[q], A[q])
+        np.testing.assert_array_equal(batch[q].cases, single.cases)
+        np.testing.assert_allclose(batch[q].log_likelihoods, single.log_likelihoods, atol=1e-12)
+        np.testing.assert_allclose(batch[q].probs, single.probs, atol=1e-12)
+
+
+def test_forward_handles_zero_start_probability():
+    hmm = RegularizedGaussianHMM(n_components=2, covariance_type="diag")
+    hmm.n_features = 2
+    hmm.startprob_ = np.array([1.0, 0.0])
+    hmm.transmat_ = np.array([[0.5, 0.5], [0.0, 1.0]])
+    hmm.means_ = np.array([[0.0, 0.0], [1.0, 1.0]])
+    hmm.covars_ = np.array([[0.1, 0.2], [0.3, 0.1]])
+    forward = TwoStepForward.from_hmm(hmm)
+    s = np.array([0.1, -0.2])
+    candidates = np.array([[0.2, 0.1], [0.9, 1.2], [5.0, -3.0]])
+    expected = [hmm.score(np.vstack([s, c])) for c in candidates]
+    np.testing.assert_allclose(forward.log_likelihood(s[None], candidates), expected, atol=1e-9)
+
+
+def test_gmm_initialisation_follows_posteriors(data):
+    train, _ = data
+    X = np.vstack([t.states for t in train])
+    lengths = np.array([len(t.states) for t in train])
+    hmm = fit_gaussian_hmm(X, lengths, n_states=2, n_iter=0, random_state=0)
+    from sklearn.mixture import GaussianMixture
+
+    from casml.hmm import variance_scale
+
+    gmm = GaussianMixture(2, reg_covar=1e-6 * variance_scale(X), random_state=0).fit(X)
+    post = gmm.predict_proba(X)
+    starts = np.cumsum(lengths) - lengths
+    np.testing.assert_allclose(hmm.startprob_, post[starts].mean(axis=0), atol=1e-12)
+    np.testing.assert_allclose(hmm.means_, gmm.means_, atol=1e-12)
+    np.testing.assert_allclose(hmm.covars_, gmm.covariances_, atol=1e-15)
+    # transition counts from consecutive posteriors within episodes, never across them
+    counts = np.zeros((2, 2))
+    for start, n in zip(starts, lengths, strict=True):
+        counts += post[start : start + n - 1].T @ post[start + 1 : start + n]
+    np.testing.assert_allclose(hmm.transmat_, counts / counts.sum(1, keepdims=True), atol=1e-12)
+
+
+def test_baum_welch_floor_keeps_covariances_positive_definite(data):
+    train, _ = data
+    X = np.vstack([t.states for t in train])
+    lengths = np.array([len(t.states) for t in train])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        hmm = fit_gaussian_hmm(X, lengths, n_states=10, n_iter=5, regularization=1e-4)
+    floor = 1e-4 * np.var(X, axis=0).mean()
+    eig = np.linalg.eigvalsh(hmm.covars_)
+    assert eig.min() >= floor * (1 - 1e-9)
+    assert np.isfinite(hmm.score(X, lengths))
+
+
+def test_degenerate_data_reduces_states_with_a_warning():
+    states = np.repeat(np.array([[0.0, 0.0, 0.0], [0.001, 0.0, 0.0]]), 5, axis=0)
+    with pytest.warns(ConvergenceWarning, match="only 2 distinct states"):
+        hmm = fit_gaussian_hmm(states, np.array([10]), n_states=4)
+    assert hmm.n_components == 2
+
+
+def test_failed_baum_welch_falls_back_to_the_mixture():
+    # a straight line: every component is degenerate across the line
+    line = np.linspace(0, 0.05, 30)[:, None] * np.array([[1.0, 1.0, 1.0]])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        hmm = fit_gaussian_hmm(line, np.array([30]), n_states=3, n_iter=20, regularization=1e-12)
+    assert np.isfinite(hmm.score(line)), "the fallback HMM must still score"
+    assert all(issubclass(w.category, ConvergenceWarning | RuntimeWarning) for w in caught)

@@ -1,0 +1,330 @@
+"""CASML end to end on synthetic dynamics: exactness, noise bounds, determinism, API rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+import casml
+from casml import metrics
+from casml.datasets import smooth_actions, synthetic_benchmark
+from casml.errors import ConfigError, NoPrediction, NotFittedError
+
+KEEP_ALL = {"name": "casml", "tau": 0.0, "sigma": 0.0}
+
+
+def integrate(start, actions, noise=0.0, rng=None):
+    states = [np.asarray(start, float)]
+    for a in actions:
+        step = a if noise == 0 else a + rng.normal(0, noise, len(a))
+        states.append(states[-1] + step)
+    return casml.Trajectory(np.array(states), actions)
+
+
+@pytest.fixture(scope="module")
+def policies():
+    rs = np.random.RandomState(1)
+    return [smooth_actions(60, rs) for _ in range(4)]
+
+
+def test_deterministic_dynamics_reproduce_a_seen_policy_exactly(policies):
+    """s' = s + a: with every case kept and a radius below the step, the model is the data."""
+    start = np.array([0.2, 0.1, 0.4])
+
+    # turn each policy by a quarter turn about z more than the last, so reuse tells
+    # them apart at the shared start state
+    def turned(actions, quarter):
+        c, s = np.cos(quarter * np.pi / 2), np.sin(quarter * np.pi / 2)
+        return actions @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    policies = [turned(p, i) for i, p in enumerate(policies)]
+    trajectories = [integrate(start, p) for p in policies]
+    model = casml.CASML(retrieval={"name": "radius", "radius": 1e-4}, retention=KEEP_ALL)
+    model.fit(trajectories)
+    assert len(model.case_base) == sum(len(p) for p in policies)
+    for trajectory, policy in zip(trajectories, policies, strict=True):
+        approx = casml.approximate(model, policy, np.random.default_rng(0), initial_state=start)
+        np.testing.assert_allclose(approx.states, trajectory.states, rtol=0, atol=1e-12)
+        assert metrics.position(approx, [trajectory]) < 1e-12
+
+
+def test_deterministic_dynamics_with_paper_retention_stay_on_the_policy(policies):
+    start = np.array([0.2, 0.1, 0.4])
+    trajectories = [integrate(start, policies[0]) for _ in range(3)]
+    model = casml.CASML(retrieval={"name": "radius", "radius": 0.005}).fit(trajectories)
+    assert 0 < len(model.case_base) < len(policies[0])  # retention dropped predicted cases
+    approx = casml.approximate(model, policies[0], np.random.default_rng(0))
+    # every candidate is the effect of a cosine-similar action (rho .97) of a nearby case
+    assert metrics.delta(approx, trajectories) < 0.0015
+    assert metrics.position(approx, trajectories) < 0.01
+
+
+def test_noisy_dynamics_metrics_are_bounded_by_the_noise():
+    """Metrics of a model of s' = s + a + N(0, σ²) against bounds derived from σ.
+
+    One step's noise has expected norm ``E‖N(0, σ² I₃)‖ = 2σ√(2/π) ≈ 1.596σ``.  A
+    reused case's Δs carries one such noise, so ``delta`` (against the mean of 50
+    samples, whose noise is /√50) is about 1.6σ; an approximated trajectory is a
+    random walk whose distance from the mean grows like 1.596σ√t, so ``position``
+    is about 1.596σ·(2/3)√T.  ``minmax`` has no closed form: it is compared with
+    the same metric of fresh samples of the true dynamics.
+    """
+    sigma = 0.0005
+    episodes, _ = synthetic_benchmark(n_train=70, n_states=60, noise=sigma, seed=3)
+    train, fresh = episodes[:50], episodes[50:]
+    actions = train[0].actions
+    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    batch = casml.approximate_many(model, actions, 20, np.random.default_rng(1))
+    assert batch.complete.all()
+
+    def mean_metrics(trajectories):
+        results = [metrics.evaluate(s, train, actions) for s in trajectories]
+        return {k: np.mean([r[k] for r in results]) for k in metrics.METRICS}
+
+    model_metrics = mean_metrics(batch.states)
+    truth = mean_metrics([t.states for t in fresh])
+    one_step = 2 * sigma * np.sqrt(2 / np.pi)
+    random_walk = one_step * (2 / 3) * np.sqrt(train[0].n_steps)
+    assert 0.5 * one_step < model_metrics["delta"] < 2.0 * one_step
+    assert 0.5 * one_step < truth["delta"] < 2.0 * one_step  # the bound fits the truth too
+    assert model_metrics["position"] < 2.0 * random_walk
+    assert model_metrics["action"] < 2.0 * one_step
+    # triangle inequality: |mean‖a − Δs_s‖ − mean‖a − Δs_a‖| <= mean‖Δs_s − Δs_a‖
+    assert model_metrics["action"] <= model_metrics["delta"] + 1e-12
+    assert model_metrics["minmax"] < 3.0 * truth["minmax"]
+
+
+def test_one_seed_one_result_to_the_bit(policies):
+    train, held = synthetic_benchmark(n_train=10, n_states=50, seed=5)
+    runs = []
+    for _ in range(2):
+        model = casml.CASML(
+            retrieval={"name": "radius", "radius": 0.02}, scoring={"name": "hmm", "n_states": 3}
+        ).fit(train)
+        approx = casml.approximate(model, held.actions, np.random.default_rng(42))
+        batch = casml.approximate_many(model, held.actions, 5, np.random.default_rng(42))
+        runs.append((approx.states, batch.states, model.hmm.means_))
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+    other = casml.approximate(model, held.actions, np.random.default_rng(43))
+    assert not np.array_equal(other.states, runs[0][0])
+
+
+def test_failure_carries_the_step():
+    actions = np.tile([[0.003, 0.0, 0.0]], (10, 1))
+    trajectory = integrate(np.zeros(3), actions)
+    model = casml.CASML(retrieval={"name": "radius", "radius": 0.001}, retention=KEEP_ALL)
+    model.fit([trajectory])
+    turned = actions.copy()
+    turned[4:] = [0.0, 0.003, 0.0]  # never seen: reuse finds nothing at step 4
+    with pytest.raises(NoPrediction) as info:
+        casml.approximate(model, turned, np.random.default_rng(0))
+    assert info.value.step == 4
+    assert info.value.partial.shape == (5, 3)
+    batch = casml.approximate_many(model, turned, 3, np.random.default_rng(0))
+    np.testing.assert_array_equal(batch.failed_at, [4, 4, 4])
+    assert np.isnan(batch.states[:, 5:]).all()
+    with pytest.raises(NoPrediction):
+        model.sample(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.random.default_rng(0))
+
+
+def test_observe_equals_fit(policies):
+    train, held = synthetic_benchmark(n_train=5, n_states=40, seed=2)
+    fitted = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    online = casml.CASML(retrieval={"name": "radius", "radius": 0.01})
+    for trajectory in train:
+        for s, a, s1 in zip(
+            trajectory.states[:-1], trajectory.actions, trajectory.states[1:], strict=True
+        ):
+            online.observe(s, a, s1)
+    np.testing.assert_array_equal(online.case_base.states, fitted.case_base.states)
+    np.testing.assert_array_equal(online.initial_states, fitted.initial_states)
+    s, a = held.states[10], held.actions[10]
+    np.testing.assert_array_equal(online.successors(s, a).probs, fitted.successors(s, a).probs)
+
+
+def test_observe_marks_the_hmm_stale_and_refits_lazily():
+    train, _ = synthetic_benchmark(n_train=3, n_states=30, seed=4)
+    model = casml.CASML().fit(train)
+    first = model.hmm
+    assert model.hmm is first  # not refitted without new experience
+    model.observe(train[0].states[0], train[0].actions[0], train[0].states[1] + 0.01)
+    assert model.hmm is not first
+    assert len(model.initial_states) == 4
+
+
+def test_sample_initial_draws_uniformly_from_D():
+    train, _ = synthetic_benchmark(n_train=4, n_states=10, seed=6)
+    model = casml.CASML().fit(train)
+    rng = np.random.default_rng(0)
+    draws = np.array([model.sample_initial(rng) for _ in range(4000)])
+    starts = np.array([t.states[0] for t in train])
+    which = [int(np.flatnonzero((starts == d).all(axis=1))[0]) for d in draws]
+    counts = np.bincount(which, minlength=4)
+    assert counts.min() > 850 and counts.max() < 1150  # 1000 ± 4.7 sd
+
+
+# -- estimator conventions (scikit-learn's rules) -------------------------------------------
+def test_init_only_stores_parameters_and_clone_works():
+    model = casml.CASML(retrieval={"name": "knn", "k": 3}, random_state=7)
+    assert vars(model) == {
+        "retrieval": {"name": "knn", "k": 3},
+        "reuse": "cosine",
+        "retention": "casml",
+        "scoring": "hmm",
+        "random_state": 7,
+        "brute_force_threshold": 4096,
+    }
+    twin = clone(model).set_params(random_state=8)
+    assert twin.get_params()["random_state"] == 8 and model.random_state == 7
+
+
+def test_unfitted_model_raises_not_fitted():
+    model = casml.CASML()
+    assert not hasattr(model, "hmm")
+    assert not hasattr(model, "case_base")
+    with pytest.raises(NotFittedError):
+        model.successors(np.zeros(3), np.zeros(3))
+
+
+def test_fit_returns_self_and_a_second_fit_discards_the_first():
+    train, _ = synthetic_benchmark(n_train=3, n_states=20, seed=1)
+    other, _ = synthetic_benchmark(n_train=2, n_states=20, seed=2)
+    model = casml.CASML()
+    assert model.fit(train) is model
+    n_first = len(model.case_base)
+    model.fit(other)
+    assert len(model.initial_states) == 2
+    assert len(model.case_base) == len(casml.CASML().fit(other).case_base)
+    assert n_first != 0
+
+
+def test_strategy_objects_are_not_mutated_by_fit():
+    from casml.plugins import HMMScorer
+
+    scorer = HMMScorer(n_states=2)
+    train, _ = synthetic_benchmark(n_train=2, n_states=20)
+    model = casml.CASML(scoring=scorer).fit(train)
+    assert model.hmm.n_components == 2
+    assert "hmm_" not in vars(scorer)
+    assert model.scoring is scorer
+
+
+def test_from_config_takes_the_issue_example():
+    model = casml.CASML.from_config(
+        {
+            "retrieval": {"name": "radius", "radius": 0.025},
+            "reuse": {"name": "cosine", "rho": 0.97},
+            "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
+            "scoring": {"name": "hmm", "n_states": 2},
+        }
+    )
+    config = model.get_config()
+    assert config["retrieval"] == {"name": "radius", "radius": 0.025}
+    assert config["scoring"]["n_states"] == 2 and config["scoring"]["covariance_type"] == "full"
+    assert casml.CASML().get_config() == {  # the defaults are the paper's Figure-4 values
+        "retrieval": {"name": "radius", "radius": 0.001},
+        "reuse": {"name": "cosine", "rho": 0.97},
+        "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
+        "scoring": config["scoring"],
+    }
+
+
+# -- bad input -----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("section", "message"),
+    [
+        ({"retrieval": {"name": "radius", "radius": -0.01}}, r"model\.retrieval\.radius"),
+        ({"retrieval": {"name": "knn", "k": 0}}, r"model\.retrieval\.k"),
+        ({"retrieval": {"name": "nearest"}}, r"model\.retrieval\.name.*'knn', 'radius'"),
+        ({"reuse": {"name": "cosine", "rho": 2}}, r"model\.reuse\.rho"),
+        ({"retention": {"name": "casml", "tau": -1}}, r"model\.retention\.tau"),
+        ({"retention": {"name": "casml", "sigma": -1}}, r"model\.retention\.sigma"),
+        ({"scoring": {"name": "hmm", "n_states": 0}}, r"model\.scoring\.n_states"),
+        (
+            {"scoring": {"name": "hmm", "covariance_type": "round"}},
+            r"model\.scoring\.covariance_type",
+        ),
+        ({"scoring": {"n_states": 2}}, r"model\.scoring\.name"),
+        ({"retrival": {"name": "radius"}}, r"model\.retrival"),
+    ],
+)
+def test_bad_config_names_the_field(section, message):
+    with pytest.raises(ConfigError, match=message):
+        casml.CASML.from_config(section)
+
+
+def test_every_bad_parameter_is_reported_at_once():
+    with pytest.raises(ConfigError) as info:
+        casml.CASML.from_config(
+            {"retrieval": {"name": "radius", "radius": 0}, "reuse": {"name": "cosine", "rho": 9}}
+        )
+    assert [i.path for i in info.value.errors] == ["model.retrieval.radius", "model.reuse.rho"]
+
+
+def test_bad_parameters_fail_at_fit_without_side_effects():
+    train, _ = synthetic_benchmark(n_train=2, n_states=10)
+    model = casml.CASML(retrieval={"name": "radius", "radius": -1})
+    with pytest.raises(ValueError, match=r"retrieval\.radius"):
+        model.fit(train)
+    assert not hasattr(model, "case_base_")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ((np.zeros(2), np.zeros(3), np.zeros(3)), r"state must have last dimension 3"),
+        ((np.zeros(3), np.zeros(4), np.zeros(3)), r"action must have last dimension 3"),
+        ((np.zeros(3), np.zeros(3), np.zeros(2)), r"next_state must have last dimension 3"),
+        ((np.zeros((1, 3)), np.zeros(3), np.zeros(3)), r"state must be a 1-D array"),
+        ((np.array([0, np.nan, 0]), np.zeros(3), np.zeros(3)), r"state must be finite"),
+        ((np.zeros(3), np.array([0, 0, np.inf]), np.zeros(3)), r"action must be finite"),
+        ((np.zeros(3), "left", np.zeros(3)), r"action must be a numeric array"),
+    ],
+)
+def test_rejected_observation_leaves_the_model_unchanged(args, message):
+    train, _ = synthetic_benchmark(n_train=2, n_states=10)
+    model = casml.CASML().fit(train)
+    hmm = model.hmm
+    before = (len(model.case_base), model.n_observations_, model.initial_states.copy())
+    with pytest.raises(ValueError, match=message):
+        model.observe(*args)
+    assert (len(model.case_base), model.n_observations_) == before[:2]
+    np.testing.assert_array_equal(model.initial_states, before[2])
+    assert model.hmm is hmm  # not marked stale: nothing was learned
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (lambda: casml.Trajectory(np.zeros((1, 3)), np.zeros((0, 3))), "at least one step"),
+        (lambda: casml.Trajectory(np.zeros((3, 3)), np.zeros((3, 3))), "one row more"),
+        (lambda: casml.Trajectory(np.zeros(3), np.zeros((2, 3))), "states must be a 2-D"),
+        (
+            lambda: casml.Trajectory(np.full((3, 3), np.nan), np.zeros((2, 3))),
+            "states must be finite",
+        ),
+    ],
+)
+def test_bad_trajectories(build, message):
+    with pytest.raises(ValueError, match=message):
+        build()
+
+
+def test_bad_fit_and_query_inputs():
+    train, _ = synthetic_benchmark(n_train=2, n_states=10)
+    with pytest.raises(ValueError, match="at least one Trajectory"):
+        casml.CASML().fit([])
+    with pytest.raises(ValueError, match=r"trajectories\[1\] must be a casml.Trajectory"):
+        casml.CASML().fit([train[0], np.zeros((3, 3))])
+    mixed = casml.Trajectory(np.zeros((3, 2)), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"trajectories\[1\] has state/action dimensions"):
+        casml.CASML().fit([train[0], mixed])
+    model = casml.CASML().fit(train)
+    with pytest.raises(ValueError, match="same number of rows"):
+        model.successors_batch(np.zeros((3, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"actions must have last dimension 3"):
+        casml.approximate(model, np.zeros((4, 2)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="n must be an integer >= 1"):
+        casml.approximate_many(model, np.zeros((4, 3)), 0, np.random.default_rng(0))
