@@ -237,8 +237,9 @@ class PluginManager:
     backends : casml.backends.BackendRegistry
         Every registered backend.
     generation : int
-        Incremented whenever a plugin is registered or unregistered (caches
-        built from the registries, such as the config schema, key on it).
+        Incremented whenever a plugin that contributes strategies or backends
+        is registered or unregistered (caches built from the registries, such
+        as the config schema, key on it).
 
     Raises
     ------
@@ -335,8 +336,9 @@ class PluginManager:
                 ) from exc
             contributions = registration.contributions
         self._plugins[registered] = (_origin, _distribution, contributions)
-        self._apply(registered, contributions)
-        self.generation += 1
+        if contributions.strategies or contributions.backends:
+            self._apply(registered, contributions)
+            self.generation += 1
         return registered
 
     def _apply(self, name: str, contributions: _Contributions) -> None:
@@ -357,7 +359,9 @@ class PluginManager:
         if name not in self._plugins:
             raise KeyError(f"no plugin named {name!r}; registered: {', '.join(self._plugins)}")
         self._pm.unregister(name=name)
-        del self._plugins[name]
+        _, _, gone = self._plugins.pop(name)
+        if not (gone.strategies or gone.backends):
+            return
         self.strategies = StrategyRegistry()
         self.backends = BackendRegistry()
         self._backend_params = {}
