@@ -397,7 +397,11 @@ def run_unit(unit: WorkUnit) -> UnitOutcome:
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):
-        return _run_unit(unit)
+        try:
+            return _run_unit(unit)
+        except Exception as exc:
+            exc.add_note(f"in casml work unit {unit.id!r} (experiment {unit.kind})")
+            raise
 
 
 def _flat(arrays: Sequence[NDArray], dim: int) -> tuple[NDArray, NDArray]:
