@@ -96,12 +96,16 @@ class CartesianIK:
     max_halvings : int
         How often a step that would end farther from the goal than not
         moving is halved before it is dropped.
+    min_progress : float
+        A blocked step that moves the end effector along ``dx`` by less than
+        this fraction of ``|dx|`` is dropped: the arm stops at the limit.
     """
 
     model: ArmModel
     damping: float
     cycle: float = CYCLE
     max_halvings: int = 4
+    min_progress: float = 0.25
 
     def __post_init__(self) -> None:
         self._lower = self.model.lower.tolist()
@@ -134,8 +138,10 @@ class CartesianIK:
         linearisation error.  Otherwise the goal is blocked (a joint limit,
         full extension) and the step is halved until the displacement it
         produces lies in the ball of diameter ``dx`` (no motion away from
-        the goal, at most ``|dx|/2`` sideways), or dropped after
-        ``max_halvings``: the arm stops at the limit instead of wandering.
+        the goal, at most ``|dx|/2`` sideways); it is dropped after
+        ``max_halvings``, or when it would advance less than
+        ``min_progress · |dx|`` along ``dx``: the arm stops at the limit
+        instead of wandering.
 
         Parameters
         ----------
@@ -177,6 +183,11 @@ class CartesianIK:
                 step = [0.5 * s for s in step]
                 p = kin([qk + s for qk, s in zip(ql, step, strict=True)])[0]
             else:
+                step = [0.0] * len(ql)
+            # Crawling along a limit with large joint motions for a sliver of
+            # the commanded displacement is worse than stopping.
+            progress = sum((p[i] - p0[i]) * d[i] for i in range(3)) / budget if budget else 0.0
+            if progress < self.min_progress * budget:
                 step = [0.0] * len(ql)
         ratio = max(abs(s) / m for s, m in zip(step, self._max_step, strict=True))
         if ratio > 1.0:

@@ -37,7 +37,9 @@ __all__ = ["START_POSE", "NaoArmBackend", "NaoArmParams"]
 START_POSE = (0.8, 0.3, -1.2, -1.3, 0.0)
 """Default start pose (rad, ARM_JOINTS order): arm down-forward, elbow bent ~75°."""
 
-DEFAULT_SERVO_DRIFT = (2.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 0.0)
+DEFAULT_SERVO_DRIFT = (1.2e-3, 0.0, 0.0, 5.0e-4, 0.0)
+"""Drift-rate stds (rad/cycle): mostly the shoulder pitch, which carries the arm's
+weight, some elbow roll; calibrated with the 74-step ``lift`` motion (docs/backends.md)."""
 
 Float5 = tuple[float, float, float, float, float]
 
@@ -59,7 +61,7 @@ class NaoArmParams(BaseParams):
         + ", ".join(ARM_JOINTS) + ".",
     )  # fmt: skip
     start_perturbation: float = Field(
-        0.004, ge=0, le=0.2,
+        0.002, ge=0, le=0.2,
         description="Std of the Gaussian perturbation added to each start joint angle per "
         "episode, rad.",
     )  # fmt: skip
@@ -69,7 +71,7 @@ class NaoArmParams(BaseParams):
         "(the servo offset grows by a rate drawn at reset, every cycle).",
     )  # fmt: skip
     servo_noise: float = Field(
-        2.0e-4, ge=0, le=0.1,
+        6.5e-4, ge=0, le=0.1,
         description="Std of the white noise added to each servo target every cycle, rad.",
     )  # fmt: skip
     sensor_noise: float = Field(
