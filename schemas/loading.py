@@ -110,7 +110,10 @@ def read_yaml(text: str, source: str | None = None) -> tuple[Any, dict[Loc, int]
 
 def _parse_key(key: str) -> Loc | None:
     loc: list[str | int] = []
-    for segment in key.split("."):
+    for depth, segment in enumerate(key.split(".")):
+        if depth and segment.isdigit():
+            loc.append(int(segment))
+            continue
         match = _SEGMENT.fullmatch(segment)
         if match is None:
             return None

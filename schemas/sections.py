@@ -132,16 +132,14 @@ class ScriptedPolicy(Section):
     @field_validator("name")
     @classmethod
     def _known_policy(cls, name: str) -> str:
-        try:
-            from casml.policies import SCRIPTED_POLICIES
-        except ImportError:  # the policies module is optional at validation time
-            return name
+        from casml.policies import SCRIPTED_POLICIES
+
         if name not in SCRIPTED_POLICIES:
             known = ", ".join(repr(n) for n in sorted(SCRIPTED_POLICIES))
             raise PydanticCustomError(
                 "unknown_policy",
-                "unknown scripted policy {name!r}; scripted policies: {known}",
-                {"name": name, "known": known},
+                "unknown scripted policy {name}; scripted policies: {known}",
+                {"name": repr(name), "known": known},
             )
         return name
 
