@@ -11,10 +11,13 @@ __all__ = ["CaseBase"]
 
 
 class CaseBase:
-    """Cases ``⟨s, a, Δs⟩`` stored as three columns that grow by amortised doubling.
+    """Cases ``⟨s, a, Δs⟩`` in columns that grow by amortised doubling.
 
-    Appending never copies more than O(1) amortised data per case; the
-    neighbour index over the states is updated incrementally, not rebuilt.
+    Each case is one row ``[s | Δs | a]`` of a preallocated array, so a
+    strategy that needs a state and its change together (retention) reads
+    both with one gather.  Appending copies O(1) amortised data per case, and
+    the neighbour index over the states is updated incrementally, never
+    rebuilt per insert.
 
     Parameters
     ----------
@@ -24,7 +27,7 @@ class CaseBase:
         Dimension of an action ``a``.
     capacity : int, default=256
         Rows allocated up front.
-    brute_force_threshold : int, default=4096
+    brute_force_threshold : int, default=16384
         Passed to :class:`casml.neighbors.NeighborIndex`.
 
     Attributes
@@ -35,6 +38,8 @@ class CaseBase:
         Read-only view of the actions ``a``.
     deltas : ndarray of shape (n_cases, state_dim)
         Read-only view of the state changes ``Δs = s' - s``.
+    states_deltas : ndarray of shape (n_cases, 2 * state_dim)
+        Read-only view of ``[s | Δs]`` side by side.
     action_norms : ndarray of shape (n_cases,)
         Read-only view of ``‖a‖``, kept for cosine reuse.
     action_units : ndarray of shape (n_cases, action_dim)
@@ -48,7 +53,7 @@ class CaseBase:
         state_dim: int,
         action_dim: int,
         capacity: int = 256,
-        brute_force_threshold: int = 4096,
+        brute_force_threshold: int = 16384,
     ) -> None:
         if state_dim < 1 or action_dim < 1:
             raise ValueError(
@@ -57,14 +62,12 @@ class CaseBase:
         self.state_dim = state_dim
         self.action_dim = action_dim
         capacity = max(1, int(capacity))
-        self._states = np.empty((capacity, state_dim))
-        self._actions = np.empty((capacity, action_dim))
-        self._deltas = np.empty((capacity, state_dim))
-        self._sq = np.empty(capacity)
+        self._rows = np.empty((capacity, 2 * state_dim + action_dim))
         self._action_norms = np.empty(capacity)
         self._action_units = np.empty((capacity, action_dim))
         self._n = 0
-        self.index = NeighborIndex(state_dim, brute_force_threshold)
+        self._views: dict[str, NDArray] = {}
+        self.index = NeighborIndex(state_dim, brute_force_threshold, capacity)
 
     def __len__(self) -> int:
         return self._n
@@ -74,47 +77,52 @@ class CaseBase:
             f"CaseBase(n_cases={self._n}, state_dim={self.state_dim}, action_dim={self.action_dim})"
         )
 
-    @staticmethod
-    def _view(column: NDArray, n: int) -> NDArray:
-        view = column[:n]
-        view.flags.writeable = False
+    def _view(self, name: str) -> NDArray:
+        """A cached read-only view of the first ``n_cases`` rows of a column."""
+        view = self._views.get(name)
+        if view is None:
+            d, n = self.state_dim, self._n
+            view = {
+                "states": lambda: self._rows[:n, :d],
+                "deltas": lambda: self._rows[:n, d : 2 * d],
+                "states_deltas": lambda: self._rows[:n, : 2 * d],
+                "actions": lambda: self._rows[:n, 2 * d :],
+                "action_norms": lambda: self._action_norms[:n],
+                "action_units": lambda: self._action_units[:n],
+            }[name]()
+            view.flags.writeable = False
+            self._views[name] = view
         return view
 
     @property
     def states(self) -> NDArray:
         """Case states, shape (n_cases, state_dim), read-only."""
-        return self._view(self._states, self._n)
-
-    @property
-    def actions(self) -> NDArray:
-        """Case actions, shape (n_cases, action_dim), read-only."""
-        return self._view(self._actions, self._n)
+        return self._view("states")
 
     @property
     def deltas(self) -> NDArray:
         """Case state changes, shape (n_cases, state_dim), read-only."""
-        return self._view(self._deltas, self._n)
+        return self._view("deltas")
+
+    @property
+    def states_deltas(self) -> NDArray:
+        """``[s | Δs]`` of every case, shape (n_cases, 2 * state_dim), read-only."""
+        return self._view("states_deltas")
+
+    @property
+    def actions(self) -> NDArray:
+        """Case actions, shape (n_cases, action_dim), read-only."""
+        return self._view("actions")
 
     @property
     def action_norms(self) -> NDArray:
         """Euclidean norms of the case actions, shape (n_cases,), read-only."""
-        return self._view(self._action_norms, self._n)
+        return self._view("action_norms")
 
     @property
     def action_units(self) -> NDArray:
         """Case actions scaled to unit norm (zero rows stay zero), shape (n_cases, action_dim)."""
-        return self._view(self._action_units, self._n)
-
-    def _grow(self, needed: int) -> None:
-        capacity = len(self._sq)
-        if needed <= capacity:
-            return
-        new_capacity = max(needed, 2 * capacity)
-        for name in ("_states", "_actions", "_deltas", "_sq", "_action_norms", "_action_units"):
-            old = getattr(self, name)
-            new = np.empty((new_capacity, *old.shape[1:]))
-            new[: self._n] = old[: self._n]
-            setattr(self, name, new)
+        return self._view("action_units")
 
     def append(self, state: NDArray, action: NDArray, delta: NDArray) -> int:
         """Add one case; return its index.
@@ -123,14 +131,21 @@ class CaseBase:
         shapes (the learner validates its inputs before calling this).
         """
         i = self._n
-        self._grow(i + 1)
-        self._states[i] = state
-        self._actions[i] = action
-        self._deltas[i] = delta
-        self._sq[i] = state @ state
+        if i == len(self._rows):
+            for name in ("_rows", "_action_norms", "_action_units"):
+                old = getattr(self, name)
+                new = np.empty((2 * i, *old.shape[1:]))
+                new[:i] = old
+                setattr(self, name, new)
+        d = self.state_dim
+        row = self._rows[i]
+        row[:d] = state
+        row[d : 2 * d] = delta
+        row[2 * d :] = action
         norm = np.sqrt(action @ action)
         self._action_norms[i] = norm
         self._action_units[i] = action / norm if norm > 0 else 0.0
         self._n = i + 1
-        self.index.sync(self._states, self._sq, self._n)
+        self._views.clear()
+        self.index.add(state)
         return i

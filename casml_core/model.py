@@ -50,7 +50,7 @@ class CASML(BaseEstimator):
     random_state : int, default=0
         Seed of every random choice made while fitting (the HMM's mixture
         initialisation).  Sampling takes its own ``rng`` argument.
-    brute_force_threshold : int, default=4096
+    brute_force_threshold : int, default=16384
         Case count below which retrieval scans all cases instead of a KD-tree.
 
     Attributes
@@ -90,7 +90,7 @@ class CASML(BaseEstimator):
         retention: Any = "casml",
         scoring: Any = "hmm",
         random_state: int = 0,
-        brute_force_threshold: int = 4096,
+        brute_force_threshold: int = 16384,
     ) -> None:
         self.retrieval = retrieval
         self.reuse = reuse
@@ -308,6 +308,33 @@ class CASML(BaseEstimator):
             return _EMPTY_INDEX
         return retrieved[self.reuse_.similar(cb, retrieved, a)]
 
+    def _reused_batch(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
+        """C_A of many queries as (query, case) pairs sorted by query.
+
+        When both strategies offer dense masks (``retrieve_mask``,
+        ``similar_mask``), they are combined block by block before any pair is
+        formed, so pairs rejected by reuse are never materialised; otherwise
+        retrieval's pairs are filtered by reuse.
+        """
+        cb = self.case_base_
+        if len(cb) == 0 or len(S) == 0:
+            return _EMPTY_INDEX, _EMPTY_INDEX
+        if hasattr(self.retrieval_, "retrieve_mask") and hasattr(self.reuse_, "similar_mask"):
+            rows = cb.index.block_rows
+            qi_parts, ci_parts = [], []
+            for start in range(0, len(S), rows):
+                mask = self.retrieval_.retrieve_mask(cb, S[start : start + rows])
+                mask &= self.reuse_.similar_mask(cb, A[start : start + rows])
+                qi, ci = np.nonzero(mask)
+                qi_parts.append(qi + start)
+                ci_parts.append(ci)
+            return np.concatenate(qi_parts), np.concatenate(ci_parts)
+        qi, ci = self.retrieval_.retrieve_batch(cb, S)
+        if len(ci):
+            keep = self.reuse_.similar(cb, ci, A[qi])
+            qi, ci = qi[keep], ci[keep]
+        return qi, ci
+
     # -- fitted state ------------------------------------------------------------
     @property
     def case_base(self) -> CaseBase:
@@ -388,11 +415,8 @@ class CASML(BaseEstimator):
             raise ValueError(
                 f"states and actions must have the same number of rows, got {len(S)} and {len(A)}"
             )
+        qi, ci = self._reused_batch(S, A)
         cb = self.case_base_
-        qi, ci = self.retrieval_.retrieve_batch(cb, S)
-        if len(ci):
-            keep = self.reuse_.similar(cb, ci, A[qi])
-            qi, ci = qi[keep], ci[keep]
         offsets = np.zeros(len(S) + 1, dtype=np.intp)
         np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
         candidates = S[qi] + cb.deltas[ci]

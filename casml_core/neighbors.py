@@ -1,19 +1,26 @@
 """An incremental Euclidean neighbour index over a growing set of points.
 
 The case base grows one case at a time, so the index must accept inserts
-without being rebuilt each time.  Below ``brute_force_threshold`` points a
-vectorised brute-force scan is fastest (measured in ``bench/bench_learner.py``);
-above it, a :class:`scipy.spatial.cKDTree` covers a frozen prefix of the points
-and a brute-force scan covers the tail added since.  The tree is rebuilt only
-when the tail outgrows ``max(brute_force_threshold, n_tree // 4)``, so rebuilds
-are amortised O(log n) per insert.
+without being rebuilt each time.  Points are stored column-wise in an
+augmented matrix ``[-2 pᵀ; |p|²]`` of shape (dim + 1, capacity), so the
+expanded squared distance ``|p|² - 2 p·q`` of every point is one
+matrix-vector product with ``[q, 1]`` (and of a block of queries one matrix
+product).  Below ``brute_force_threshold`` points that vectorised scan is the
+fastest search (measured in ``bench/bench_learner.py``); above it, a
+:class:`scipy.spatial.cKDTree` covers a frozen prefix of the points and the
+scan covers the tail added since.  The tree is rebuilt only when the tail
+outgrows ``max(brute_force_threshold, n_tree // 4)``: amortised O(log n)
+work per insert.
 
-Distances are compared exactly (``sqrt(sum((p - q) ** 2)) <= r``) on a
-superset found with the cheaper expanded form ``|p|^2 - 2 p.q + |q|^2``, so a
-point at exactly distance ``r`` is found whatever path is taken.
+Radius queries are exact: the expanded form, whose rounding is bounded, gives
+a superset, and only points inside the rounding band are re-checked with
+``sqrt(sum((p - q) ** 2)) <= r``, so a point at exactly distance ``r`` is
+found whatever path is taken.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,76 +31,83 @@ __all__ = ["NeighborIndex"]
 _EMPTY = np.empty(0, dtype=np.intp)
 # Upper bound on the number of float64 entries in one block of a batch distance matrix.
 _BLOCK_ENTRIES = 1 << 21
+# Relative rounding slack of the expanded squared distance.
+_SLACK = 1e-9
 
 
 class NeighborIndex:
-    """Radius and k-nearest queries over ``points[:n]`` of a growing array.
-
-    The index does not own the points: it reads them from the array passed to
-    :meth:`sync` (the case base's state column), which may be reallocated as
-    it grows.
+    """Radius and k-nearest queries over a growing set of points.
 
     Parameters
     ----------
     dim : int
         Dimension of a point.
-    brute_force_threshold : int, default=4096
+    brute_force_threshold : int, default=16384
         Below this many points, queries scan all points; above it, a KD-tree
         over a frozen prefix serves them.
+    capacity : int, default=256
+        Points allocated up front.
     """
 
-    def __init__(self, dim: int, brute_force_threshold: int = 4096) -> None:
+    def __init__(self, dim: int, brute_force_threshold: int = 16384, capacity: int = 256) -> None:
         self.dim = dim
         self.brute_force_threshold = brute_force_threshold
-        self._points = np.empty((0, dim))
-        self._sq = np.empty(0)
+        capacity = max(1, int(capacity))
+        self._points = np.empty((capacity, dim))
+        self._aug = np.empty((dim + 1, capacity))  # rows: -2 p_x, ..., -2 p_d, |p|^2
         self._n = 0
         self._tree: cKDTree | None = None
         self._n_tree = 0
+        self._query = np.ones(dim + 1)  # [q, 1], reused by single queries
+        # k-nearest warm start: the last query, its k, and its k-th squared distance
+        self._last_knn: tuple[NDArray, int, float] | None = None
 
     # -- maintenance ---------------------------------------------------------
-    def sync(self, points: NDArray, sq_norms: NDArray, n: int) -> None:
-        """Point the index at ``points[:n]`` (with squared norms ``sq_norms[:n]``).
-
-        Called by the case base after every insert; O(1) unless the KD-tree's
-        tail has outgrown its bound, in which case the tree is rebuilt.
-        """
-        self._points = points
-        self._sq = sq_norms
-        self._n = n
+    def add(self, point: NDArray) -> None:
+        """Insert one point of shape (dim,); amortised O(1)."""
+        n = self._n
+        if n == len(self._points):
+            points = np.empty((2 * n, self.dim))
+            points[:n] = self._points
+            aug = np.empty((self.dim + 1, 2 * n))
+            aug[:, :n] = self._aug
+            self._points, self._aug = points, aug
+        self._points[n] = point
+        self._aug[: self.dim, n] = point
+        self._aug[: self.dim, n] *= -2.0
+        self._aug[self.dim, n] = point @ point
+        self._n = n = n + 1
         if n < self.brute_force_threshold:
-            self._tree, self._n_tree = None, 0
             return
         tail = n - self._n_tree
         if self._tree is None or tail > max(self.brute_force_threshold, self._n_tree // 4):
-            self._tree = cKDTree(points[:n].copy())
+            self._tree = cKDTree(self._points[:n].copy())
             self._n_tree = n
 
     def __len__(self) -> int:
         return self._n
 
+    def _expanded(self, q: NDArray, lo: int = 0) -> NDArray:
+        """``|p|² - 2 p·q`` for points ``lo..n-1``, shape (n - lo,)."""
+        self._query[: self.dim] = q
+        return self._query @ self._aug[:, lo : self._n]
+
+    def _exact_within(self, cand: NDArray, q: NDArray, radius: float) -> NDArray:
+        diff = self._points[cand] - q
+        return cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius]
+
     # -- single queries --------------------------------------------------------
     def _within_scan(self, lo: int, q: NDArray, radius: float) -> NDArray:
-        """Indices in ``[lo, n)`` within ``radius`` of ``q`` by a vectorised scan.
-
-        The expanded form ``|p|^2 - 2 p.q`` is compared with a bound widened by
-        a rounding slack; only points inside the slack band are re-checked with
-        the exact distance, so the result equals the exact predicate.
-        """
-        d2 = self._points[lo : self._n] @ q
-        d2 *= -2.0
-        d2 += self._sq[lo : self._n]
+        """Indices in ``[lo, n)`` within ``radius`` of ``q``, by a vectorised scan."""
+        d2 = self._expanded(q, lo)
         qq = float(q @ q)
         r2 = radius * radius
-        slack = 1e-9 * (qq + r2) + 1e-300
-        cand = np.flatnonzero(d2 <= r2 - qq + slack)
+        slack = _SLACK * (qq + r2) + 1e-300
+        cand = np.nonzero(d2 <= r2 - qq + slack)[0]
         borderline = d2[cand] > r2 - qq - slack
         if borderline.any():
-            diff = self._points[lo + cand[borderline]] - q
-            exact = np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius
-            keep = ~borderline
-            keep[borderline] = exact
-            cand = cand[keep]
+            exact = self._exact_within(cand[borderline], q, radius)
+            cand = np.union1d(cand[~borderline], exact)
         return cand + lo if lo else cand
 
     def within(self, q: NDArray, radius: float) -> NDArray:
@@ -114,38 +128,90 @@ class NeighborIndex:
         if self._tree is None:
             return self._within_scan(0, q, radius)
         head = np.asarray(
-            self._tree.query_ball_point(q, radius * (1 + 1e-9) + 1e-300), dtype=np.intp
+            self._tree.query_ball_point(q, radius * (1 + _SLACK) + 1e-300), dtype=np.intp
         )
         head.sort()
-        diff = self._points[head] - q
-        head = head[np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius]
-        return np.concatenate([head, self._within_scan(self._n_tree, q, radius)])
+        return np.concatenate(
+            [self._exact_within(head, q, radius), self._within_scan(self._n_tree, q, radius)]
+        )
 
     def nearest(self, q: NDArray, k: int) -> NDArray:
         """Indices of the ``k`` points nearest ``q`` (all points if fewer), nearest first.
 
-        Ties in distance are broken by the lower index.
+        Ties in distance are broken by the lower index.  Ranks come from the
+        expanded squared distance, whose rounding (~1e-16 of ``|p|²``) can
+        only reorder points that are equally near to that precision.
+
+        Consecutive queries along a trajectory are close, so the previous
+        query's k-th distance bounds this one's by the triangle inequality
+        (points are only ever added): the scan then partitions only the
+        points inside that bound.  The result is the same as without it.
         """
         n = self._n
         if n == 0:
             return _EMPTY
-        if self._tree is None or k >= n:
-            d2 = self._sq[:n] - 2.0 * (self._points[:n] @ q)
-            cand = np.arange(n) if k >= n else np.argpartition(d2, k - 1)[:k]
-        else:
+        if k >= n:
+            d2 = self._expanded(q)
+            cand = np.arange(n)
+            return cand[np.lexsort((cand, d2))]
+        if self._tree is not None:
             _, head = self._tree.query(q, k=min(k, self._n_tree))
             head = np.atleast_1d(np.asarray(head, dtype=np.intp))
-            tail_pts = self._points[self._n_tree : n]
-            d2 = self._sq[self._n_tree : n] - 2.0 * (tail_pts @ q)
+            d2_tail = self._expanded(q, self._n_tree)
             kt = min(k, n - self._n_tree)
-            tail = np.argpartition(d2, kt - 1)[:kt] + self._n_tree if kt else _EMPTY
+            tail = np.argpartition(d2_tail, kt - 1)[:kt] + self._n_tree if kt else _EMPTY
             cand = np.concatenate([head, tail])
-        diff = self._points[cand] - q
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        order = np.lexsort((cand, dist))[:k]
-        return cand[order]
+            self._query[: self.dim] = q
+            d2 = self._query @ self._aug[:, cand]
+            return cand[np.lexsort((cand, d2))[:k]]
+        d2 = self._expanded(q)
+        qq = float(q @ q)
+        cand = None
+        if self._last_knn is not None and self._last_knn[1] == k:
+            last_q, _, last_kth2 = self._last_knn
+            bound = math.sqrt(last_kth2) + math.sqrt(float((q - last_q) @ (q - last_q)))
+            bound2 = bound * bound
+            inside = np.nonzero(d2 <= bound2 - qq + _SLACK * (qq + bound2) + 1e-300)[0]
+            if len(inside) >= k:
+                cand = inside[np.argpartition(d2[inside], k - 1)[:k]]
+        if cand is None:
+            cand = np.argpartition(d2, k - 1)[:k]
+        result = cand[np.lexsort((cand, d2[cand]))]
+        kth = self._points[result[-1]] - q
+        self._last_knn = (q.copy(), k, float(kth @ kth) * (1 + _SLACK))
+        return result
 
     # -- batch queries -----------------------------------------------------------
+    @property
+    def block_rows(self) -> int:
+        """Queries per block, so that a block's distance matrix stays near 16 MB."""
+        return max(1, _BLOCK_ENTRIES // max(self._n, 1))
+
+    def _expanded_block(self, queries: NDArray) -> NDArray:
+        """``|p|² - 2 p·q`` for a block of queries, shape (n_block, n)."""
+        aug = self._aug[:, : self._n]
+        d2 = queries @ aug[: self.dim]
+        d2 += aug[self.dim]
+        return d2
+
+    def within_mask(self, queries: NDArray, radius: float) -> NDArray:
+        """Exact boolean mask (n_queries, n) of the points within ``radius`` of each query.
+
+        Meant for blocks of at most :attr:`block_rows` queries.  Only entries in
+        the rounding band of the expanded distance are re-checked exactly.
+        """
+        d2 = self._expanded_block(queries)
+        qq = np.einsum("ij,ij->i", queries, queries)[:, None]
+        r2 = radius * radius
+        slack = _SLACK * (qq + r2) + 1e-300
+        mask = d2 <= (r2 - qq) + slack
+        band = mask & (d2 > (r2 - qq) - slack)
+        if band.any():
+            qi, pi = np.nonzero(band)
+            diff = self._points[pi] - queries[qi]
+            mask[qi, pi] = np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius
+        return mask
+
     def within_batch(self, queries: NDArray, radius: float) -> tuple[NDArray, NDArray]:
         """All (query, point) pairs within ``radius``, sorted by query then point.
 
@@ -158,25 +224,14 @@ class NeighborIndex:
         -------
         query_index, point_index : ndarray of intp, each of shape (n_pairs,)
         """
-        n = self._n
-        if n == 0 or len(queries) == 0:
+        if self._n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
-        if self._tree is not None:
-            return self._pairs_from_lists([self.within(q, radius) for q in queries])
         qi_parts, pi_parts = [], []
-        pts, sq = self._points[:n], self._sq[:n]
-        block = max(1, _BLOCK_ENTRIES // n)
-        r2 = radius * radius
-        for start in range(0, len(queries), block):
-            qb = queries[start : start + block]
-            qq = np.einsum("ij,ij->i", qb, qb)
-            d2 = sq[None, :] - 2.0 * (qb @ pts.T)
-            bound = (r2 - qq) + 1e-9 * (qq + r2) + 1e-300
-            qi, pi = np.nonzero(d2 <= bound[:, None])
-            diff = pts[pi] - qb[qi]
-            keep = np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius
-            qi_parts.append(qi[keep] + start)
-            pi_parts.append(pi[keep])
+        for start in range(0, len(queries), self.block_rows):
+            qb = queries[start : start + self.block_rows]
+            qi, pi = np.nonzero(self.within_mask(qb, radius))
+            qi_parts.append(qi + start)
+            pi_parts.append(pi)
         return np.concatenate(qi_parts), np.concatenate(pi_parts)
 
     def nearest_batch(self, queries: NDArray, k: int) -> tuple[NDArray, NDArray]:
@@ -186,21 +241,17 @@ class NeighborIndex:
             return _EMPTY, _EMPTY
         if self._tree is not None:
             return self._pairs_from_lists([self.nearest(q, k) for q in queries])
-        pts, sq = self._points[:n], self._sq[:n]
         kk = min(k, n)
-        block = max(1, _BLOCK_ENTRIES // n)
         qi_parts, pi_parts = [], []
-        for start in range(0, len(queries), block):
-            qb = queries[start : start + block]
-            d2 = sq[None, :] - 2.0 * (qb @ pts.T)
+        for start in range(0, len(queries), self.block_rows):
+            qb = queries[start : start + self.block_rows]
+            d2 = self._expanded_block(qb)
             if kk < n:
                 cand = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
             else:
                 cand = np.broadcast_to(np.arange(n), (len(qb), n))
-            diff = pts[cand] - qb[:, None, :]
-            dist = np.sqrt(np.einsum("qkd,qkd->qk", diff, diff))
-            # sort each row by (distance, index)
-            order = np.lexsort((cand, dist), axis=-1)
+            # sort each row by (squared distance, index), as nearest() does
+            order = np.lexsort((cand, np.take_along_axis(d2, cand, axis=1)), axis=-1)
             cand = np.take_along_axis(cand, order, axis=1)
             qi_parts.append(np.repeat(np.arange(start, start + len(qb)), kk))
             pi_parts.append(cand.ravel())

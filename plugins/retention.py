@@ -61,8 +61,11 @@ class CASMLRetention(Strategy):
     ) -> bool:
         if len(reused) == 0:
             return True
-        ds = case_base.states[reused] - state
-        if math.sqrt(np.einsum("ij,ij->i", ds, ds).min()) > self.params.tau:
+        d = len(state)
+        diff = case_base.states_deltas[reused] - np.concatenate([state, delta])
+        diff *= diff
+        # per case: squared state distance and squared delta error; the minimum of each
+        nearest2, best_error2 = diff.reshape(len(reused), 2, d).sum(axis=2).min(axis=0)
+        if math.sqrt(nearest2) > self.params.tau:
             return True
-        dd = case_base.deltas[reused] - delta
-        return math.sqrt(np.einsum("ij,ij->i", dd, dd).min()) > self.params.sigma
+        return math.sqrt(best_error2) > self.params.sigma

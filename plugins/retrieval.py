@@ -39,6 +39,10 @@ class RadiusRetrieval(Strategy):
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
         return case_base.index.within_batch(states, self.params.radius)
 
+    def retrieve_mask(self, case_base: CaseBase, states: NDArray) -> NDArray:
+        """Dense form of :meth:`retrieve_batch`: a (n_queries, n_cases) boolean mask."""
+        return case_base.index.within_mask(states, self.params.radius)
+
 
 class KNNRetrieval(Strategy):
     """Retrieve the ``k`` cases whose states are nearest the query (all if fewer).

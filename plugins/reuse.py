@@ -54,3 +54,17 @@ class CosineReuse(Strategy):
         case_nonzero = case_base.action_norms[cases] > 0.0
         # a zero against a zero is similar; a zero against a non-zero never is
         return np.where(nonzero & case_nonzero, cos >= rho, ~nonzero & ~case_nonzero)
+
+    def similar_mask(self, case_base: CaseBase, actions: NDArray) -> NDArray:
+        """Dense form of :meth:`similar`: (n_queries, n_cases), query rows against every case."""
+        query_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
+        nonzero = query_norms > 0.0
+        units = actions / np.where(nonzero, query_norms, 1.0)[:, None]
+        cos = units @ case_base.action_units.T
+        mask = cos >= self.params.rho
+        case_zero = case_base.action_norms == 0.0
+        if case_zero.any() or not nonzero.all() or self.params.rho <= 0.0:
+            # zero against zero is similar; zero against non-zero never is
+            mask &= nonzero[:, None] & ~case_zero[None, :]
+            mask |= ~nonzero[:, None] & case_zero[None, :]
+        return mask

@@ -14,7 +14,7 @@ from casml.neighbors import NeighborIndex
 from casml.plugins import CASMLRetention, CosineReuse, KNNRetrieval, RadiusRetrieval
 
 
-def make_case_base(states, actions=None, deltas=None, threshold=4096):
+def make_case_base(states, actions=None, deltas=None, threshold=16384):
     states = np.asarray(states, dtype=float)
     n, d = states.shape
     actions = np.ones((n, d)) if actions is None else np.asarray(actions, dtype=float)
@@ -55,7 +55,7 @@ def test_empty_case_base_retrieves_nothing():
 )
 def test_index_paths_agree_with_brute_force(points, query, radius, k):
     """Scan, KD-tree + tail, and batch queries all equal the exact definition."""
-    for threshold in (4096, 8):  # 8: the KD-tree path with a brute-force tail
+    for threshold in (16384, 8):  # 8: the KD-tree path with a brute-force tail
         cb = make_case_base(points, threshold=threshold)
         index: NeighborIndex = cb.index
         qi, ci = index.within_batch(query, radius)
