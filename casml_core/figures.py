@@ -119,7 +119,7 @@ def trajectory_comparison(
     plt = _pyplot()
     s = np.asarray(sampled, dtype=float) * MM
     a = np.asarray(approximated, dtype=float) * MM
-    fig = plt.figure(figsize=(12, 4.2))
+    fig = plt.figure(figsize=(15, 4.2))
     ax3 = fig.add_subplot(1, 4, 1, projection="3d")
     steps = np.arange(s.shape[1])
     for arr, label in ((s, "sampled"), (a, "approximated")):
@@ -150,7 +150,7 @@ def trajectory_comparison(
         if k == 0:
             ax.legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(wspace=0.45)
     return _save(fig, path)
 
 

@@ -116,15 +116,15 @@ class RunResult:
 
 
 # --------------------------------------------------------------------------- config
-def _load_config(config: Any) -> Any:
-    from casml.schemas import RunConfig
-
+def _load_config(config: Any, plugin_manager: Any = None) -> Any:
     if isinstance(config, str | Path):
         from casml.schemas.loading import load_config
 
-        return load_config(config)
+        return load_config(config, plugin_manager=plugin_manager)
     if isinstance(config, Mapping):
-        return RunConfig.model_validate(dict(config))
+        from casml.schemas.loading import validate_config
+
+        return validate_config(dict(config), plugin_manager=plugin_manager)
     if hasattr(config, "model_dump"):
         return config
     raise TypeError(
@@ -518,7 +518,7 @@ def run(
     command again computes only the units that are missing.
     """
     t_start = time.perf_counter()
-    cfg = _load_config(config)
+    cfg = _load_config(config, plugin_manager)
     resolved = cfg.model_dump(mode="json")
     kind = resolved["experiment"]["kind"]
     out = Path(output_dir if output_dir is not None else resolved["output"])
