@@ -22,7 +22,7 @@ REPEATS = 3
 def pin_one_core() -> str:
     """Pin the process to one CPU (Linux) and return a description."""
     if hasattr(os, "sched_setaffinity"):
-        cpu = min(os.sched_getaffinity(0))
+        cpu = max(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cpu})
         return f"pinned to CPU {cpu}"
     return "not pinned"

@@ -5,7 +5,9 @@ Simulator-agnostic: any object following :class:`casml.backends.Backend`.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import sys
+import types
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -108,3 +110,19 @@ def sample_trajectories(
     """
     actions = as_finite_array(actions, "actions", 2, backend.action_dim)
     return [rollout(backend, actions, s) for s in episode_seeds(seed, n)]
+
+
+class _CallableModule(types.ModuleType):
+    """``casml.rollout`` is both this module and, lazily, the function ``rollout``.
+
+    Importing ``casml.rollout`` (the module) makes the import system bind the
+    module to the package attribute, shadowing ``casml/__init__``'s lazy
+    ``casml.rollout -> casml.rollout:rollout``; calling the module calls the
+    function, so ``casml.rollout(backend, actions, seed)`` works either way.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Trajectory:
+        return rollout(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

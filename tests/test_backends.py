@@ -18,6 +18,7 @@ from casml.backends import (
 )
 from casml.errors import BackendUnavailable
 from casml.policies import scripted
+from casml.rollout import rollout, sample_trajectories
 
 BACKENDS = get_backend_registry().names()
 NOISE_FREE = {
@@ -110,8 +111,13 @@ def test_check_backend(backend: Backend) -> None:
     check_backend(backend)
 
 
-def test_lazy_public_name() -> None:
+def test_lazy_public_names() -> None:
     assert casml.make_backend is make_backend
+    with _make("mujoco") as b:  # casml.rollout works as a function even once the module loaded
+        trajectory = casml.rollout(b, scripted("circle")[:3], 0)
+    assert np.array_equal(
+        trajectory.states, rollout(_make("mujoco"), scripted("circle")[:3], 0).states
+    )
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -232,26 +238,26 @@ def test_step_before_reset_and_after_close(name) -> None:
 def test_same_seed_same_trajectory_across_instances(name) -> None:
     actions = scripted("circle")
     with _make(name) as a, _make(name) as b:
-        first = casml.rollout(a, actions, 42).states
-        casml.rollout(a, actions, 7)  # another episode in between
-        again = casml.rollout(a, actions, 42).states
-        other = casml.rollout(b, actions, 42).states
+        first = rollout(a, actions, 42).states
+        rollout(a, actions, 7)  # another episode in between
+        again = rollout(a, actions, 42).states
+        other = rollout(b, actions, 42).states
     assert np.array_equal(first, again)
     assert np.array_equal(first, other)
 
 
 def test_two_seeds_differ_and_none_continues(backend) -> None:
     actions = scripted("circle")[:20]
-    a = casml.rollout(backend, actions, 1).states
-    b = casml.rollout(backend, actions, 2).states
-    c = casml.rollout(backend, actions, None).states
+    a = rollout(backend, actions, 1).states
+    b = rollout(backend, actions, 2).states
+    c = rollout(backend, actions, None).states
     assert np.abs(a - b).max() > 1e-4
     assert np.abs(c - b).max() > 1e-4
 
 
 def test_two_pybullet_backends_do_not_interfere() -> None:
     actions = scripted("wave")[:40]
-    alone = [casml.rollout(_make("pybullet"), actions, s).states for s in (3, 4)]
+    alone = [rollout(_make("pybullet"), actions, s).states for s in (3, 4)]
     with _make("pybullet") as a, _make("pybullet") as b:
         assert a.client != b.client
         sa, sb = [a.reset(seed=3)], [b.reset(seed=4)]
@@ -264,7 +270,7 @@ def test_two_pybullet_backends_do_not_interfere() -> None:
 
 def test_reset_reuse_many_episodes(backend) -> None:
     actions = scripted("lift")[:10]
-    finals = [casml.rollout(backend, actions, None).states[-1] for _ in range(30)]
+    finals = [rollout(backend, actions, None).states[-1] for _ in range(30)]
     assert np.isfinite(finals).all()
     assert np.std(finals, axis=0).max() > 1e-5
 
@@ -274,7 +280,7 @@ def test_reset_reuse_many_episodes(backend) -> None:
 
 def calibration_measures(backend: Backend, seed: int = 0) -> tuple[float, np.ndarray]:
     """Mean per-step deviation from the mean step and final std per axis, in mm."""
-    trajectories = casml.sample_trajectories(backend, scripted("lift"), 22, seed)
+    trajectories = sample_trajectories(backend, scripted("lift"), 22, seed)
     states = np.stack([t.states for t in trajectories])
     steps = np.diff(states, axis=1)
     deviation = np.linalg.norm(steps - steps.mean(axis=0), axis=2).mean() * 1e3
@@ -293,6 +299,6 @@ def test_noise_calibration(backend) -> None:
 
 def test_noise_free_backend_is_deterministic_across_seeds(quiet) -> None:
     actions = scripted("circle")[:15]
-    a = casml.rollout(quiet, actions, 1).states
-    b = casml.rollout(quiet, actions, 2).states
+    a = rollout(quiet, actions, 1).states
+    b = rollout(quiet, actions, 2).states
     assert np.array_equal(a, b)
