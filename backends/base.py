@@ -203,6 +203,18 @@ class BaseBackend(ABC):
         ValueError
             For a wrong shape or a NaN/inf entry.
         """
+        if (
+            type(action) is np.ndarray
+            and action.dtype == np.float64
+            and action.shape == (self.action_dim,)
+        ):
+            # fast path: one dot product checks finiteness and gives the norm
+            squared = float(action @ action)
+            if math.isfinite(squared):
+                cap = self.action_cap
+                if cap is None or squared <= cap * cap:
+                    return action
+                return action * (cap / math.sqrt(squared))
         array = np.asarray(action)
         if array.shape != (self.action_dim,):
             raise ValueError(
