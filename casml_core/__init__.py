@@ -1,13 +1,21 @@
 """casml: learn a robot's dynamics from a handful of trajectories (CASML).
 
-The public names are resolved lazily, so ``import casml`` stays fast and never
-loads a simulator or the Rerun SDK.
+The learner's names are imported here; the rest (config loading, the runner,
+backends, plugins) resolve lazily, so ``import casml`` never loads a
+simulator or the Rerun SDK.
 """
 
 from __future__ import annotations
 
 import importlib
 from typing import Any
+
+# Eager on purpose: ``approximate`` and ``rollout`` are both a submodule and a
+# function.  Importing the submodule binds the module as the package
+# attribute; binding the function right after, here, makes the function win
+# for good (later imports of the submodule do not rebind it).
+from casml.approximate import approximate, approximate_many
+from casml.rollout import rollout, sample_trajectories
 
 __version__ = "0.1.0"
 
@@ -18,9 +26,9 @@ _LAZY = {
     "SuccessorsBatch": "successors:SuccessorsBatch",
     "CaseBase": "case_base:CaseBase",
     "CASML": "model:CASML",
-    "approximate": "approximate:approximate",
-    "approximate_many": "approximate:approximate_many",
     "metrics": "metrics",
+    "datasets": "datasets",
+    "policies": "policies",
     "errors": "errors",
     "CasmlError": "errors:CasmlError",
     "ConfigError": "errors:ConfigError",
@@ -34,11 +42,16 @@ _LAZY = {
     "run": "runner:run",
     "RunResult": "runner:RunResult",
     "make_backend": "backends:make_backend",
-    "rollout": "rollout:rollout",
-    "sample_trajectories": "rollout:sample_trajectories",
 }
 
-__all__ = ["__version__", *sorted(_LAZY)]
+__all__ = [
+    "__version__",
+    "approximate",
+    "approximate_many",
+    "rollout",
+    "sample_trajectories",
+    *sorted(_LAZY),
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -45,3 +45,13 @@ def test_public_names_resolve():
         "ConfigError",
     ):
         assert getattr(casml, name) is not None
+
+
+def test_functions_named_like_their_modules_stay_functions():
+    code = (
+        "import casml.approximate, casml.rollout, casml; "
+        "from casml.approximate import approximate_many; "
+        "print(type(casml.approximate).__name__, type(casml.rollout).__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["function", "function"]
