@@ -13,7 +13,6 @@ from __future__ import annotations
 import inspect
 import re
 import weakref
-from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -87,7 +86,7 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
     Returns
     -------
     type of pydantic.BaseModel
-        A subclass of ``cls.Params`` with a required ``name`` field equal to ``cls.name``.
+        A subclass of ``cls.Params`` with a ``name`` field that must equal ``cls.name``.
     """
     params = cls.Params
     if "name" in params.model_fields:
@@ -102,7 +101,10 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
         __module__=PUBLIC_MODULE,
         name=(
             Literal[cls.name],  # type: ignore[valid-type]
-            Field(description=f"Selects the {kind} strategy {cls.name!r} (plugin {plugin!r})."),
+            Field(
+                cls.name,
+                description=f"Selects the {kind} strategy {cls.name!r} (plugin {plugin!r}).",
+            ),
         ),
     )
 
@@ -123,9 +125,9 @@ def build_model_config(strategies: StrategyRegistry) -> type[BaseModel]:
         }
         default = defaults[kind] if defaults[kind] in members else next(iter(members))
         fields[kind] = (
-            tagged_union("name", f"{kind} strategy", members),
+            tagged_union("name", f"{kind} strategy", members, default=default),
             Field(
-                default_factory=partial(members[default], name=default),
+                default_factory=members[default],
                 description=f"The {kind} strategy: {{name: ..., ...parameters}}, one of "
                 + ", ".join(repr(n) for n in members)
                 + f"; default {default!r} with its default parameters.",
@@ -151,7 +153,7 @@ def backend_section(name: str, manager: PluginManager) -> type[BaseModel]:
     title = f"Backend{_camel(name)}Section"
     name_field = (
         Literal[name],  # type: ignore[valid-type]
-        Field(description=f"Selects the backend {name!r} (plugin {spec.plugin!r})."),
+        Field(name, description=f"Selects the backend {name!r} (plugin {spec.plugin!r})."),
     )
     try:
         params = manager.backend_params_model(name)
@@ -272,9 +274,9 @@ def build_run_config(manager: PluginManager | None = None) -> type[RunConfigBase
         __doc__=RunConfigBase.__doc__,
         __module__=PUBLIC_MODULE,
         backend=(
-            tagged_union("name", "backend", backends),
+            tagged_union("name", "backend", backends, default=default_backend),
             Field(
-                default_factory=partial(backends[default_backend], name=default_backend),
+                default_factory=backends[default_backend],
                 description="The simulated robot: {name: ..., ...parameters}, one of "
                 + ", ".join(repr(n) for n in backends)
                 + f"; default {default_backend!r}.",

@@ -28,7 +28,9 @@ def is_tag(part: object) -> bool:
     return isinstance(part, str) and part in _TAGS
 
 
-def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) -> Any:
+def tagged_union(
+    field: str, what: str, members: Mapping[str, type[BaseModel]], default: str | None = None
+) -> Any:
     """An annotated union of ``members`` chosen by the value of key ``field``.
 
     Parameters
@@ -39,6 +41,10 @@ def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) 
         What the choices are, for messages: ``"retrieval strategy"``.
     members : mapping of str to pydantic model class
         Choice value to the model that validates the section.
+    default : str, optional
+        The choice of a mapping without ``field`` (so ``--set
+        model.scoring.n_states=5`` works on a config without a scoring
+        section); without a default, ``field`` is required.
 
     Returns
     -------
@@ -52,7 +58,7 @@ def tagged_union(field: str, what: str, members: Mapping[str, type[BaseModel]]) 
 
     def pick(value: Any) -> str | None:
         if isinstance(value, Mapping):
-            choice = value.get(field)
+            choice = value.get(field, default)
         elif isinstance(value, BaseModel):
             choice = getattr(value, field, None)
         else:

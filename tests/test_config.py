@@ -235,11 +235,11 @@ BAD = [
         10,
     ),
     (
-        "missing-strategy-name",
-        ("{name: radius, radius: 0.001}", "{radius: 0.001}"),
+        "strategy-name-not-a-string",
+        ("{name: radius, radius: 0.001}", "{name: 5, radius: 0.001}"),
         None,
         "model.retrieval.name",
-        ["required: the retrieval strategy"],
+        ["unknown retrieval strategy 5", "'knn'"],
         10,
     ),
     (
@@ -340,6 +340,21 @@ def test_every_problem_is_listed_at_once(tmp_path, manager):
     assert [i.line for i in error.errors] == [None, 4, 10, 11]
     assert "4 problem(s)" in str(error) and str(error.errors[0]) in str(error)
     assert isinstance(error, ValueError)
+
+
+def test_sections_without_name_take_the_default(tmp_path, manager):
+    text = "experiment: {kind: approximation}\npolicies: {policy: {kind: scripted, name: lift}}\n"
+    config = casml.load_config(
+        write(tmp_path, text),
+        ["model.scoring.n_states=5", "backend.servo_noise=0", "model.retrieval.radius=0.02"],
+        plugin_manager=manager,
+    )
+    assert (config.model.scoring.name, config.model.scoring.n_states) == ("hmm", 5)
+    assert (config.backend.name, config.backend.servo_noise) == ("mujoco", 0)
+    assert config.model.retrieval.radius == 0.02
+    error = errors_of(write(tmp_path, text), manager, ["model.retrieval.k=3"])
+    assert error.errors[0].path == "model.retrieval.k"
+    assert "the keys here are: radius, name" in error.errors[0].message
 
 
 # -- overrides -------------------------------------------------------------------------------------

@@ -1,0 +1,205 @@
+"""The ``casml`` command: sub-commands, exit codes 0/2/1, clean messages on stderr."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+import casml
+from casml.cli import main
+from casml.plugins.manager import PluginManager, set_plugin_manager
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """\
+experiment: {kind: approximation, n_instances: 2, n_train: 3}
+policies: {policy: {kind: random, n_steps: 12, seed: 0}}
+model: {retrieval: {name: radius, radius: 0.01}}
+logging: {rerun: {enabled: false}, progress: false}
+executor: {backend: sequential, n_jobs: 1}
+"""
+
+
+@pytest.fixture(autouse=True)
+def builtins_only(monkeypatch):
+    """Run every command with a manager that has the built-ins only."""
+    monkeypatch.setenv("CASML_DISABLE_PLUGINS", "1")
+    manager = PluginManager(load_entrypoints=False)
+    previous = set_plugin_manager(manager)
+    yield manager
+    set_plugin_manager(previous)
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY + f"output: {tmp_path / 'out'}\n")
+    return path
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"casml {casml.__version__}"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [[], ["fly"], ["run"], ["validate"], ["schema", "--indent", "x"], ["run", "c.yaml", "--bogus"]],
+    ids=[
+        "nothing",
+        "unknown-command",
+        "run-no-config",
+        "validate-no-config",
+        "bad-int",
+        "bad-flag",
+    ],
+)
+def test_bad_usage_exits_2(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "usage: casml" in err and "error:" in err and "Traceback" not in err
+
+
+def test_validate_good_config(tiny, capsys):
+    assert main(["validate", str(tiny)]) == 0
+    out = capsys.readouterr().out
+    assert "valid (approximation experiment on mujoco; model radius, cosine, casml, hmm" in out
+    assert main(["validate", str(tiny), "--quiet"]) == 0
+    assert capsys.readouterr().out == ""
+
+
+def test_validate_show_prints_a_resolved_config_that_validates(tiny, tmp_path, capsys):
+    assert main(["validate", str(tiny), "--show", "--set", "model.scoring.n_states=3"]) == 0
+    resolved = yaml.safe_load(capsys.readouterr().out)
+    assert resolved["model"]["scoring"] == {
+        **casml.CASML().get_config()["scoring"],
+        "n_states": 3,
+    }
+    again = tmp_path / "resolved.yaml"
+    again.write_text(yaml.safe_dump(resolved))
+    assert main(["validate", str(again), "--quiet"]) == 0
+
+
+def test_validate_bad_config_exits_2_naming_every_field(tiny, capsys):
+    code = main(
+        ["validate", str(tiny), "--set", "model.retrieval.radius=-1", "--set", "seed=minus"]
+    )
+    assert code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err
+    assert err.startswith("casml validate: invalid configuration in")
+    assert "model.retrieval.radius" in err and "seed" in err and "2 problem(s)" in err
+    assert "Traceback" not in err and "pydantic" not in err
+
+
+def test_validate_unreadable_and_invalid_yaml(tmp_path, capsys):
+    assert main(["validate", str(tmp_path / "none.yaml")]) == 2
+    assert "cannot read the config file" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("experiment: {kind: approximation\n")
+    assert main(["validate", str(bad)]) == 2
+    assert "invalid YAML" in capsys.readouterr().err
+
+
+def test_bad_override_syntax_exits_2(tiny, capsys):
+    assert main(["validate", str(tiny), "--set", "model.retrieval.radius"]) == 2
+    assert "override 'model.retrieval.radius' has no '='" in capsys.readouterr().err
+
+
+def test_schema_prints_the_json_schema(capsys):
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert schema["title"] == "casml run config"
+    assert {"experiment", "backend", "policies", "model"} <= set(schema["properties"])
+
+
+def test_plugins_lists_strategies_backends_and_parameters(capsys):
+    assert main(["plugins"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("casml  (builtin; casml.plugins.builtin)")
+    assert "retrieval strategy 'radius'  (casml.plugins.retrieval.RadiusRetrieval)" in out
+    assert "radius: float = default 0.001  Retrieval radius in metres (> 0)." in out
+    assert "rho: float = default 0.97" in out
+    assert "covariance_type: {'full', 'diag', 'spherical', 'tied'} = default 'full'" in out
+    assert "backend 'mujoco'  (casml.backends.mujoco_nao:MujocoNaoBackend)" in out
+    assert "servo_noise: float = default" in out
+
+
+def test_plugins_json(capsys):
+    assert main(["plugins", "--json"]) == 0
+    (builtin,) = json.loads(capsys.readouterr().out)
+    kinds = {(s["kind"], s["name"]) for s in builtin["strategies"]}
+    assert ("scoring", "hmm") in kinds and ("retrieval", "knn") in kinds
+    knn = next(s for s in builtin["strategies"] if s["name"] == "knn")
+    assert knn["params"] == [
+        {
+            "name": "k",
+            "type": "int",
+            "required": False,
+            "default": 5,
+            "description": "Number of nearest cases to retrieve (>= 1).",
+        }
+    ]
+
+
+def test_run_with_a_bad_config_exits_2(tiny, capsys):
+    assert main(["run", str(tiny), "--set", "model.reuse.rho=3"]) == 2
+    assert "model.reuse.rho" in capsys.readouterr().err
+
+
+def test_run_out_that_is_a_file_exits_2(tiny, tmp_path, capsys):
+    taken = tmp_path / "taken.txt"
+    taken.write_text("x")
+    assert main(["run", str(tiny), "--out", str(taken)]) == 2
+    err = capsys.readouterr().err
+    assert "output" in err and "existing file" in err
+
+
+def test_run_succeeds_and_writes_results(tiny, tmp_path, capsys):
+    out = tmp_path / "elsewhere"
+    assert main(["run", str(tiny), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"results in {out}" in printed and "position" in printed and " mm" in printed
+    assert (out / "results.json").is_file()
+    assert main(["run", str(tiny), "--out", str(out), "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == ""
+
+
+def test_failed_run_exits_1_naming_the_plugin(tiny, builtins_only, capsys):
+    class Faulty:
+        @casml.hookimpl
+        def casml_run_start(self, units):
+            raise RuntimeError("disk full")
+
+    builtins_only.register(Faulty(), "faulty-sink")
+    assert main(["run", str(tiny), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "plugin 'faulty-sink'" in err and "disk full" in err and "Traceback" not in err
+
+
+def test_disable_plugins_flag(tiny, capsys, monkeypatch):
+    monkeypatch.delenv("CASML_DISABLE_PLUGINS")
+    assert main(["--disable-plugins", "plugins", "--json"]) == 0
+    assert [p["name"] for p in json.loads(capsys.readouterr().out)] == ["casml"]
+
+
+def test_console_script(tiny):
+    """The installed ``casml`` entry point: exit codes and stderr in a real process."""
+    exe = Path(sys.executable).with_name("casml")
+    done = subprocess.run([str(exe), "--version"], capture_output=True, text=True, check=False)
+    assert (done.returncode, done.stdout.strip()) == (0, f"casml {casml.__version__}")
+    done = subprocess.run(
+        [str(exe), "validate", str(tiny), "--set", "experiment.n_instances=0"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert "experiment.n_instances" in done.stderr and "Traceback" not in done.stderr
