@@ -120,7 +120,8 @@ def trajectory_comparison(
     s = np.asarray(sampled, dtype=float) * MM
     a = np.asarray(approximated, dtype=float) * MM
     fig = plt.figure(figsize=(15, 4.2))
-    ax3 = fig.add_subplot(1, 4, 1, projection="3d")
+    grid = fig.add_gridspec(1, 4, width_ratios=(1.25, 1, 1, 1), wspace=0.5)
+    ax3 = fig.add_subplot(grid[0], projection="3d")
     steps = np.arange(s.shape[1])
     for arr, label in ((s, "sampled"), (a, "approximated")):
         if len(arr):
@@ -128,10 +129,11 @@ def trajectory_comparison(
             ax3.plot(*mean.T, color=_COLORS[label], label=f"{label} (mean of {len(arr)})")
     ax3.set_xlabel("x (mm)")
     ax3.set_ylabel("y (mm)")
-    ax3.set_zlabel("z (mm)")
+    ax3.set_zlabel("z (mm)", labelpad=-2)
+    ax3.tick_params(labelsize=7)
     ax3.legend(fontsize=7, loc="upper left")
     for k, axis in enumerate(AXES):
-        ax = fig.add_subplot(1, 4, k + 2)
+        ax = fig.add_subplot(grid[k + 1])
         for arr, label in ((s, "sampled"), (a, "approximated")):
             if not len(arr):
                 continue
@@ -150,7 +152,6 @@ def trajectory_comparison(
         if k == 0:
             ax.legend(fontsize=7)
     fig.suptitle(title)
-    fig.subplots_adjust(wspace=0.45)
     return _save(fig, path)
 
 
