@@ -230,7 +230,7 @@ def _check_in_model(cls: type[Strategy]) -> None:
     from casml.model import CASML
 
     train = _data()
-    model = CASML(**{cls.kind: cls()}).fit(train)
+    model = CASML(**{cls.kind: cls()}).fit(train)  # type: ignore[arg-type]
     episode = train[0]
     succ = model.successors(episode.states[3], episode.actions[3])
     probs = np.asarray(succ.probs)

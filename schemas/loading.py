@@ -141,20 +141,20 @@ def parse_overrides(overrides: Overrides) -> list[tuple[Loc, Any, str]]:
     if overrides is None:
         return []
     if isinstance(overrides, Mapping):
-        items = [(str(k), v, False) for k, v in overrides.items()]
+        items: list[tuple[str, Any, bool | None]] = [
+            (str(k), v, False) for k, v in overrides.items()
+        ]
     elif isinstance(overrides, str):
         raise ConfigError(
             [ConfigIssue("", f"overrides must be a list of KEY=VALUE strings, got {overrides!r}")]
         )
     else:
         items = []
-        for text in overrides:
-            key, sep, value = str(text).partition("=")
-            if not sep:
-                items.append((key.strip(), None, None))
-            else:
-                items.append((key.strip(), value, True))
-    parsed, issues = [], []
+        for item in overrides:
+            key, sep, raw = str(item).partition("=")
+            items.append((key.strip(), raw, True) if sep else (key.strip(), None, None))
+    parsed: list[tuple[Loc, Any, str]] = []
+    issues: list[ConfigIssue] = []
     for key, value, from_text in items:
         label = key or "<override>"
         if from_text is None:
@@ -177,8 +177,9 @@ def parse_overrides(overrides: Overrides) -> list[tuple[Loc, Any, str]]:
             )
             continue
         if from_text:
+            text = str(value)
             try:
-                value = yaml.safe_load(value) if value.strip() else None
+                value = yaml.safe_load(text) if text.strip() else None
             except yaml.YAMLError as exc:
                 problem = getattr(exc, "problem", None) or str(exc)
                 issues.append(

@@ -99,8 +99,8 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
         __base__=params,
         __doc__=_summary(cls) or f"The {kind} strategy {cls.name!r}.",
         __module__=PUBLIC_MODULE,
-        name=(
-            Literal[cls.name],  # type: ignore[valid-type]
+        name=(  # type: ignore[arg-type]
+            Literal[cls.name],
             Field(
                 cls.name,
                 description=f"Selects the {kind} strategy {cls.name!r} (plugin {plugin!r}).",
@@ -151,8 +151,8 @@ def backend_section(name: str, manager: PluginManager) -> type[BaseModel]:
     """
     spec = manager.backends.spec(name)
     title = f"Backend{_camel(name)}Section"
-    name_field = (
-        Literal[name],  # type: ignore[valid-type]
+    name_field: Any = (
+        Literal[name],
         Field(name, description=f"Selects the backend {name!r} (plugin {spec.plugin!r})."),
     )
     try:

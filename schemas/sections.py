@@ -192,11 +192,11 @@ PolicySpec = tagged_union(
 class PoliciesConfig(Section):
     """The policies a run learns and approximates."""
 
-    policy: PolicySpec = Field(
+    policy: PolicySpec = Field(  # type: ignore[valid-type]
         description="The evaluated policy (approximation, radius_sweep); the unseen test "
         "policy (generalization)."
     )
-    train: list[PolicySpec] = Field(
+    train: list[PolicySpec] = Field(  # type: ignore[valid-type]
         default_factory=list,
         description="Generalization only: the training policies, one simulator trajectory "
         "each (the paper uses 10).",
