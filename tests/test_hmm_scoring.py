@@ -127,3 +127,19 @@ def test_failed_baum_welch_falls_back_to_the_mixture():
         hmm = fit_gaussian_hmm(line, np.array([30]), n_states=3, n_iter=20, regularization=1e-12)
     assert np.isfinite(hmm.score(line)), "the fallback HMM must still score"
     assert all(issubclass(w.category, ConvergenceWarning | RuntimeWarning) for w in caught)
+
+
+def test_ten_full_states_on_benchmark_data_fit_where_plain_hmmlearn_fails():
+    """hmmlearn's own Baum-Welch raises here; the data-scaled floor keeps the fit valid."""
+    from hmmlearn.hmm import GaussianHMM
+
+    train, _ = synthetic_benchmark()
+    X = np.vstack([t.states for t in train])
+    lengths = np.array([len(t.states) for t in train])
+    with pytest.raises(ValueError, match="positive-definite"):
+        GaussianHMM(10, "full", n_iter=10, random_state=0).fit(X, lengths)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)  # no fallback was needed
+        hmm = fit_gaussian_hmm(X, lengths, n_states=10, n_iter=10)
+    initial = fit_gaussian_hmm(X, lengths, n_states=10, n_iter=0)
+    assert hmm.score(X, lengths) > initial.score(X, lengths)  # Baum-Welch improved it
