@@ -258,7 +258,7 @@ def plan_units(
     """
     exp = dict(config["experiment"])
     kind = exp.get("kind")
-    common = {
+    common: dict[str, Any] = {
         "kind": kind,
         "seed": int(config.get("seed", 0)),
         "experiment": exp,

@@ -400,7 +400,8 @@ def _figures(
     tag = f"{backend}, {len(units)} units"
     paths: list[Path] = []
     if kind in ("approximation", "generalization"):
-        references, approximations = [], []
+        references: list[NDArray] = []
+        approximations: list[NDArray] = []
         for unit, record in zip(units, records, strict=True):
             data = load_unit_arrays(store.load_arrays(unit.id))
             if kind == "approximation" or not references:

@@ -193,7 +193,7 @@ class UnitStore:
         """
         json_path, npz_path = self._paths(unit)
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, **arrays)
+        np.savez_compressed(buffer, **dict(arrays))  # type: ignore[arg-type]
         atomic_write_bytes(npz_path, buffer.getvalue())
         atomic_write_json(json_path, {**record, "config_hash": self.config_hash})
 
