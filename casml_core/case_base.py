@@ -13,9 +13,8 @@ __all__ = ["CaseBase"]
 class CaseBase:
     """Cases ``⟨s, a, Δs⟩`` in columns that grow by amortised doubling.
 
-    Each case is one row ``[s | Δs | a]`` of a preallocated array, so a
-    strategy that needs a state and its change together (retention) reads
-    both with one gather.  Appending copies O(1) amortised data per case, and
+    Each case is one row ``[s | Δs | a]`` of a preallocated array.
+    Appending copies O(1) amortised data per case, and
     the neighbour index over the states is updated incrementally, never
     rebuilt per insert.
 
@@ -38,8 +37,6 @@ class CaseBase:
         Read-only view of the actions ``a``.
     deltas : ndarray of shape (n_cases, state_dim)
         Read-only view of the state changes ``Δs = s' - s``.
-    states_deltas : ndarray of shape (n_cases, 2 * state_dim)
-        Read-only view of ``[s | Δs]`` side by side.
     action_norms : ndarray of shape (n_cases,)
         Read-only view of ``‖a‖``, kept for cosine reuse.
     action_units : ndarray of shape (n_cases, action_dim)
@@ -85,7 +82,6 @@ class CaseBase:
             view = {
                 "states": lambda: self._rows[:n, :d],
                 "deltas": lambda: self._rows[:n, d : 2 * d],
-                "states_deltas": lambda: self._rows[:n, : 2 * d],
                 "actions": lambda: self._rows[:n, 2 * d :],
                 "action_norms": lambda: self._action_norms[:n],
                 "action_units": lambda: self._action_units[:n],
@@ -103,11 +99,6 @@ class CaseBase:
     def deltas(self) -> NDArray:
         """Case state changes, shape (n_cases, state_dim), read-only."""
         return self._view("deltas")
-
-    @property
-    def states_deltas(self) -> NDArray:
-        """``[s | Δs]`` of every case, shape (n_cases, 2 * state_dim), read-only."""
-        return self._view("states_deltas")
 
     @property
     def actions(self) -> NDArray:

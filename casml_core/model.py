@@ -169,6 +169,10 @@ class CASML(BaseEstimator):
         self.reuse_ = strategies["reuse"]
         self.retention_ = strategies["retention"]
         self.scoring_ = strategies["scoring"]
+        for strategy in strategies.values():
+            check = getattr(strategy, "validate_dimensions", None)
+            if check is not None:
+                check(state_dim, action_dim)
         self.state_dim_ = state_dim
         self.action_dim_ = action_dim
         self.case_base_ = CaseBase(
@@ -296,7 +300,8 @@ class CASML(BaseEstimator):
         cb = self.case_base_
         if len(cb):
             reused = self._reused(s, a)
-            if not self.retention_.should_retain(cb, reused, s, delta):
+            predicted = self._predicted_deltas(reused, a)
+            if not self.retention_.should_retain(cb, reused, s, delta, predicted):
                 return
         cb.append(s, a, delta)
 
@@ -307,6 +312,17 @@ class CASML(BaseEstimator):
         if len(retrieved) == 0:
             return _EMPTY_INDEX
         return retrieved[self.reuse_.similar(cb, retrieved, a)]
+
+    def _predicted_deltas(self, cases: NDArray, actions: NDArray) -> NDArray:
+        """The state changes the reused ``cases`` predict for ``actions``.
+
+        The cases' own ``Δs`` (the paper), unless the reuse strategy adapts
+        them (``adapt``); ``actions`` is one action or one row per case.
+        """
+        adapt = getattr(self.reuse_, "adapt", None)
+        if adapt is None:
+            return self.case_base_.deltas[cases]
+        return adapt(self.case_base_, cases, actions)
 
     def _reused_batch(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
         """C_A of many queries as (query, case) pairs sorted by query.
@@ -388,7 +404,7 @@ class CASML(BaseEstimator):
         s = as_finite_array(state, "state", 1, self.state_dim_)
         a = as_finite_array(action, "action", 1, self.action_dim_)
         cases = self._reused(s, a)
-        candidates = s + self.case_base_.deltas[cases]
+        candidates = s + self._predicted_deltas(cases, a)
         if len(cases) == 0:
             return Successors(candidates, np.empty(0), np.empty(0), cases)
         ll = scorer.log_likelihood(s[None], candidates)
@@ -416,10 +432,9 @@ class CASML(BaseEstimator):
                 f"states and actions must have the same number of rows, got {len(S)} and {len(A)}"
             )
         qi, ci = self._reused_batch(S, A)
-        cb = self.case_base_
         offsets = np.zeros(len(S) + 1, dtype=np.intp)
         np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
-        candidates = S[qi] + cb.deltas[ci]
+        candidates = S[qi] + self._predicted_deltas(ci, A[qi])
         ll = scorer.log_likelihood(S, candidates, qi) if len(ci) else np.empty(0)
         probs = normalize_log_likelihoods(ll, offsets)
         return SuccessorsBatch(candidates, probs, ll, ci, offsets)

@@ -81,6 +81,13 @@ class Strategy:
             return getattr(params, item)
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {item!r}")
 
+    def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
+        """Check that the strategy's parameters suit the data's dimensions.
+
+        Called by the learner before it learns anything; the default accepts
+        every dimension.  Raise :class:`casml.ConfigError` naming the parameter.
+        """
+
     def get_config(self) -> dict[str, Any]:
         """The config section that rebuilds this strategy: ``{"name": ..., **params}``."""
         return {"name": self.name, **self.params.model_dump()}
@@ -114,7 +121,12 @@ class Retrieval(Protocol):
 
 @runtime_checkable
 class Reuse(Protocol):
-    """Keeps the retrieved cases whose action is similar to the query's (C_A)."""
+    """Keeps the retrieved cases whose action is similar to the query's (C_A).
+
+    A reuse strategy may also define ``adapt(case_base, cases, actions)``,
+    returning the state changes of shape (len(cases), state_dim) the cases
+    predict for the query actions; without it, a case predicts its own ``Δs``.
+    """
 
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
         """Boolean mask of shape (n,): case ``cases[i]``'s action is similar to row i of
@@ -128,9 +140,18 @@ class Retention(Protocol):
     """Decides whether a new experience is added to the case base."""
 
     def should_retain(
-        self, case_base: CaseBase, reused: NDArray, state: NDArray, delta: NDArray
+        self,
+        case_base: CaseBase,
+        reused: NDArray,
+        state: NDArray,
+        delta: NDArray,
+        predicted: NDArray,
     ) -> bool:
-        """True to add ``⟨state, action, delta⟩``; ``reused`` is C_A of the new case."""
+        """Return True to add ``⟨state, action, delta⟩`` to the case base.
+
+        ``reused`` is C_A of the new case (indices), ``predicted`` of shape
+        (len(reused), state_dim) the state changes those cases predict for it.
+        """
         ...
 
 

@@ -23,7 +23,9 @@ class CASMLRetention(Strategy):
     * ``C_A`` is non-empty;
     * the nearest state in ``C_A`` is within ``tau`` of the new state
       (``min ‖s_c - s‖ <= tau``);
-    * some case in ``C_A`` predicts the change: ``‖Δs_c - Δs‖ <= sigma``.
+    * some case in ``C_A`` predicts the change: ``‖Δs_c - Δs‖ <= sigma``,
+      with ``Δs_c`` the change the case predicts (its own, unless reuse
+      adapts it).
 
     So a tie at exactly ``tau`` or ``sigma`` counts as predicted (not
     retained), matching the paper's "retained if d > τ / d > σ".  An empty
@@ -57,15 +59,18 @@ class CASMLRetention(Strategy):
         )
 
     def should_retain(
-        self, case_base: CaseBase, reused: NDArray, state: NDArray, delta: NDArray
+        self,
+        case_base: CaseBase,
+        reused: NDArray,
+        state: NDArray,
+        delta: NDArray,
+        predicted: NDArray,
     ) -> bool:
+        """Return True unless ``C_A`` already predicts ``delta`` near ``state``."""
         if len(reused) == 0:
             return True
-        d = len(state)
-        diff = case_base.states_deltas[reused] - np.concatenate([state, delta])
-        diff *= diff
-        # per case: squared state distance and squared delta error; the minimum of each
-        nearest2, best_error2 = diff.reshape(len(reused), 2, d).sum(axis=2).min(axis=0)
-        if math.sqrt(nearest2) > self.params.tau:
+        gap = case_base.states[reused] - state
+        if math.sqrt(np.einsum("ij,ij->i", gap, gap).min()) > self.params.tau:
             return True
-        return math.sqrt(best_error2) > self.params.sigma
+        error = predicted - delta
+        return math.sqrt(np.einsum("ij,ij->i", error, error).min()) > self.params.sigma

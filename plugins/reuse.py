@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
 from casml.case_base import CaseBase
+from casml.errors import ConfigError, ConfigIssue
 from casml.strategies import Params, Strategy
 
 __all__ = ["CosineReuse"]
@@ -19,10 +22,20 @@ class CosineReuse(Strategy):
     (cos = 1 by convention: doing nothing is like doing nothing); a zero and
     a non-zero vector are never similar, whatever ``rho``.
 
+    A reused case predicts its own state change ``Δs_c`` (the paper).  With
+    ``adaptation="action_offset"`` it predicts ``Δs_c + (a - a_c)`` instead:
+    the case's deviation from its command, ``Δs_c - a_c``, carried over to the
+    new command.  That is the CBR *reuse* step proper (adapting a retrieved
+    solution to the new problem), and it is meaningful where an action is a
+    commanded state change in the state's units, as the Nao arm's Cartesian
+    displacements are; it then needs ``action_dim == state_dim``.
+
     Parameters
     ----------
     rho : float, default=0.97
         Threshold in [-1, 1] (the paper: 0.97, and 0.95 for unseen policies).
+    adaptation : {"none", "action_offset"}, default="none"
+        How a reused case's state change is adapted to the query action.
     """
 
     kind = "reuse"
@@ -36,8 +49,42 @@ class CosineReuse(Strategy):
             allow_inf_nan=False,
             description="Cosine-similarity threshold in [-1, 1] (unitless).",
         )
+        adaptation: Literal["none", "action_offset"] = Field(
+            "none",
+            description="'none': a case predicts its own state change (the paper); "
+            "'action_offset': Δs_c + (a - a_c), for actions that are commanded state "
+            "changes (needs action_dim == state_dim).",
+        )
+
+    def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
+        """Refuse ``action_offset`` when actions and states differ in dimension."""
+        if self.params.adaptation == "action_offset" and state_dim != action_dim:
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        "reuse.adaptation",
+                        "'action_offset' adds action differences to state changes, so it "
+                        f"needs action_dim == state_dim; got {action_dim} and {state_dim}",
+                    )
+                ]
+            )
+
+    def adapt(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
+        """State changes the ``cases`` predict for ``actions`` (one row, or one per case).
+
+        Returns
+        -------
+        ndarray of shape (len(cases), state_dim)
+        """
+        if self.params.adaptation == "none":
+            return case_base.deltas[cases]
+        return case_base.deltas[cases] + (actions - case_base.actions[cases])
 
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
+        """Mask of the ``cases`` whose action is cosine-similar to ``actions``.
+
+        ``actions`` is one action of shape (action_dim,) or one row per case.
+        """
         rho = self.params.rho
         units = case_base.action_units[cases]
         if actions.ndim == 1:

@@ -111,6 +111,32 @@ def test_one_seed_one_result_to_the_bit(policies):
     assert not np.array_equal(other.states, runs[0][0])
 
 
+def test_action_offset_adaptation_generalises_a_sagging_arm(policies):
+    """An arm that sags 0.5 mm per step under every command: s' = s + a + b.
+
+    Trained on one policy, plain reuse predicts the training actions' effects
+    ``a_c + b`` for an unseen, turned policy, an error of ``‖a - a_c‖`` per
+    step; action-offset adaptation predicts ``(a_c + b) + (a - a_c) = a + b``,
+    the truth.
+    """
+    start, sag = np.array([0.2, 0.1, 0.4]), np.array([0.0, 0.0, -0.0005])
+    policy = policies[0][:20]  # 20 steps: the turned path stays within the radius
+    train = [casml.Trajectory(integrate(start, policy + sag).states, policy)]
+    c, s = np.cos(0.15), np.sin(0.15)  # 8.6 degrees about z: within rho = 0.95
+    unseen = policy @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    truth = integrate(start, unseen + sag)
+    errors = {}
+    for adaptation in ("none", "action_offset"):
+        model = casml.CASML(
+            retrieval={"name": "radius", "radius": 0.02},
+            reuse={"name": "cosine", "rho": 0.95, "adaptation": adaptation},
+        ).fit(train)
+        approx = casml.approximate(model, unseen, np.random.default_rng(0), initial_state=start)
+        errors[adaptation] = metrics.delta(approx, [truth])
+    assert errors["none"] > 0.0003  # about ‖a - a_c‖: 0.15 rad of a 3 mm step
+    assert errors["action_offset"] < 1e-12
+
+
 def test_failure_carries_the_step():
     actions = np.tile([[0.003, 0.0, 0.0]], (10, 1))
     trajectory = integrate(np.zeros(3), actions)
@@ -225,7 +251,7 @@ def test_from_config_takes_the_issue_example():
     assert config["scoring"]["n_states"] == 2 and config["scoring"]["covariance_type"] == "full"
     assert casml.CASML().get_config() == {  # the defaults are the paper's Figure-4 values
         "retrieval": {"name": "radius", "radius": 0.001},
-        "reuse": {"name": "cosine", "rho": 0.97},
+        "reuse": {"name": "cosine", "rho": 0.97, "adaptation": "none"},
         "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
         "scoring": config["scoring"],
     }

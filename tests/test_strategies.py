@@ -108,8 +108,9 @@ def test_cosine_rules(case_action, query, rho, similar):
 
 # -- retention -----------------------------------------------------------------------
 def retain(cb, reused, state, delta, tau=0.005, sigma=0.001):
+    reused = np.asarray(reused, dtype=np.intp)
     return CASMLRetention(tau=tau, sigma=sigma).should_retain(
-        cb, np.asarray(reused, dtype=np.intp), np.asarray(state, float), np.asarray(delta, float)
+        cb, reused, np.asarray(state, float), np.asarray(delta, float), cb.deltas[reused]
     )
 
 
@@ -126,6 +127,28 @@ def test_retention_conditions():
     assert retain(cb, [0], [0.0, 0.0, 0.0], [0.0025, 0, 0])
     # the predicting case need not be the nearest one
     assert not retain(cb, [0, 1], [0.004, 0.0, 0.0], [0.0028, 0, 0])
+
+
+def test_retention_judges_the_predicted_change_not_the_stored_one():
+    cb = make_case_base([[0.0, 0.0, 0.0]], deltas=[[0.003, 0.0, 0.0]])
+    state, delta = np.zeros(3), np.array([0.001, 0.0, 0.0])
+    retention = CASMLRetention(tau=0.005, sigma=0.001)
+    assert retention.should_retain(cb, np.array([0]), state, delta, cb.deltas[[0]])
+    assert not retention.should_retain(cb, np.array([0]), state, delta, delta[None])
+
+
+def test_action_offset_adaptation():
+    cb = make_case_base(
+        [[0.0, 0.0, 0.0]], actions=[[0.004, 0.0, 0.0]], deltas=[[0.003, 0.0, 0.001]]
+    )
+    query = np.array([0.0, 0.004, 0.0])
+    plain = CosineReuse(rho=0.0).adapt(cb, np.array([0]), query)
+    adapted = CosineReuse(rho=0.0, adaptation="action_offset").adapt(cb, np.array([0]), query)
+    np.testing.assert_array_equal(plain, [[0.003, 0.0, 0.001]])
+    # the case fell 1 mm short in x and rose 1 mm in z: so does the new command
+    np.testing.assert_allclose(adapted, [[-0.001, 0.004, 0.001]], atol=1e-15)
+    with pytest.raises(ConfigError, match=r"reuse\.adaptation.*action_dim == state_dim"):
+        CosineReuse(adaptation="action_offset").validate_dimensions(3, 2)
 
 
 def test_retention_ties_at_exactly_tau_and_sigma_are_not_retained():
@@ -163,6 +186,6 @@ def test_strategies_are_value_objects():
     assert RadiusRetrieval(radius=0.002) == RadiusRetrieval(radius=0.002)
     assert RadiusRetrieval(radius=0.002) != RadiusRetrieval(radius=0.003)
     assert RadiusRetrieval(radius=0.002).get_config() == {"name": "radius", "radius": 0.002}
-    assert repr(CosineReuse(rho=0.5)) == "CosineReuse(rho=0.5)"
+    assert repr(CosineReuse(rho=0.5)) == "CosineReuse(rho=0.5, adaptation='none')"
     with pytest.raises(Exception, match="frozen"):
         RadiusRetrieval().params.radius = 2.0  # type: ignore[misc]
