@@ -11,30 +11,70 @@ is not re-added every cycle.  A joint whose step would cross a position limit
 is stopped at the limit and the remaining joints are solved again for the
 rest of the displacement; then the step is scaled down, direction kept, until
 no joint exceeds its velocity limit over the cycle.
+
+The algorithm is one for every backend; the forward kinematics and position
+Jacobian it needs come from a :class:`Kinematics` callable the backend
+supplies: MuJoCo's own C kinematics on a dedicated ``MjData``
+(:func:`casml.backends.mujoco_nao.mujoco_kinematics`) or the plain-float
+chain of :meth:`casml.backends.nao_model.ArmModel.kinematics` (PyBullet, and
+the default).  ``tests/test_backends.py`` checks that they agree.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import add, le, sub, truediv
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .nao_model import ArmModel
 
-__all__ = ["CYCLE", "CartesianIK", "dls_step"]
+__all__ = ["CYCLE", "CartesianIK", "Kinematics", "dls_step"]
 
 CYCLE = 0.02
 """Length of one control cycle in seconds (ALMotion runs at 50 Hz)."""
 
 
-def _dls(rows: list[list[float]], dx: list[float], lam2: float, idx: list[int]) -> list[float]:
-    """``Jᵀ (J Jᵀ + λ² I)⁻¹ dx`` over the columns ``idx`` of a 3-row Jacobian, on floats."""
+class Kinematics(Protocol):
+    """End-effector position and position Jacobian at joint angles, on plain floats.
+
+    What :class:`CartesianIK` calls twice per cycle.  It may reuse internal
+    buffers, but the lists it returns must be new (the IK keeps them).
+    """
+
+    def __call__(self, q: list[float], /) -> tuple[list[float], list[list[float]]]:
+        """Forward kinematics and Jacobian at ``q``.
+
+        Parameters
+        ----------
+        q : list of float
+            Joint angles in radians, root to tip.
+
+        Returns
+        -------
+        position : list of 3 float
+            End-effector position in the torso frame, metres.
+        rows : list of 3 lists of n_joints float
+            The rows of ``d position / d q``, metres per radian.
+        """
+        ...
+
+
+def _dls(
+    rows: list[list[float]], dx: list[float], lam2: float, idx: list[int] | None = None
+) -> list[float]:
+    """``Jᵀ (J Jᵀ + λ² I)⁻¹ dx`` over the columns ``idx`` (None: all) of a 3-row Jacobian.
+
+    On plain floats: for a 3 × 5 Jacobian this is several times faster than
+    numpy, whose per-call overhead exceeds the arithmetic.
+    """
     r0, r1, r2 = rows
+    columns = zip(r0, r1, r2, strict=True) if idx is None else [(r0[k], r1[k], r2[k]) for k in idx]
     a = b = c = d = e = f = 0.0
-    for k in idx:
-        x, y, z = r0[k], r1[k], r2[k]
+    for x, y, z in columns:
         a += x * x
         b += x * y
         c += x * z
@@ -55,6 +95,8 @@ def _dls(rows: list[list[float]], dx: list[float], lam2: float, idx: list[int]) 
     y0 = (c00 * u + c01 * v + c02 * w) / det
     y1 = (c01 * u + c11 * v + c12 * w) / det
     y2 = (c02 * u + c12 * v + c22 * w) / det
+    if idx is None:
+        return [x * y0 + y * y1 + z * y2 for x, y, z in zip(r0, r1, r2, strict=True)]
     return [r0[k] * y0 + r1[k] * y1 + r2[k] * y2 for k in idx]
 
 
@@ -76,8 +118,7 @@ def dls_step(jacobian: NDArray, dx: NDArray, damping: float) -> NDArray:
         Joint step ``Jᵀ (J Jᵀ + λ² I)⁻¹ dx`` in radians.
     """
     rows = np.asarray(jacobian, dtype=np.float64).tolist()
-    idx = list(range(len(rows[0])))
-    return np.array(_dls(rows, np.asarray(dx, dtype=np.float64).tolist(), damping**2, idx))
+    return np.array(_dls(rows, np.asarray(dx, dtype=np.float64).tolist(), damping**2))
 
 
 @dataclass
@@ -87,9 +128,12 @@ class CartesianIK:
     Parameters
     ----------
     model : ArmModel
-        Kinematics and limits.
+        Joint position and velocity limits.
     damping : float
         DLS damping λ in metres.
+    kinematics : Kinematics or None
+        Forward kinematics and Jacobian at a joint command; None uses the
+        model's plain-float chain, :meth:`ArmModel.kinematics`.
     cycle : float
         Control period in seconds; velocity limits bound a step to
         ``velocity * cycle`` radians per joint.
@@ -103,11 +147,13 @@ class CartesianIK:
 
     model: ArmModel
     damping: float
+    kinematics: Kinematics | None = None
     cycle: float = CYCLE
     max_halvings: int = 4
     min_progress: float = 0.25
 
     def __post_init__(self) -> None:
+        self._kin: Kinematics = self.kinematics or self.model.kinematics
         self._lower = self.model.lower.tolist()
         self._upper = self.model.upper.tolist()
         self._max_step = (self.model.velocity * self.cycle).tolist()
@@ -116,11 +162,11 @@ class CartesianIK:
 
     def _limited(self, q: list[float], rows: list[list[float]], dx: list[float]) -> list[float]:
         """DLS step from ``q``; joints that would cross a limit stop at it, the rest re-solve."""
+        target = list(map(add, q, _dls(rows, dx, self._lam2)))
         lower, upper = self._lower, self._upper
-        target = [qk + dk for qk, dk in zip(q, _dls(rows, dx, self._lam2, self._all), strict=True)]
-        out = [k for k in self._all if not lower[k] <= target[k] <= upper[k]]
-        if not out:
+        if all(map(le, lower, target)) and all(map(le, target, upper)):
             return target
+        out = [k for k in self._all if not lower[k] <= target[k] <= upper[k]]
         for k in out:
             target[k] = min(max(target[k], lower[k]), upper[k])
         rest = [dx[i] - sum(rows[i][k] * (target[k] - q[k]) for k in out) for i in range(3)]
@@ -130,7 +176,7 @@ class CartesianIK:
                 target[k] = min(max(q[k] + dk, lower[k]), upper[k])
         return target
 
-    def solve(self, q: NDArray, dx: NDArray) -> NDArray:
+    def solve(self, q: list[float], dx: list[float]) -> list[float]:
         """The next joint command for a displacement from the command ``q``.
 
         One limited DLS step; if it lands within ``|dx|/4`` of the goal
@@ -145,51 +191,61 @@ class CartesianIK:
 
         Parameters
         ----------
-        q : ndarray of shape (n_joints,)
-            Current joint command in radians, within the limits.
-        dx : ndarray of shape (3,)
+        q : list of float
+            Current joint command in radians, within the limits
+            (``ndarray.tolist()``: the step works on plain floats).
+        dx : list of 3 float
             Desired end-effector displacement in metres, torso frame.
 
         Returns
         -------
-        ndarray of shape (n_joints,)
+        list of float
             New joint command, within position limits and at most one cycle
             of each joint's velocity limit away from ``q``.
         """
-        kin = self.model.kinematics
-        ql = q.tolist()
-        d = dx.tolist()
-        p0, rows = kin(ql)
-        goal = [p0[0] + d[0], p0[1] + d[1], p0[2] + d[2]]
-        budget = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        target = self._limited(ql, rows, d)
+        kin = self._kin
+        d0, d1, d2 = dx
+        p0, rows = kin(q)
+        budget = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        target = self._limited(q, rows, dx)
         p1, rows1 = kin(target)
-        rest = [goal[0] - p1[0], goal[1] - p1[1], goal[2] - p1[2]]
-        if math.sqrt(rest[0] ** 2 + rest[1] ** 2 + rest[2] ** 2) <= 0.25 * budget:
-            target = self._limited(target, rows1, rest)
-            step = [t - qk for t, qk in zip(target, ql, strict=True)]
+        rest = [p0[0] + d0 - p1[0], p0[1] + d1 - p1[1], p0[2] + d2 - p1[2]]
+        r0, r1, r2 = rest
+        if math.sqrt(r0**2 + r1**2 + r2**2) <= 0.25 * budget:
+            step = list(map(sub, self._limited(target, rows1, rest), q))
         else:
-            # Blocked (a limit, full reach): accept only a displacement inside
-            # the ball whose diameter is dx, which the exact projection of dx
-            # onto the reachable directions satisfies, so the arm never moves
-            # away from the goal nor more than |dx|/2 sideways.
-            half = [0.5 * v for v in d]
-            step = [t - qk for t, qk in zip(target, ql, strict=True)]
-            p = p1
-            for _ in range(self.max_halvings + 1):
-                moved = [p[i] - p0[i] - half[i] for i in range(3)]
-                if math.sqrt(moved[0] ** 2 + moved[1] ** 2 + moved[2] ** 2) <= 0.5 * budget:
-                    break
-                step = [0.5 * s for s in step]
-                p = kin([qk + s for qk, s in zip(ql, step, strict=True)])[0]
-            else:
-                step = [0.0] * len(ql)
-            # Crawling along a limit with large joint motions for a sliver of
-            # the commanded displacement is worse than stopping.
-            progress = sum((p[i] - p0[i]) * d[i] for i in range(3)) / budget if budget else 0.0
-            if progress < self.min_progress * budget:
-                step = [0.0] * len(ql)
-        ratio = max(abs(s) / m for s, m in zip(step, self._max_step, strict=True))
+            step = self._blocked(q, dx, p0, p1, list(map(sub, target, q)))
+        # velocity limits: scale the whole step down, direction kept
+        ratio = max(map(truediv, map(abs, step), self._max_step))
         if ratio > 1.0:
             step = [s / ratio for s in step]
-        return np.array([qk + s for qk, s in zip(ql, step, strict=True)])
+        return list(map(add, q, step))
+
+    def _blocked(
+        self, q: list[float], dx: list[float], p0: list[float], p1: list[float], step: list[float]
+    ) -> list[float]:
+        """The step for a blocked goal (a limit, full reach), or zeros: see :meth:`solve`.
+
+        Accepts only a displacement inside the ball whose diameter is ``dx``,
+        which the exact projection of ``dx`` onto the reachable directions
+        satisfies, so the arm never moves away from the goal nor more than
+        ``|dx|/2`` sideways.
+        """
+        kin = self._kin
+        budget = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+        half = [0.5 * v for v in dx]
+        p = p1
+        for _ in range(self.max_halvings + 1):
+            moved = [p[i] - p0[i] - half[i] for i in range(3)]
+            if math.sqrt(moved[0] ** 2 + moved[1] ** 2 + moved[2] ** 2) <= 0.5 * budget:
+                break
+            step = [0.5 * s for s in step]
+            p = kin([qk + s for qk, s in zip(q, step, strict=True)])[0]
+        else:
+            return [0.0] * len(q)
+        # Crawling along a limit with large joint motions for a sliver of
+        # the commanded displacement is worse than stopping.
+        progress = sum((p[i] - p0[i]) * dx[i] for i in range(3)) / budget if budget else 0.0
+        if progress < self.min_progress * budget:
+            return [0.0] * len(q)
+        return step

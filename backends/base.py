@@ -25,6 +25,8 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 __all__ = ["Backend", "BaseBackend", "BaseParams", "clip_norm", "validate_params"]
 
+_FLOAT64 = np.dtype(np.float64)
+
 
 @runtime_checkable
 class Backend(Protocol):
@@ -205,11 +207,12 @@ class BaseBackend(ABC):
         """
         if (
             type(action) is np.ndarray
-            and action.dtype == np.float64
+            and action.dtype is _FLOAT64
             and action.shape == (self.action_dim,)
         ):
             # fast path: one dot product checks finiteness and gives the norm
-            squared = float(action @ action)
+            # (ndarray.dot: the same BLAS dot as ``@``, without matmul's dispatch)
+            squared = float(action.dot(action))
             if math.isfinite(squared):
                 cap = self.action_cap
                 if cap is None or squared <= cap * cap:

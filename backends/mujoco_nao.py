@@ -16,6 +16,10 @@ the bent start pose would then put its servo at ω·dt ≈ 2, on the edge of
 instability of the explicit stiffness term; ``1 / (M⁻¹)_jj`` rather than
 ``M_jj`` because the coupled arm oscillated near the workspace boundary with
 the latter (servo forces at their limits, 13 mm tracking errors against 4 mm).
+
+The IK's forward kinematics and Jacobian are MuJoCo's own
+(:func:`mujoco_kinematics`: ``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``
+on a second ``MjData`` that holds the joint command, never the episode's).
 """
 
 from __future__ import annotations
@@ -29,12 +33,13 @@ from pydantic import Field
 from casml.errors import BackendUnavailable
 
 from .nao_arm import NaoArmBackend, NaoArmParams
-from .nao_model import EFFECTOR, MJCF_FILE, asset_path
+from .nao_model import ARM_JOINTS, EFFECTOR, MJCF_FILE, asset_path
 
 if TYPE_CHECKING:
+    from .arm_control import Kinematics
     from .base import BaseParams
 
-__all__ = ["MujocoNaoBackend"]
+__all__ = ["MujocoNaoBackend", "MujocoNaoParams", "mujoco_kinematics"]
 
 
 def _import_mujoco() -> Any:
@@ -46,6 +51,46 @@ def _import_mujoco() -> Any:
             "(it is a dependency of casml; reinstall casml)"
         ) from exc
     return mujoco
+
+
+def mujoco_kinematics(mujoco: Any, model: Any, data: Any, site: int) -> Kinematics:
+    """The IK's kinematics by MuJoCo's C functions, on a dedicated ``MjData``.
+
+    Each call writes ``q`` into ``data.qpos`` and runs ``mj_kinematics``
+    (frames), ``mj_comPos`` (the ``cdof`` and subtree centres of mass the
+    Jacobian is built from) and ``mj_jacSite``; nothing else of ``data`` is
+    used, so ``data`` must not be the episode's.
+
+    Parameters
+    ----------
+    mujoco : module
+        The ``mujoco`` package.
+    model : mujoco.MjModel
+        A model whose ``qpos`` is the arm's joint vector (one hinge per joint).
+    data : mujoco.MjData
+        Scratch data for ``model``, owned by the returned function.
+    site : int
+        Id of the end-effector site.
+
+    Returns
+    -------
+    Kinematics
+        ``q -> (position, jacobian rows)`` on plain floats, torso frame, m
+        and m/rad.
+    """
+    qpos = data.qpos
+    position = data.site_xpos[site]
+    jacp = np.zeros((3, model.nv))
+    frames, com_pos, jac_site = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_jacSite
+
+    def kinematics(q: list[float], /) -> tuple[list[float], list[list[float]]]:
+        qpos[:] = q
+        frames(model, data)
+        com_pos(model, data)
+        jac_site(model, data, jacp, None, site)
+        return position.tolist(), jacp.tolist()
+
+    return kinematics
 
 
 class MujocoNaoParams(NaoArmParams):
@@ -92,30 +137,48 @@ class MujocoNaoBackend(NaoArmBackend):
         super().__init__(**params)
         mujoco = _import_mujoco()
         self._mj = mujoco
-        self.mj_model = mujoco.MjModel.from_xml_path(str(asset_path(MJCF_FILE)))
-        self.mj_model.opt.timestep = self.params.physics_timestep
-        self.mj_data = mujoco.MjData(self.mj_model)
-        self._site = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, EFFECTOR)
+        m = self.mj_model = mujoco.MjModel.from_xml_path(str(asset_path(MJCF_FILE)))
+        joints = tuple(m.joint(i).name for i in range(m.njnt))
+        if joints != ARM_JOINTS or m.nq != m.nv or m.nu != m.nv:
+            raise ValueError(f"{MJCF_FILE}: expected one actuated hinge per joint {ARM_JOINTS}")
+        m.opt.timestep = self.params.physics_timestep
+        self.mj_data = mujoco.MjData(m)
+        self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, EFFECTOR)
         self._substeps = self.params.substeps
-        self._kin_data = mujoco.MjData(self.mj_model)
-        self._inv_m = np.zeros((self.mj_model.nv, self.mj_model.nv))
-        self._eye = np.eye(self.mj_model.nv)
+        self._kin_data = mujoco.MjData(m)
+        self._kinematics = mujoco_kinematics(mujoco, m, self._kin_data, self._site)
+        self._set_kinematics(self._kinematics)
+        # Views into the model and data, and preallocated buffers, so a cycle
+        # allocates nothing: the gains are written in place.
+        self._inv_m = np.zeros((m.nv, m.nv))
+        self._inv_m_diag = self._inv_m.diagonal()
+        self._eye = np.eye(m.nv)
+        self._inertia = np.zeros(m.nu)
+        self._inertia_column = self._inertia[:, None]
         self._omega2 = self.params.servo_frequency**2
-        self._two_omega = 2.0 * self.params.servo_frequency
-        self.kp = np.zeros(self.mj_model.nu)
-        self.kv = np.zeros(self.mj_model.nu)
+        self._bias_scale = np.array([-self._omega2, -2.0 * self.params.servo_frequency])
+        self._kp = m.actuator_gainprm[:, 0]
+        self._bias = m.actuator_biasprm[:, 1:3]  # (-kp, -kv) per actuator
+        self._ctrl = self.mj_data.ctrl
+        self._effector = self.mj_data.site_xpos[self._site]
+
+    @property
+    def kp(self) -> NDArray:
+        """Servo position gains of the current cycle, ndarray of shape (5,), N·m/rad."""
+        return self._kp.copy()
+
+    @property
+    def kv(self) -> NDArray:
+        """Servo velocity gains of the current cycle, ndarray of shape (5,), N·m·s/rad."""
+        return -self._bias[:, 1]
 
     def _update_gains(self) -> None:
         """Scale each servo's gains to its joint's effective inertia in the current pose."""
-        mujoco, m = self._mj, self.mj_model
         # M⁻¹ from the LDL factor of the last mj_step / mj_forward.
-        mujoco.mj_solveM(m, self.mj_data, self._inv_m, self._eye)
-        inertia = 1.0 / self._inv_m.diagonal()
-        self.kp = self._omega2 * inertia
-        self.kv = self._two_omega * inertia
-        m.actuator_gainprm[:, 0] = self.kp
-        m.actuator_biasprm[:, 1] = -self.kp
-        m.actuator_biasprm[:, 2] = -self.kv
+        self._mj.mj_solveM(self.mj_model, self.mj_data, self._inv_m, self._eye)
+        inertia = np.divide(1.0, self._inv_m_diag, out=self._inertia)
+        np.multiply(inertia, self._omega2, out=self._kp)  # kp = ω² I
+        np.multiply(self._inertia_column, self._bias_scale, out=self._bias)  # -kp, -kv = -2ω I
 
     def _sim_reset(self, q: NDArray) -> None:
         mujoco, m, d = self._mj, self.mj_model, self.mj_data
@@ -131,18 +194,22 @@ class MujocoNaoBackend(NaoArmBackend):
 
     def _sim_cycle(self, target: NDArray) -> None:
         self._update_gains()
-        self.mj_data.ctrl[:] = target
-        self._mj.mj_step(self.mj_model, self.mj_data, self._substeps)
-        self._mj.mj_kinematics(self.mj_model, self.mj_data)
+        self._ctrl[:] = target
+        mujoco, m, d = self._mj, self.mj_model, self.mj_data
+        mujoco.mj_step(m, d, self._substeps)
+        mujoco.mj_kinematics(m, d)  # site_xpos after the step
 
     def _sim_effector(self) -> NDArray:
-        return self.mj_data.site_xpos[self._site].copy()
+        return self._effector
 
     def _sim_joints(self) -> NDArray:
         return self.mj_data.qpos.copy()
 
     def forward_kinematics(self, q: NDArray) -> NDArray:
         """End-effector position at ``q`` by MuJoCo's kinematics (torso frame, m).
+
+        The IK's own kinematics (:func:`mujoco_kinematics`), on its dedicated
+        ``MjData``: the episode is untouched.
 
         Parameters
         ----------
@@ -153,10 +220,24 @@ class MujocoNaoBackend(NaoArmBackend):
         -------
         ndarray of shape (3,)
         """
-        self._kin_data.qpos[:] = q
-        self._mj.mj_kinematics(self.mj_model, self._kin_data)
-        return self._kin_data.site_xpos[self._site].copy()
+        return np.array(self._kinematics(np.asarray(q, dtype=np.float64).tolist())[0])
+
+    def jacobian(self, q: NDArray) -> NDArray:
+        """MuJoCo's position Jacobian of the end effector at ``q`` (``mj_jacSite``).
+
+        Parameters
+        ----------
+        q : ndarray of shape (5,)
+            Joint angles, rad.
+
+        Returns
+        -------
+        ndarray of shape (3, 5)
+            m/rad.
+        """
+        return np.array(self._kinematics(np.asarray(q, dtype=np.float64).tolist())[1])
 
     def _close_sim(self) -> None:
         self.mj_data = None
         self._kin_data = None
+        self._ctrl = self._effector = None

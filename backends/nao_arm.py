@@ -15,7 +15,14 @@ One :meth:`~casml.backends.BaseBackend.step` is one 20 ms ALMotion cycle:
 4. the state is the simulated end-effector position plus sensor noise.
 
 A simulator subclass implements only ``_sim_reset``, ``_sim_cycle``,
-``_sim_effector``, ``_sim_joints`` and ``_sim_close``.
+``_sim_effector``, ``_sim_joints``, ``forward_kinematics`` and, when it holds
+resources, ``_close_sim``.  The IK uses the plain-float kinematics of
+:class:`~.nao_model.ArmModel` unless the subclass hands it the simulator's own
+(:meth:`NaoArmBackend._set_kinematics`, as the MuJoCo backend does).
+
+The step allocates only what it returns: the joint command is a list of
+floats (the IK works on floats), the servo targets and the noise live in
+preallocated buffers.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field, model_validator
 
-from .arm_control import CYCLE, CartesianIK
+from .arm_control import CYCLE, CartesianIK, Kinematics
 from .base import BaseBackend, BaseParams
 from .nao_model import ARM_JOINTS, ArmModel, load_arm_model
 from .noise import ArmNoise
@@ -130,8 +137,6 @@ class NaoArmBackend(BaseBackend):
     ----------
     model : ArmModel
         Kinematics, limits and inertias of the arm.
-    joint_command : ndarray of shape (5,)
-        The current joint command (before servo noise), rad.
     """
 
     Params: ClassVar[type[BaseParams]] = NaoArmParams
@@ -143,29 +148,52 @@ class NaoArmBackend(BaseBackend):
         super().__init__(**params)
         self.action_cap = self.params.max_step
         self.model: ArmModel = load_arm_model()
-        self._ik = CartesianIK(self.model, self.params.dls_damping)
+        self._set_kinematics(self.model.kinematics)
         self._noise = ArmNoise(
             np.asarray(self.params.servo_drift), self.params.servo_noise, self.params.sensor_noise
         )
         self._lower = self.model.lower
         self._upper = self.model.upper
-        self.joint_command = np.asarray(self.params.start_pose, dtype=np.float64)
+        self._command: list[float] = list(self.params.start_pose)
+        self._target = np.zeros(self.model.n_joints)
+
+    def _set_kinematics(self, kinematics: Kinematics) -> None:
+        """Make the IK use ``kinematics`` for forward kinematics and the Jacobian.
+
+        A subclass calls it from ``__init__`` once its simulator exists, to
+        replace the default plain-float chain with the simulator's own.
+
+        Parameters
+        ----------
+        kinematics : Kinematics
+            ``q -> (position, jacobian rows)`` on plain floats.
+        """
+        self._ik = CartesianIK(self.model, self.params.dls_damping, kinematics)
+
+    @property
+    def joint_command(self) -> NDArray:
+        """The current joint command (before servo noise), ndarray of shape (5,), rad."""
+        return np.array(self._command)
 
     # ------------------------------------------------------------------ template
     def _reset_sim(self, rng: np.random.Generator) -> NDArray:
         perturb = self.params.start_perturbation * rng.standard_normal(self.model.n_joints)
         q0 = np.clip(np.asarray(self.params.start_pose) + perturb, self._lower, self._upper)
         self._noise.reset(rng)
-        self.joint_command = q0
+        self._command = q0.tolist()
         self._sim_reset(q0)
         return self._sim_effector() + self._noise.sensor
 
     def _apply_action(self, action: NDArray) -> NDArray:
-        self.joint_command = self._ik.solve(self.joint_command, action)
-        target = self.joint_command + self._noise.cycle(self.np_random)
-        np.clip(target, self._lower, self._upper, out=target)
+        command = self._command = self._ik.solve(self._command, action.tolist())
+        noise = self._noise
+        target = self._target
+        # _np_random, not the np_random property: step() runs only after reset() made it
+        np.add(command, noise.cycle(self._np_random), out=target)  # type: ignore[arg-type]
+        np.maximum(target, self._lower, out=target)  # np.clip, without its Python wrapper
+        np.minimum(target, self._upper, out=target)
         self._sim_cycle(target)
-        return self._sim_effector() + self._noise.sensor
+        return self._sim_effector() + noise.sensor
 
     # ------------------------------------------------------------------ extras
     def joint_positions(self) -> NDArray:
@@ -174,7 +202,7 @@ class NaoArmBackend(BaseBackend):
 
     def effector_position(self) -> NDArray:
         """Noise-free end-effector position in the torso frame, ndarray of shape (3,), m."""
-        return self._sim_effector()
+        return np.array(self._sim_effector())
 
     @abstractmethod
     def forward_kinematics(self, q: NDArray) -> NDArray:
@@ -200,11 +228,17 @@ class NaoArmBackend(BaseBackend):
 
     @abstractmethod
     def _sim_cycle(self, target: NDArray) -> None:
-        """Hold the servo targets ``target`` (rad) for one 20 ms cycle of physics."""
+        """Hold the servo targets ``target`` (rad) for one 20 ms cycle of physics.
+
+        ``target`` is a buffer the next cycle overwrites: copy it to keep it.
+        """
 
     @abstractmethod
     def _sim_effector(self) -> NDArray:
-        """Current end-effector position, torso frame, m, ndarray of shape (3,)."""
+        """Current end-effector position, torso frame, m, ndarray of shape (3,).
+
+        May be a view into the simulator's state; callers copy it.
+        """
 
     @abstractmethod
     def _sim_joints(self) -> NDArray:

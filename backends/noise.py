@@ -28,6 +28,10 @@ __all__ = ["ArmNoise"]
 class ArmNoise:
     """Per-episode servo drift, per-cycle servo noise and sensor noise.
 
+    Nothing is allocated per cycle: the draws land in a preallocated buffer
+    (:attr:`sensor` is a view into it) and :meth:`cycle` returns a buffer of
+    its own; the next cycle overwrites both (copy them to keep them).
+
     Parameters
     ----------
     servo_drift : array-like of shape (n_joints,)
@@ -36,18 +40,31 @@ class ArmNoise:
         Standard deviation of the per-cycle servo target noise, rad.
     sensor_noise : float
         Standard deviation of the position sensor noise per axis, m.
+
+    Attributes
+    ----------
+    rate : ndarray of shape (n_joints,)
+        This episode's drift rates, rad per cycle.
+    offset : ndarray of shape (n_joints,)
+        The accumulated drift (the servo offset), rad.
+    sensor : ndarray of shape (3,)
+        This cycle's sensor error, m.
     """
 
     def __init__(self, servo_drift: NDArray, servo_noise: float, sensor_noise: float) -> None:
         self.servo_drift = np.asarray(servo_drift, dtype=np.float64)
-        self.n_joints = self.servo_drift.shape[0]
-        self.scale = np.concatenate([np.full(self.n_joints, servo_noise), np.full(3, sensor_noise)])
-        self.rate = np.zeros(self.n_joints)
-        self.offset = np.zeros(self.n_joints)
-        self.sensor = np.zeros(3)
+        n = self.n_joints = self.servo_drift.shape[0]
+        self.scale = np.concatenate([np.full(n, servo_noise), np.full(3, sensor_noise)])
+        self.rate = np.zeros(n)
+        self.offset = np.zeros(n)
+        self._draw = np.zeros(n + 3)
+        self._servo_draw = self._draw[:n]
+        self._sensor_scale = self.scale[n:]
+        self.sensor = self._draw[n:]
+        self._error = np.zeros(n)
 
     def reset(self, rng: np.random.Generator) -> None:
-        """Draw the episode's drift rates and zero the offsets.
+        """Draw the episode's drift rates and first sensor error; zero the offsets.
 
         Parameters
         ----------
@@ -55,8 +72,9 @@ class ArmNoise:
             The episode generator.
         """
         self.rate = self.servo_drift * rng.standard_normal(self.n_joints)
-        self.offset = np.zeros(self.n_joints)
-        self.sensor = self.scale[self.n_joints :] * rng.standard_normal(3)
+        self.offset[:] = 0.0
+        rng.standard_normal(out=self.sensor)
+        np.multiply(self.sensor, self._sensor_scale, out=self.sensor)
 
     def cycle(self, rng: np.random.Generator) -> NDArray:
         """Advance one cycle; return the servo target error to add to the command.
@@ -71,9 +89,12 @@ class ArmNoise:
         Returns
         -------
         ndarray of shape (n_joints,)
-            Servo target error in radians.
+            Servo target error in radians: a buffer that the next call
+            overwrites.
         """
-        draw = self.scale * rng.standard_normal(self.n_joints + 3)
-        self.offset += self.rate
-        self.sensor = draw[self.n_joints :]
-        return self.offset + draw[: self.n_joints]
+        draw = self._draw
+        rng.standard_normal(out=draw)
+        np.multiply(draw, self.scale, out=draw)
+        offset = self.offset
+        np.add(offset, self.rate, out=offset)
+        return np.add(offset, self._servo_draw, out=self._error)

@@ -16,6 +16,9 @@ from casml.backends import (
     get_backend_registry,
     make_backend,
 )
+from casml.backends.arm_control import CartesianIK
+from casml.backends.mujoco_nao import mujoco_kinematics
+from casml.backends.nao_model import EFFECTOR
 from casml.errors import BackendUnavailable
 from casml.policies import scripted
 from casml.rollout import rollout, sample_trajectories
@@ -142,12 +145,74 @@ def test_fk_mujoco_and_pybullet_agree_on_random_configurations() -> None:
         ref = np.array([model.forward(x) for x in q])
         assert np.abs(a - b).max() < 1e-6
         assert np.abs(a - ref).max() < 1e-6
-        # PyBullet's Jacobian (the one whose frame is easy to get wrong) vs numpy's
-        for x in q[:20]:
-            np.testing.assert_allclose(pb.jacobian(x), model.forward_jacobian(x)[1], atol=1e-6)
+        assert np.abs(a - ref).max() < 1e-12  # MuJoCo and numpy: the same chain in doubles
+        # The Jacobians: MuJoCo's mj_jacSite (what its IK uses), PyBullet's (the
+        # one whose frame is easy to get wrong) and numpy's (what PyBullet's IK uses)
+        numpy_jac = np.array([model.forward_jacobian(x)[1] for x in q])
+        mujoco_jac = np.array([mj.jacobian(x) for x in q])
+        assert np.abs(mujoco_jac - numpy_jac).max() < 1e-12
+        for x, jac in zip(q[:20], numpy_jac, strict=False):
+            np.testing.assert_allclose(pb.jacobian(x), jac, atol=1e-6)
     finally:
         mj.close()
         pb.close()
+
+
+def test_mujoco_jacobian_matches_finite_differences() -> None:
+    with _make("mujoco") as mj:
+        rng = np.random.default_rng(5)
+        h = 1e-6
+        for q in rng.uniform(mj.model.lower, mj.model.upper, size=(20, 5)):
+            numeric = np.column_stack(
+                [
+                    (mj.forward_kinematics(q + h * e) - mj.forward_kinematics(q - h * e)) / (2 * h)
+                    for e in np.eye(5)
+                ]
+            )
+            np.testing.assert_allclose(mj.jacobian(q), numeric, atol=1e-8)
+
+
+def test_one_ik_algorithm_with_either_kinematics() -> None:
+    """The shared DLS IK gives the same command on MuJoCo's and on numpy's kinematics.
+
+    Random commands across the workspace and 4 mm displacements in random
+    directions, limits included (a fifth of the commands start at a limit).
+    """
+    mujoco = pytest.importorskip("mujoco")
+    with _make("mujoco") as mj:
+        model, m = mj.model, mj.mj_model
+        site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, EFFECTOR)
+        kinematics = mujoco_kinematics(mujoco, m, mujoco.MjData(m), site)
+        native = CartesianIK(model, mj.params.dls_damping, kinematics)
+        plain = CartesianIK(model, mj.params.dls_damping)  # default: the numpy chain
+        rng = np.random.default_rng(8)
+        q = rng.uniform(model.lower, model.upper, size=(400, 5))
+        at_limit = rng.random(q.shape) < 0.05
+        q[at_limit] = np.where(rng.random(q.shape) < 0.5, model.lower, model.upper)[at_limit]
+        dx = rng.standard_normal((400, 3))
+        dx *= 0.004 / np.linalg.norm(dx, axis=1, keepdims=True)
+        a = np.array([native.solve(x.tolist(), d.tolist()) for x, d in zip(q, dx, strict=True)])
+        b = np.array([plain.solve(x.tolist(), d.tolist()) for x, d in zip(q, dx, strict=True)])
+    assert np.abs(a - b).max() < 1e-12
+    assert np.all(a >= model.lower) and np.all(a <= model.upper)
+    assert np.all(np.abs(a - q) <= model.velocity * 0.02 + 1e-15)
+    # the sample exercises every branch: limits, velocity limits, stopping
+    assert np.any((a == model.lower) | (a == model.upper), axis=1).sum() >= 40
+    assert np.any(np.abs(a - q) > model.velocity * 0.02 * (1 - 1e-9), axis=1).sum() >= 10
+    assert 0 < np.all(a == q, axis=1).sum() < 20
+
+
+def test_returned_arrays_are_not_reused_buffers(backend) -> None:
+    """The step writes into preallocated buffers; what it hands out must not alias them."""
+    first = backend.reset(seed=0)
+    kept = [first, backend.step(np.array([0.004, 0.0, 0.0]))]
+    command, position = backend.joint_command, backend.effector_position()
+    copies = [x.copy() for x in (*kept, command, position)]
+    for _ in range(3):
+        backend.step(np.array([0.0, 0.0, 0.004]))
+    for x, copy in zip((*kept, command, position), copies, strict=True):
+        assert np.array_equal(x, copy)
+    assert not np.array_equal(backend.effector_position(), position)  # the arm did move
 
 
 def test_reset_pose_is_the_start_pose(quiet) -> None:
