@@ -5,12 +5,10 @@ Simulator-agnostic: any object following :class:`casml.backends.Backend`.
 
 from __future__ import annotations
 
-import sys
-import types
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .trajectory import Trajectory, as_finite_array
 
@@ -45,19 +43,31 @@ def rollout(backend: Backend, actions: ArrayLike, seed: int | None) -> Trajector
     ValueError
         If ``actions`` is not a finite (n_steps >= 1, action_dim) array.
     """
+    return _run(backend, _check_actions(backend, actions), seed)
+
+
+def _check_actions(backend: Backend, actions: ArrayLike) -> NDArray:
+    """``actions`` as a finite float64 (n_steps >= 1, action_dim) array, or ValueError."""
     actions = as_finite_array(actions, "actions", 2, backend.action_dim)
-    n_steps = actions.shape[0]
-    if n_steps < 1:
+    if actions.shape[0] < 1:
         raise ValueError("actions must hold at least one step, got shape (0, action_dim)")
+    return actions
+
+
+def _run(backend: Backend, actions: NDArray, seed: int | None) -> Trajectory:
+    """:func:`rollout` for actions :func:`_check_actions` has accepted."""
+    n_steps = actions.shape[0]
     states = np.empty((n_steps + 1, backend.state_dim))
-    applied = actions.copy()
     states[0] = backend.reset(seed=seed)
     step = backend.step
-    reports = hasattr(backend, "last_action")
+    if not hasattr(backend, "last_action"):
+        for t in range(n_steps):
+            states[t + 1] = step(actions[t])
+        return Trajectory(states, actions.copy())
+    applied = np.empty_like(actions)
     for t in range(n_steps):
         states[t + 1] = step(actions[t])
-        if reports:
-            applied[t] = backend.last_action  # type: ignore[attr-defined]
+        applied[t] = backend.last_action
     return Trajectory(states, applied)
 
 
@@ -107,22 +117,12 @@ def sample_trajectories(
     -------
     list of Trajectory
         One per episode, in order.
+
+    Raises
+    ------
+    ValueError
+        If ``actions`` is not a finite (n_steps >= 1, action_dim) array
+        (checked once, before the first episode), or for a negative seed or n.
     """
-    actions = as_finite_array(actions, "actions", 2, backend.action_dim)
-    return [rollout(backend, actions, s) for s in episode_seeds(seed, n)]
-
-
-class _CallableModule(types.ModuleType):
-    """``casml.rollout`` is both this module and, lazily, the function ``rollout``.
-
-    Importing ``casml.rollout`` (the module) makes the import system bind the
-    module to the package attribute, shadowing ``casml/__init__``'s lazy
-    ``casml.rollout -> casml.rollout:rollout``; calling the module calls the
-    function, so ``casml.rollout(backend, actions, seed)`` works either way.
-    """
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Trajectory:
-        return rollout(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
+    actions = _check_actions(backend, actions)  # once, not once per episode
+    return [_run(backend, actions, s) for s in episode_seeds(seed, n)]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+import types
+
 import numpy as np
 import pytest
 
@@ -46,6 +49,25 @@ def test_rollout_validates_actions(arm) -> None:
         rollout(arm, np.full((5, 3), np.nan), seed=0)
     with pytest.raises(ValueError, match="at least one step"):
         rollout(arm, np.zeros((0, 3)), seed=0)
+
+
+def test_sample_trajectories_validates_before_any_episode(arm) -> None:
+    arm.reset(seed=4)
+    arm.step([0.001, 0.0, 0.0])
+    before = arm.effector_position()
+    for bad, match in ((np.zeros((0, 3)), "at least one step"), (np.zeros((4, 2)), "actions")):
+        with pytest.raises(ValueError, match=match):
+            sample_trajectories(arm, bad, 3, seed=0)
+    assert np.array_equal(arm.effector_position(), before)  # never reset
+    assert sample_trajectories(arm, scripted("lift"), 0, seed=0) == []
+
+
+def test_rollout_module_is_a_plain_module() -> None:
+    """casml.rollout is the function; the submodule is an ordinary, non-callable module."""
+    module = sys.modules["casml.rollout"]
+    assert type(module) is types.ModuleType
+    assert not callable(module)
+    assert casml.rollout is module.rollout is rollout
 
 
 def test_episode_seeds_rule() -> None:
