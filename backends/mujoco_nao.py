@@ -153,8 +153,7 @@ class MujocoNaoBackend(NaoArmBackend):
         self._inv_m = np.zeros((m.nv, m.nv))
         self._inv_m_diag = self._inv_m.diagonal()
         self._eye = np.eye(m.nv)
-        self._inertia = np.zeros(m.nu)
-        self._inertia_column = self._inertia[:, None]
+        self._inv_m_column = self._inv_m_diag[:, None]
         self._omega2 = self.params.servo_frequency**2
         self._bias_scale = np.array([-self._omega2, -2.0 * self.params.servo_frequency])
         self._kp = m.actuator_gainprm[:, 0]
@@ -176,9 +175,9 @@ class MujocoNaoBackend(NaoArmBackend):
         """Scale each servo's gains to its joint's effective inertia in the current pose."""
         # M⁻¹ from the LDL factor of the last mj_step / mj_forward.
         self._mj.mj_solveM(self.mj_model, self.mj_data, self._inv_m, self._eye)
-        inertia = np.divide(1.0, self._inv_m_diag, out=self._inertia)
-        np.multiply(inertia, self._omega2, out=self._kp)  # kp = ω² I
-        np.multiply(self._inertia_column, self._bias_scale, out=self._bias)  # -kp, -kv = -2ω I
+        # I_j = 1 / (M⁻¹)_jj: kp = ω² I, and (-kp, -kv) = (-ω², -2ω) I, written in place
+        np.divide(self._omega2, self._inv_m_diag, out=self._kp)
+        np.divide(self._bias_scale, self._inv_m_column, out=self._bias)
 
     def _sim_reset(self, q: NDArray) -> None:
         mujoco, m, d = self._mj, self.mj_model, self.mj_data
