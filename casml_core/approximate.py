@@ -35,6 +35,8 @@ def approximate(
     rng : numpy.random.Generator
         Source of every draw.
     initial_state : array-like of shape (state_dim,), optional
+        The start state; by default a uniform draw from the model's start
+        states ``D``.
 
     Returns
     -------
@@ -92,7 +94,22 @@ class ApproximationBatch:
         return self.failed_at < 0
 
     def trajectories(self, actions: ArrayLike) -> list[Trajectory]:
-        """The complete trajectories as :class:`Trajectory` objects."""
+        """The complete trajectories as :class:`Trajectory` objects.
+
+        The batch stores only states (the policy is shared), so the actions
+        are passed back in to pair each complete state sequence with them.
+
+        Parameters
+        ----------
+        actions : array-like of shape (n_steps, action_dim)
+            The policy the batch approximated, in the units of the backend
+            (metres for the Nao arm).
+
+        Returns
+        -------
+        list of Trajectory
+            One per complete trajectory, in batch order; failed ones are left out.
+        """
         acts = np.asarray(actions, dtype=float)
         return [Trajectory(s, acts) for s in self.states[self.complete]]
 
@@ -112,9 +129,11 @@ def approximate_many(
     model : CASML
         A fitted model.
     actions : array-like of shape (n_steps, action_dim)
+        The policy (an open-loop action sequence), shared by all trajectories.
     n : int
         Number of trajectories, >= 1.
     rng : numpy.random.Generator
+        Source of every draw.
     initial_states : array-like of shape (n, state_dim), optional
         Start states; by default ``n`` uniform draws from ``D``.
 

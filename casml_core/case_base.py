@@ -119,7 +119,22 @@ class CaseBase:
         """Add one case; return its index.
 
         The arguments are trusted to be finite float arrays of the right
-        shapes (the learner validates its inputs before calling this).
+        shapes (the learner validates its inputs before calling this), so the
+        per-experience cost stays O(1) amortised.
+
+        Parameters
+        ----------
+        state : ndarray of shape (state_dim,)
+            The case's state ``s``.
+        action : ndarray of shape (action_dim,)
+            The action ``a`` taken in ``s``.
+        delta : ndarray of shape (state_dim,)
+            The state change ``Δs = s' - s`` it caused.
+
+        Returns
+        -------
+        int
+            The new case's row index, ``len(self) - 1``.
         """
         i = self._n
         if i == len(self._rows):

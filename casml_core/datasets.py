@@ -22,10 +22,27 @@ def smooth_actions(
 
     The azimuth and elevation are each a running sum of ``uniform(-turn, turn)``
     draws (radians); the norms are ``uniform(min_norm, max_norm)`` (metres).
+    A slowly turning direction mimics a smooth end-effector policy, so nearby
+    cases have similar actions, as on the robot.
+
+    Parameters
+    ----------
+    n_steps : int
+        Number of actions.
+    random_state : numpy.random.RandomState
+        Source of the draws (a legacy ``RandomState`` so that the benchmark's
+        draws are reproducible across NumPy versions).
+    min_norm : float, default=0.002
+        Smallest action norm, metres.
+    max_norm : float, default=0.004
+        Largest action norm, metres.
+    turn : float, default=0.3
+        Half-width of each step's azimuth and elevation increments, radians.
 
     Returns
     -------
     ndarray of shape (n_steps, 3)
+        The actions, metres.
     """
     azimuth = np.cumsum(random_state.uniform(-turn, turn, n_steps))
     elevation = np.cumsum(random_state.uniform(-turn, turn, n_steps))
@@ -65,9 +82,10 @@ def synthetic_benchmark(
         experiences by default.
     noise : float, default=0.0005
         Standard deviation of the start and per-step noise, metres.
-    start : tuple of float
+    start : tuple of float, default=(0.2, 0.1, 0.4)
         Nominal start state, metres.
     seed : int, default=0
+        Seed of the ``numpy.random.RandomState`` every draw comes from.
 
     Returns
     -------

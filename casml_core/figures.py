@@ -72,12 +72,14 @@ def metrics_bar(stats: Mapping[str, Mapping[str, float | None]], path: Path, *, 
         ``{metric: {"mean": m, "std": s}}`` in metres; a None mean is drawn
         as a missing bar.
     path : pathlib.Path
-        The PNG to write.
+        The PNG to write; written atomically, so a crash never leaves half a file.
     title : str
+        The figure's title.
 
     Returns
     -------
     pathlib.Path
+        ``path``, once written.
     """
     plt = _pyplot()
     names = [m for m in METRICS if m in stats]
@@ -109,7 +111,9 @@ def trajectory_comparison(
     approximated : array-like of shape (n_approximated, n_steps + 1, state_dim)
         The complete approximated trajectories, one per model instance, m.
     path : pathlib.Path
+        The PNG to write; written atomically, so a crash never leaves half a file.
     title : str
+        The figure's title.
 
     Returns
     -------
@@ -171,11 +175,14 @@ def metrics_vs_radius(
     stats : sequence of mapping
         Per radius, ``{metric: {"mean": m, "std": s}}`` in metres.
     path : pathlib.Path
+        The PNG to write; written atomically, so a crash never leaves half a file.
     title : str
+        The figure's title.
 
     Returns
     -------
     pathlib.Path
+        ``path``, once written.
     """
     plt = _pyplot()
     r = np.asarray(radii, dtype=float) * MM
@@ -213,11 +220,14 @@ def failures_cases_vs_radius(
         Mean and standard deviation over model instances of the number of
         cases retained.
     path : pathlib.Path
+        The PNG to write; written atomically, so a crash never leaves half a file.
     title : str
+        The figure's title.
 
     Returns
     -------
     pathlib.Path
+        ``path``, once written.
     """
     plt = _pyplot()
     r = np.asarray(radii, dtype=float) * MM
@@ -247,7 +257,7 @@ def failures_cases_vs_radius(
 def deviation_plot(
     reference: ArrayLike, approximated: ArrayLike, path: Path, *, title: str
 ) -> Path:
-    """x/y/z deviation from the start position over the steps, in cm (Figure 6).
+    """Deviation from the start position along x, y and z over the steps, in cm (Figure 6).
 
     Parameters
     ----------
@@ -256,7 +266,9 @@ def deviation_plot(
     approximated : array-like of shape (n_approximated, n_steps + 1, state_dim)
         Complete approximated trajectories, m.
     path : pathlib.Path
+        The PNG to write; written atomically, so a crash never leaves half a file.
     title : str
+        The figure's title.
 
     Returns
     -------

@@ -38,10 +38,22 @@ COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")
 
 
 def logsumexp(a: NDArray, axis: int) -> NDArray:
-    """``log Σ exp(a)`` along ``axis``, stable; rows of all ``-inf`` give ``-inf``.
+    """Compute ``log Σ exp(a)`` along ``axis`` stably; rows of all ``-inf`` give ``-inf``.
 
     A lean replacement for :func:`scipy.special.logsumexp`, whose per-call
     overhead dominates the tiny arrays of a successor query.
+
+    Parameters
+    ----------
+    a : ndarray
+        Log-values, e.g. per-state log-probabilities.
+    axis : int
+        The axis to reduce.
+
+    Returns
+    -------
+    ndarray
+        ``a``'s shape without ``axis``.
     """
     peak = a.max(axis=axis, keepdims=True)
     peak = np.where(np.isfinite(peak), peak, 0.0)
@@ -55,7 +67,17 @@ def variance_scale(states: NDArray) -> float:
 
     Regularisation is a fraction of this, so it adapts to states in metres
     and steps in millimetres alike.  Falls back to the mean squared state
-    (then 1) when the states do not vary.
+    (then 1) when the states do not vary, so the scale is always > 0.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n_observations, state_dim)
+        Observed states, in any unit.
+
+    Returns
+    -------
+    float
+        The scale, in squared state units (m² for the Nao arm); > 0.
     """
     scale = float(np.var(states, axis=0).mean())
     if scale > 0:
@@ -65,7 +87,7 @@ def variance_scale(states: NDArray) -> float:
 
 
 class RegularizedGaussianHMM(GaussianHMM):
-    """hmmlearn's :class:`~hmmlearn.hmm.GaussianHMM` with a covariance floor in every M-step.
+    """A :class:`~hmmlearn.hmm.GaussianHMM` with a covariance floor in every M-step.
 
     hmmlearn regularises Baum–Welch only through ``covars_prior`` (default
     0.01, added to *every* entry of a full covariance and then divided by the
@@ -76,13 +98,47 @@ class RegularizedGaussianHMM(GaussianHMM):
     also keeps spherical variances in hmmlearn's documented shape
     ``(n_states,)`` after an M-step (hmmlearn 0.3.3 leaves them tiled).
 
+    Every parameter but ``covars_floor`` is hmmlearn's; only the defaults of
+    ``covars_prior`` (0, the floor replaces it) and ``implementation``
+    (``"scaling"``, 3x faster than ``"log"`` here) differ.
+
     Parameters
     ----------
+    n_components : int, default=1
+        Number of hidden states.
+    covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
+        Form of each state's emission covariance.
     covars_floor : float, default=0.0
-        Variance added to each covariance's diagonal, in squared state units.
-    **others
-        As :class:`hmmlearn.hmm.GaussianHMM`; ``covars_prior`` defaults to 0
-        and ``implementation`` to ``"scaling"`` (3x faster than ``"log"`` here).
+        Variance added to each covariance's diagonal after every M-step, in
+        squared state units (m² for the Nao arm).
+    min_covar : float, default=1e-3
+        hmmlearn's floor on the diagonal of initial covariances.
+    startprob_prior : float, default=1.0
+        Dirichlet prior of the start probabilities.
+    transmat_prior : float, default=1.0
+        Dirichlet prior of each row of the transition matrix.
+    means_prior, means_weight : float, default=0
+        Mean and precision of the Normal prior of the means.
+    covars_prior : float, default=0.0
+        hmmlearn's covariance prior; 0 because ``covars_floor`` regularises instead.
+    covars_weight : float, default=1
+        Weight of the covariance prior.
+    algorithm : {"viterbi", "map"}, default="viterbi"
+        Decoder algorithm (unused by casml, which only scores).
+    random_state : int, optional
+        Seed of hmmlearn's initialisation.
+    n_iter : int, default=10
+        Maximum number of Baum–Welch iterations.
+    tol : float, default=1e-2
+        Stop when the log-likelihood gains less than this.
+    verbose : bool, default=False
+        Print per-iteration convergence reports to stderr.
+    params, init_params : str, default="stmc"
+        Parameters updated in training / initialised before it: any of
+        ``s`` (start probabilities), ``t`` (transitions), ``m`` (means) and
+        ``c`` (covariances).
+    implementation : {"scaling", "log"}, default="scaling"
+        How the forward-backward pass avoids underflow.
     """
 
     def __init__(
@@ -203,14 +259,15 @@ def fit_gaussian_hmm(
         Number of observations in each episode; sums to ``n_observations``.
     n_states : int
         Hidden states requested.
-    covariance_type : {"full", "diag", "spherical", "tied"}
-    n_iter : int
+    covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
+        Form of each hidden state's emission covariance.
+    n_iter : int, default=0
         Baum–Welch iterations after initialisation (0: the mixture alone).
-    regularization : float
+    regularization : float, default=1e-6
         Variance added to every covariance's diagonal, in the mixture and in
         every Baum–Welch M-step, as a fraction of :func:`variance_scale` of
         the states.
-    random_state : int
+    random_state : int, default=0
         Seed of the mixture's k-means initialisation.
 
     Returns
@@ -280,7 +337,9 @@ class TwoStepForward:
     Attributes
     ----------
     log_startprob : ndarray of shape (n_states,)
+        ``log π``; ``-inf`` for a state that never starts an episode.
     log_transmat : ndarray of shape (n_states, n_states)
+        ``log A``; ``-inf`` for a transition never observed.
     precision_chol : ndarray of shape (state_dim, n_states * state_dim)
         Column block j is ``P_j / sqrt(2)`` with ``Σ_j^{-1} = P_j P_j^T``.
     mean_proj : ndarray of shape (n_states * state_dim,)
@@ -326,13 +385,38 @@ class TwoStepForward:
         )
 
     def log_emission(self, x: NDArray) -> NDArray:
-        """``log b_j(x)`` for observations of shape (n, state_dim): shape (n, n_states)."""
+        """Emission log-densities ``log b_j(x)`` of every observation under every state.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n_observations, state_dim)
+            Observations, in the units the HMM was fitted in.
+
+        Returns
+        -------
+        ndarray of shape (n_observations, n_states)
+            ``log b_j(x_i)`` in row i, column j.
+        """
         y = x @ self.precision_chol - self.mean_proj
         y *= y
         return self.log_norm - y @ self.block_sum
 
     def first_step(self, states: NDArray) -> NDArray:
-        """``t_j(s)`` of each query state (shape (n_queries, n_states))."""
+        """Compute the first forward step ``t_j(s)`` of each query state.
+
+        ``t_j(s) = logsumexp_i [log π_i + log b_i(s) + log A_ij]`` is shared
+        by every candidate successor of ``s``, so it is computed once per query.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_queries, state_dim)
+            The query states ``s``.
+
+        Returns
+        -------
+        ndarray of shape (n_queries, n_states)
+            ``t_j(s_q)`` in row q, column j.
+        """
         alpha = self.log_startprob + self.log_emission(states)
         return np.logaddexp.reduce(alpha[:, :, None] + self.log_transmat, axis=1)
 
@@ -344,13 +428,16 @@ class TwoStepForward:
         Parameters
         ----------
         states : ndarray of shape (n_queries, state_dim)
+            The query states.
         candidates : ndarray of shape (n_candidates, state_dim)
+            The candidate successors, of all queries.
         query_index : ndarray of intp, shape (n_candidates,), optional
             The query of each candidate; None when there is one query.
 
         Returns
         -------
         ndarray of shape (n_candidates,)
+            ``log p(s, s')`` of each candidate ``s'`` with its query ``s``.
         """
         if query_index is None:
             emission = self.log_emission(np.concatenate([states[:1], candidates]))

@@ -69,7 +69,9 @@ def position(
     Parameters
     ----------
     approximated : Trajectory or array-like of shape (n_steps + 1, state_dim)
+        The model's trajectory, metres for the Nao arm.
     sampled : sequence of Trajectory or array-like of shape (n_samples, n_steps + 1, state_dim)
+        The simulator's trajectories under the same policy, in the same units.
 
     Returns
     -------
@@ -89,11 +91,14 @@ def delta(approximated: Trajectory | ArrayLike, sampled: Sequence[Trajectory] | 
     Parameters
     ----------
     approximated : Trajectory or array-like of shape (n_steps + 1, state_dim)
+        The model's trajectory, metres for the Nao arm.
     sampled : sequence of Trajectory or array-like of shape (n_samples, n_steps + 1, state_dim)
+        The simulator's trajectories under the same policy, in the same units.
 
     Returns
     -------
     float
+        In state units; 0 for a perfect approximation.
     """
     approx = _approximated(approximated)
     mean = _sampled(sampled, approx).mean(axis=0)
@@ -117,13 +122,16 @@ def action(
     Parameters
     ----------
     approximated : Trajectory or array-like of shape (n_steps + 1, state_dim)
+        The model's trajectory, metres for the Nao arm.
     sampled : sequence of Trajectory or array-like of shape (n_samples, n_steps + 1, state_dim)
+        The simulator's trajectories under the same policy, in the same units.
     actions : array-like of shape (n_steps, state_dim), optional
         The intended actions; by default ``approximated.actions``.
 
     Returns
     -------
     float
+        In state units; 0 for a perfect approximation.
     """
     approx = _approximated(approximated)
     if actions is None:
@@ -154,11 +162,14 @@ def minmax(
     Parameters
     ----------
     approximated : Trajectory or array-like of shape (n_steps + 1, state_dim)
+        The model's trajectory, metres for the Nao arm.
     sampled : sequence of Trajectory or array-like of shape (n_samples, n_steps + 1, state_dim)
+        The simulator's trajectories under the same policy, in the same units.
 
     Returns
     -------
     float
+        In state units; 0 for a perfect approximation.
     """
     approx = _approximated(approximated)
     samples = _sampled(sampled, approx)
@@ -173,7 +184,28 @@ def evaluate(
     sampled: Sequence[Trajectory] | ArrayLike,
     actions: ArrayLike | None = None,
 ) -> dict[str, float]:
-    """All four metrics as ``{"action": ..., "minmax": ..., "delta": ..., "position": ...}``."""
+    """Compute all four metrics of one approximated trajectory at once.
+
+    Parameters
+    ----------
+    approximated : Trajectory or array-like of shape (n_steps + 1, state_dim)
+        The model's trajectory, metres for the Nao arm.
+    sampled : sequence of Trajectory or array-like of shape (n_samples, n_steps + 1, state_dim)
+        The simulator's trajectories under the same policy, in the same units.
+    actions : array-like of shape (n_steps, state_dim), optional
+        The intended actions, for :func:`action`; by default
+        ``approximated.actions``.
+
+    Returns
+    -------
+    dict of str to float
+        ``{"action": ..., "minmax": ..., "delta": ..., "position": ...}`` in
+        the order of :data:`METRICS`, state units.
+
+    See Also
+    --------
+    action, minmax, delta, position : The metrics, one at a time.
+    """
     return {
         "action": action(approximated, sampled, actions),
         "minmax": minmax(approximated, sampled),

@@ -232,16 +232,21 @@ class CASML(BaseEstimator):
 
         Parameters
         ----------
-        state, next_state : array-like of shape (state_dim,)
+        state : array-like of shape (state_dim,)
+            The state ``s`` the action was taken in (metres for the Nao arm).
         action : array-like of shape (action_dim,)
-        new_episode : bool or None
+            The action ``a``.
+        next_state : array-like of shape (state_dim,)
+            The state ``s'`` the action led to.
+        new_episode : bool or None, default=None
             Whether ``state`` starts an episode (and joins ``D``).  None: it
             does when it is the first experience or differs from the previous
             experience's ``next_state``.
 
         Returns
         -------
-        self
+        CASML
+            ``self``, so calls chain.
 
         Raises
         ------
@@ -391,7 +396,9 @@ class CASML(BaseEstimator):
         Parameters
         ----------
         state : array-like of shape (state_dim,)
+            The query state.
         action : array-like of shape (action_dim,)
+            The query action.
 
         Returns
         -------
@@ -442,15 +449,45 @@ class CASML(BaseEstimator):
     def sample(self, state: ArrayLike, action: ArrayLike, rng: np.random.Generator) -> NDArray:
         """Draw a next state from the successor distribution.
 
+        Parameters
+        ----------
+        state : array-like of shape (state_dim,)
+            The current state.
+        action : array-like of shape (action_dim,)
+            The action taken in it.
+        rng : numpy.random.Generator
+            Source of the draw; pass one generator through a whole rollout so
+            that a seed reproduces it.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            One of the candidate successors, drawn with its probability.
+
         Raises
         ------
         casml.NoPrediction
             When there is no candidate.
+
+        See Also
+        --------
+        successors : The whole distribution the draw comes from.
         """
         return self.successors(state, action).sample(rng)
 
     def sample_initial(self, rng: np.random.Generator) -> NDArray:
-        """Draw a start state uniformly from ``D``, shape (state_dim,)."""
+        """Draw a start state uniformly from the episodes' start states ``D``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the draw.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            A copy of one row of :attr:`initial_states`, so the caller may modify it.
+        """
         initial = self.initial_states
         return initial[int(rng.integers(len(initial)))].copy()
 

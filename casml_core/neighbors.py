@@ -64,7 +64,17 @@ class NeighborIndex:
 
     # -- maintenance ---------------------------------------------------------
     def add(self, point: NDArray) -> None:
-        """Insert one point of shape (dim,); amortised O(1)."""
+        """Insert one point in amortised O(1) time.
+
+        Storage doubles when full, and the KD-tree (above
+        ``brute_force_threshold`` points) is rebuilt only when the points
+        added since its last build outgrow a quarter of it.
+
+        Parameters
+        ----------
+        point : ndarray of shape (dim,)
+            The point, finite (not checked: the case base validates it).
+        """
         n = self._n
         if n == len(self._points):
             points = np.empty((2 * n, self.dim))
@@ -116,12 +126,14 @@ class NeighborIndex:
         Parameters
         ----------
         q : ndarray of shape (dim,)
+            The query point.
         radius : float
-            Inclusive bound, in the points' units.
+            Inclusive bound, in the points' units (metres for case states).
 
         Returns
         -------
-        ndarray of intp
+        ndarray of intp, shape (n_found,)
+            Point indices, ascending; empty when none is near.
         """
         if self._n == 0:
             return _EMPTY
@@ -146,6 +158,18 @@ class NeighborIndex:
         query's k-th distance bounds this one's by the triangle inequality
         (points are only ever added): the scan then partitions only the
         points inside that bound.  The result is the same as without it.
+
+        Parameters
+        ----------
+        q : ndarray of shape (dim,)
+            The query point.
+        k : int
+            Number of neighbours, >= 1.
+
+        Returns
+        -------
+        ndarray of intp, shape (min(k, n_points),)
+            Point indices, nearest first.
         """
         n = self._n
         if n == 0:
@@ -166,16 +190,15 @@ class NeighborIndex:
             return cand[np.lexsort((cand, d2))[:k]]
         d2 = self._expanded(q)
         qq = float(q @ q)
-        cand = None
+        warm: NDArray | None = None
         if self._last_knn is not None and self._last_knn[1] == k:
             last_q, _, last_kth2 = self._last_knn
             bound = math.sqrt(last_kth2) + math.sqrt(float((q - last_q) @ (q - last_q)))
             bound2 = bound * bound
             inside = np.nonzero(d2 <= bound2 - qq + _SLACK * (qq + bound2) + 1e-300)[0]
             if len(inside) >= k:
-                cand = inside[np.argpartition(d2[inside], k - 1)[:k]]
-        if cand is None:
-            cand = np.argpartition(d2, k - 1)[:k]
+                warm = inside[np.argpartition(d2[inside], k - 1)[:k]]
+        cand = np.argpartition(d2, k - 1)[:k] if warm is None else warm
         result = cand[np.lexsort((cand, d2[cand]))]
         kth = self._points[result[-1]] - q
         self._last_knn = (q.copy(), k, float(kth @ kth) * (1 + _SLACK))
@@ -195,10 +218,23 @@ class NeighborIndex:
         return d2
 
     def within_mask(self, queries: NDArray, radius: float) -> NDArray:
-        """Exact boolean mask (n_queries, n) of the points within ``radius`` of each query.
+        """Exact boolean mask of the points within ``radius`` of each query.
 
-        Meant for blocks of at most :attr:`block_rows` queries.  Only entries in
-        the rounding band of the expanded distance are re-checked exactly.
+        Meant for blocks of at most :attr:`block_rows` queries, as the mask is
+        dense.  Only entries in the rounding band of the expanded distance are
+        re-checked exactly.
+
+        Parameters
+        ----------
+        queries : ndarray of shape (n_queries, dim)
+            The query points.
+        radius : float
+            Inclusive bound, in the points' units.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_queries, n_points)
+            Entry ``[i, j]`` is True when point j lies within ``radius`` of query i.
         """
         d2 = self._expanded_block(queries)
         qq = np.einsum("ij,ij->i", queries, queries)[:, None]
@@ -218,11 +254,14 @@ class NeighborIndex:
         Parameters
         ----------
         queries : ndarray of shape (n_queries, dim)
+            The query points.
         radius : float
+            Inclusive bound, in the points' units.
 
         Returns
         -------
         query_index, point_index : ndarray of intp, each of shape (n_pairs,)
+            The pairs, as two flat arrays (a CSR-like layout without offsets).
         """
         if self._n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
@@ -235,7 +274,21 @@ class NeighborIndex:
         return np.concatenate(qi_parts), np.concatenate(pi_parts)
 
     def nearest_batch(self, queries: NDArray, k: int) -> tuple[NDArray, NDArray]:
-        """The ``k`` nearest points of every query as pairs sorted by query, nearest first."""
+        """The ``k`` nearest points of every query as pairs sorted by query, nearest first.
+
+        Parameters
+        ----------
+        queries : ndarray of shape (n_queries, dim)
+            The query points.
+        k : int
+            Number of neighbours per query, >= 1.
+
+        Returns
+        -------
+        query_index, point_index : ndarray of intp, each of shape (n_queries * min(k, n_points),)
+            The pairs; ties in distance are broken by the lower index, as in
+            :meth:`nearest`.
+        """
         n = self._n
         if n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY

@@ -73,7 +73,19 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write UTF-8 ``text`` to ``path`` atomically."""
+    """Write UTF-8 ``text`` to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination; its folder is created if missing.
+    text : str
+        The whole content.
+
+    See Also
+    --------
+    atomic_write_bytes : How the write is made atomic.
+    """
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
@@ -82,6 +94,18 @@ def atomic_write_json(path: Path, value: Any) -> None:
 
     NaN and infinities are refused (``allow_nan=False``): the records use
     ``None`` for a missing value, so the files are standard JSON.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination; its folder is created if missing.
+    value : object
+        Anything :func:`json.dumps` accepts, without NaN or infinity.
+
+    Raises
+    ------
+    ValueError
+        For a NaN or infinite float; nothing is written then.
     """
     atomic_write_text(path, json.dumps(value, indent=2, sort_keys=False, allow_nan=False) + "\n")
 
@@ -120,7 +144,21 @@ def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def diff_keys(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
-    """Dotted paths whose values differ between two nested mappings, sorted."""
+    """Dotted paths whose values differ between two nested mappings, sorted.
+
+    Explains why a stored run's config hash differs from the current one.
+
+    Parameters
+    ----------
+    old, new : mapping
+        Nested mappings, e.g. the stored and the current resolved config.
+
+    Returns
+    -------
+    list of str
+        Leaf paths such as ``"model.retrieval.radius"`` that differ, or exist
+        in only one of the mappings.
+    """
     a, b = _flatten(old), _flatten(new)
     return sorted(k for k in a.keys() | b.keys() if a.get(k, object()) != b.get(k, object()))
 
@@ -198,7 +236,20 @@ class UnitStore:
         atomic_write_json(json_path, {**record, "config_hash": self.config_hash})
 
     def load_record(self, unit: str) -> dict[str, Any] | None:
-        """The record of a finished unit, or None if it is missing, partial or stale."""
+        """The record of a finished unit, or None if it is missing, partial or stale.
+
+        Parameters
+        ----------
+        unit : str
+            The unit id (may contain ``/``).
+
+        Returns
+        -------
+        dict or None
+            The record as written by :meth:`write`; None unless both files
+            exist, the JSON parses and its ``config_hash`` is this run's, so a
+            resumed run recomputes any unit a killed run left half-written.
+        """
         json_path, npz_path = self._paths(unit)
         if not json_path.is_file() or not npz_path.is_file():
             return None
@@ -211,7 +262,20 @@ class UnitStore:
         return record
 
     def load_arrays(self, unit: str) -> dict[str, NDArray]:
-        """The arrays of a finished unit, loaded into memory."""
+        """The arrays of a finished unit, loaded into memory.
+
+        Parameters
+        ----------
+        unit : str
+            The unit id; check :meth:`load_record` first, which tells whether
+            the unit is finished.
+
+        Returns
+        -------
+        dict of str to ndarray
+            The arrays passed to :meth:`write`, read eagerly so that the file
+            is closed on return.
+        """
         _, npz_path = self._paths(unit)
         with np.load(npz_path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}

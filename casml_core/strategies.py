@@ -44,7 +44,12 @@ class Strategy:
     """Base class of strategies: validated parameters, value semantics.
 
     Subclasses set ``kind`` (one of ``STRATEGY_KINDS``), ``name`` (the name a
-    config uses) and ``Params`` (a :class:`Params` subclass).
+    config uses) and ``Params`` (a :class:`Params` subclass).  Annotating
+    ``params: Params`` after the nested class tells type checkers its fields;
+    mypy then needs the base spelled ``class Params(strategies.Params)``, as
+    it cannot resolve ``class Params(Params)`` next to that annotation.  A
+    subclass documents the fields of its ``Params`` under Parameters in its
+    class docstring: they are what ``**kwargs`` takes.
 
     Parameters
     ----------
@@ -84,8 +89,22 @@ class Strategy:
     def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
         """Check that the strategy's parameters suit the data's dimensions.
 
-        Called by the learner before it learns anything; the default accepts
-        every dimension.  Raise :class:`casml.ConfigError` naming the parameter.
+        Called by the learner before it learns anything, so that a parameter
+        that cannot fit the data fails at once with its name rather than deep
+        inside a query; the default accepts every dimension.
+
+        Parameters
+        ----------
+        state_dim : int
+            Dimension of a state (3 for the Nao arm's hand position).
+        action_dim : int
+            Dimension of an action.
+
+        Raises
+        ------
+        casml.ConfigError
+            In an override, naming ``<kind>.<parameter>``, when the
+            parameters cannot work with these dimensions.
         """
 
     def get_config(self) -> dict[str, Any]:
@@ -108,13 +127,39 @@ class Retrieval(Protocol):
     """Finds the cases whose state is near a query state (C_S)."""
 
     def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
-        """Indices of the retrieved cases for one state of shape (state_dim,)."""
+        """Indices of the cases retrieved for one query state.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search; its ``index`` answers neighbour queries.
+        state : ndarray of shape (state_dim,)
+            The query state, in the case states' units.
+
+        Returns
+        -------
+        ndarray of intp, shape (n_retrieved,)
+            Row indices into ``case_base``; may be empty.
+        """
         ...
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
-        """(query index, case index) pairs for states of shape (n_queries, state_dim).
+        """Retrieve the cases of many query states at once, as (query, case) pairs.
 
-        The pairs are sorted by query index.
+        The learner calls this for batched rollouts; it must agree with
+        :meth:`retrieve` query by query.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+
+        Returns
+        -------
+        query_index, case_index : ndarray of intp, each of shape (n_pairs,)
+            The pairs, sorted by query index.
         """
         ...
 
@@ -129,9 +174,23 @@ class Reuse(Protocol):
     """
 
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
-        """Boolean mask of shape (n,): case ``cases[i]``'s action is similar to row i of
-        ``actions`` of shape (n, action_dim), or to ``actions`` itself when it has
-        shape (action_dim,)."""
+        """Tell which retrieved cases have an action similar to the query action.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases; its ``actions`` (and cached ``action_units``) are read.
+        cases : ndarray of intp, shape (n,)
+            Indices of the retrieved cases.
+        actions : ndarray of shape (n, action_dim) or (action_dim,)
+            The query action of each case (row i for ``cases[i]``), or one
+            query action shared by all of them.
+
+        Returns
+        -------
+        ndarray of bool, shape (n,)
+            True where case ``cases[i]``'s action is similar to its query action.
+        """
         ...
 
 
@@ -147,10 +206,25 @@ class Retention(Protocol):
         delta: NDArray,
         predicted: NDArray,
     ) -> bool:
-        """Return True to add ``⟨state, action, delta⟩`` to the case base.
+        """Decide whether the experience ``⟨state, action, delta⟩`` joins the case base.
 
-        ``reused`` is C_A of the new case (indices), ``predicted`` of shape
-        (len(reused), state_dim) the state changes those cases predict for it.
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases before the new one.
+        reused : ndarray of intp, shape (n_reused,)
+            C_A of the new experience: the cases retrieved and reused for it.
+        state : ndarray of shape (state_dim,)
+            The experience's state.
+        delta : ndarray of shape (state_dim,)
+            Its observed state change ``s' - s``.
+        predicted : ndarray of shape (n_reused, state_dim)
+            The state changes the reused cases predict for it.
+
+        Returns
+        -------
+        bool
+            True to add the experience as a new case.
         """
         ...
 
@@ -160,8 +234,23 @@ class Scorer(Protocol):
     """Scores candidate successors; probabilities are a softmax of the scores."""
 
     def fit(self, states: NDArray, lengths: NDArray, rng: np.random.Generator) -> Self:
-        """Fit to observed states of shape (n_observations, state_dim), split into
-        episodes of the given lengths."""
+        """Fit the scorer to every observed state.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_observations, state_dim)
+            Every observed state, episodes concatenated.
+        lengths : ndarray of int, shape (n_episodes,)
+            Number of observations in each episode; sums to ``n_observations``.
+        rng : numpy.random.Generator
+            Source of any randomness (e.g. an initialisation), so that one
+            model seed gives one fitted scorer.
+
+        Returns
+        -------
+        Self
+            The fitted scorer.
+        """
         ...
 
     def log_likelihood(
@@ -169,7 +258,20 @@ class Scorer(Protocol):
     ) -> NDArray:
         """Log-likelihood of each two-step sequence ⟨states[query_index[j]], candidates[j]⟩.
 
-        ``states`` has shape (n_queries, state_dim), ``candidates`` (n_candidates,
-        state_dim); ``query_index`` None means every candidate belongs to query 0.
+        Parameters
+        ----------
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+        candidates : ndarray of shape (n_candidates, state_dim)
+            The candidate successors of all queries.
+        query_index : ndarray of intp, shape (n_candidates,), optional
+            The query of each candidate; None means every candidate belongs to
+            query 0 (the single-query fast path).
+
+        Returns
+        -------
+        ndarray of shape (n_candidates,)
+            Log-likelihoods; the learner turns them into probabilities per query
+            with a softmax, so only differences within a query matter.
         """
         ...

@@ -82,6 +82,19 @@ class Successors:
     def sample(self, rng: np.random.Generator) -> NDArray:
         """Draw one successor state; one uniform draw from ``rng``.
 
+        Exactly one draw per call keeps a seeded rollout reproducible whatever
+        the number of candidates.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the draw.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            A copy of the drawn candidate, chosen with probability ``probs[c]``.
+
         Raises
         ------
         casml.NoPrediction
@@ -146,11 +159,18 @@ class SuccessorsBatch:
     def sample(self, rng: np.random.Generator) -> NDArray:
         """Draw one successor per query; rows of failed queries are NaN.
 
-        Draws ``n_queries`` uniforms from ``rng`` at once.
+        Draws ``n_queries`` uniforms from ``rng`` at once, failed queries
+        included, so that a failure does not shift the other queries' draws.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the draws.
 
         Returns
         -------
         ndarray of shape (n_queries, state_dim)
+            Row q is query q's drawn successor, or NaN when it has no candidate.
         """
         n_queries = len(self)
         u = rng.random(n_queries)

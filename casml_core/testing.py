@@ -69,7 +69,29 @@ class Check:
 
 
 def check_backend(backend: Any, **kwargs: Any) -> None:
-    """Check a backend object; see :func:`casml.backends.checks.check_backend`."""
+    """Check that a backend object follows the :class:`~casml.backends.Backend` rules.
+
+    A re-export that imports the backends package only when called, so that
+    strategy authors can use :mod:`casml.testing` without the simulators.
+
+    Parameters
+    ----------
+    backend : Backend
+        The backend to check; it is reset several times and, by default,
+        closed at the end.
+    **kwargs
+        ``actions``, ``seed`` and ``close``, as
+        :func:`casml.backends.checks.check_backend` documents them.
+
+    Raises
+    ------
+    AssertionError
+        Naming the first rule broken.
+
+    See Also
+    --------
+    casml.backends.checks.check_backend : The checks, listed in order.
+    """
     from casml.backends.checks import check_backend as _check_backend
 
     _check_backend(backend, **kwargs)

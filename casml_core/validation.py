@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from pydantic import ValidationError
+from pydantic_core import ErrorDetails
 
 from casml.errors import ConfigIssue
 
@@ -12,7 +13,21 @@ __all__ = ["dotted_path", "issues_from_validation_error"]
 
 
 def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
-    """Join a pydantic ``loc`` into ``a.b[0].c``, after ``prefix``."""
+    """Join a pydantic ``loc`` into ``a.b[0].c``, after ``prefix``.
+
+    Parameters
+    ----------
+    loc : tuple of str or int
+        A pydantic error location: field names and list indices.
+    prefix : str, default=""
+        The path of the validated section within the whole config, e.g.
+        ``"model.retrieval"``, so that a message names the full key.
+
+    Returns
+    -------
+    str
+        The dotted path, e.g. ``"model.retrieval.radius"`` or ``"policies.train[2].name"``.
+    """
     path = prefix
     for part in loc:
         if isinstance(part, int):
@@ -22,7 +37,7 @@ def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
     return path
 
 
-def _describe(error: dict[str, Any]) -> str:
+def _describe(error: ErrorDetails) -> str:
     message = error["msg"]
     if error["type"] == "extra_forbidden":
         return "unknown key (not a parameter here)"
@@ -35,5 +50,19 @@ def _describe(error: dict[str, Any]) -> str:
 
 
 def issues_from_validation_error(exc: ValidationError, prefix: str = "") -> list[ConfigIssue]:
-    """One :class:`casml.errors.ConfigIssue` per error in ``exc``, paths under ``prefix``."""
+    """One :class:`casml.errors.ConfigIssue` per error in ``exc``, paths under ``prefix``.
+
+    Parameters
+    ----------
+    exc : pydantic.ValidationError
+        The error of validating one section of a config.
+    prefix : str, default=""
+        The section's dotted path, prepended to every issue's path.
+
+    Returns
+    -------
+    list of casml.errors.ConfigIssue
+        In pydantic's order, with messages worded for config authors
+        (e.g. "unknown key" rather than pydantic's ``extra_forbidden``).
+    """
     return [ConfigIssue(dotted_path(tuple(e["loc"]), prefix), _describe(e)) for e in exc.errors()]

@@ -18,7 +18,10 @@ __all__ = ["casml_register"]
 
 @hookimpl
 def casml_register(registry: Registration) -> None:
-    """Add the built-in strategies and backends (their modules are imported lazily)."""
+    """Add the built-in strategies and backends (their modules are imported lazily).
+
+    See :func:`casml.plugins.hookspecs.casml_register` for the parameters.
+    """
     from casml.backends.registry import BUILTIN_BACKENDS
     from casml.plugins import BUILTIN_STRATEGIES
 

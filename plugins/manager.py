@@ -124,6 +124,12 @@ class Registration:
     def add_strategy(self, cls: type[Strategy]) -> None:
         """Add a strategy class under its ``kind`` and ``name``.
 
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class (not an instance): configs build it by ``name``, with
+            parameters validated by its ``Params`` model.
+
         Raises
         ------
         ValueError
@@ -149,19 +155,63 @@ class Registration:
         self.add_strategy(cls)
 
     def add_retrieval(self, cls: type[Strategy]) -> None:
-        """Add a retrieval strategy class (``cls.kind == "retrieval"``)."""
+        """Add a retrieval strategy class, checking that its ``kind`` is ``"retrieval"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "retrieval"``.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add_strategy`.
+        """
         self._add_kind("retrieval", cls)
 
     def add_reuse(self, cls: type[Strategy]) -> None:
-        """Add a reuse strategy class (``cls.kind == "reuse"``)."""
+        """Add a reuse strategy class, checking that its ``kind`` is ``"reuse"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "reuse"``.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add_strategy`.
+        """
         self._add_kind("reuse", cls)
 
     def add_retention(self, cls: type[Strategy]) -> None:
-        """Add a retention strategy class (``cls.kind == "retention"``)."""
+        """Add a retention strategy class, checking that its ``kind`` is ``"retention"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "retention"``.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add_strategy`.
+        """
         self._add_kind("retention", cls)
 
     def add_scoring(self, cls: type[Strategy]) -> None:
-        """Add a scoring strategy class (``cls.kind == "scoring"``)."""
+        """Add a scoring strategy class, checking that its ``kind`` is ``"scoring"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "scoring"``.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add_strategy`.
+        """
         self._add_kind("scoring", cls)
 
     def add_backend(
@@ -219,7 +269,7 @@ def _describe_exception(exc: BaseException) -> str:
 
 
 class PluginManager:
-    """casml's plugins: their hooks, strategies and backends.
+    """The registered casml plugins: their hooks, strategies and backends.
 
     Parameters
     ----------
@@ -267,7 +317,7 @@ class PluginManager:
         for name in [*blocked, *env_blocked]:
             self._pm.set_blocked(name)
         for name, module_name in BUILTIN_PLUGINS:
-            self.register(importlib.import_module(module_name), name, _origin="builtin")
+            self._register(importlib.import_module(module_name), name, origin="builtin")
         if load_entrypoints and not skip_all:
             self._load_entrypoints()
         self.check_pending()
@@ -284,22 +334,20 @@ class PluginManager:
                 raise PluginLoadError(ep.name, message) from exc
             dist = getattr(ep, "dist", None)
             label = f"{dist.name} {dist.version}" if dist is not None else None
-            self.register(plugin, ep.name, _origin="entry point", _distribution=label)
+            self._register(plugin, ep.name, origin="entry point", distribution=label)
 
-    def register(
-        self,
-        plugin: object,
-        name: str | None = None,
-        *,
-        _origin: str = "registered",
-        _distribution: str | None = None,
-    ) -> str | None:
+    def register(self, plugin: object, name: str | None = None) -> str | None:
         """Register a plugin (a module, class or instance with hooks) and let it contribute.
+
+        Its ``casml_register`` hook, if any, runs at once, so its strategies
+        and backends are usable on return; ``casml plugins`` lists it as
+        ``"registered"``.
 
         Parameters
         ----------
         plugin : object
-            The plugin.
+            The plugin: anything with functions or methods named like the hook
+            specifications and marked with :data:`casml.hookimpl`.
         name : str, optional
             Its name; pluggy derives one when omitted.
 
@@ -314,6 +362,12 @@ class PluginManager:
             If the plugin is invalid, its name is taken, or its ``casml_register``
             raises or contributes a name that exists.
         """
+        return self._register(plugin, name, origin="registered")
+
+    def _register(
+        self, plugin: object, name: str | None, *, origin: str, distribution: str | None = None
+    ) -> str | None:
+        """:meth:`register`, recording how the plugin came (for :meth:`list_plugins`)."""
         label = name or getattr(plugin, "__name__", None) or type(plugin).__name__
         try:
             registered = self._pm.register(plugin, name=name)
@@ -335,7 +389,7 @@ class PluginManager:
                     registered, f"casml_register failed: {_describe_exception(exc)}"
                 ) from exc
             contributions = registration.contributions
-        self._plugins[registered] = (_origin, _distribution, contributions)
+        self._plugins[registered] = (origin, distribution, contributions)
         if contributions.strategies or contributions.backends:
             self._apply(registered, contributions)
             self.generation += 1
@@ -350,6 +404,14 @@ class PluginManager:
 
     def unregister(self, name: str) -> None:
         """Remove a plugin, its hooks, strategies and backends.
+
+        The registries are rebuilt from the remaining plugins, so a strategy
+        name the removed plugin held becomes free again.
+
+        Parameters
+        ----------
+        name : str
+            The name the plugin was registered under.
 
         Raises
         ------
@@ -384,11 +446,34 @@ class PluginManager:
             raise PluginLoadError(name, str(exc)) from None
 
     def has_plugin(self, name: str) -> bool:
-        """True if a plugin of that name is registered."""
+        """Tell whether a plugin of that name is registered.
+
+        Parameters
+        ----------
+        name : str
+            A plugin name, e.g. an entry point name.
+
+        Returns
+        -------
+        bool
+            True if it is registered (blocked names never are).
+        """
         return name in self._plugins
 
     def is_blocked(self, name: str) -> bool:
-        """True if the name is blocked (by argument or ``CASML_DISABLE_PLUGINS``)."""
+        """Tell whether a plugin name is blocked from registering.
+
+        Parameters
+        ----------
+        name : str
+            A plugin name.
+
+        Returns
+        -------
+        bool
+            True if it was blocked by the ``blocked`` argument or by
+            ``CASML_DISABLE_PLUGINS``.
+        """
         return self._pm.is_blocked(name)
 
     # -- information -------------------------------------------------------------------------
@@ -417,7 +502,19 @@ class PluginManager:
     def backend_params_model(self, name: str) -> type[BaseModel]:
         """The pydantic ``Params`` model of a registered backend.
 
-        Given by the plugin, or read from the backend class (importing its module).
+        Given by the plugin, or read from the backend class (importing its
+        module); a plugin that gives it lets configs be validated without the
+        simulator installed.
+
+        Parameters
+        ----------
+        name : str
+            A registered backend name, e.g. ``"mujoco"``.
+
+        Returns
+        -------
+        type of pydantic.BaseModel
+            The model that validates the config's ``backend`` section.
 
         Raises
         ------
@@ -455,7 +552,30 @@ class PluginManager:
         return "<unknown plugin>"
 
     def run_start(self, *, config: Any, output_dir: Any, units: list[str]) -> None:
-        """Call ``casml_run_start`` on every plugin (see :mod:`casml.plugins.hookspecs`)."""
+        """Call ``casml_run_start`` on every plugin.
+
+        The facade methods take keyword arguments only, so that a new hook
+        argument never shifts the others, and turn a plugin's exception into a
+        :class:`casml.errors.PluginLoadError` naming it.
+
+        Parameters
+        ----------
+        config : casml.schemas.RunConfig
+            The validated run configuration.
+        output_dir : pathlib.Path
+            The folder the run writes its results to.
+        units : list of str
+            The run's work units, in the order their results are reported.
+
+        Raises
+        ------
+        casml.errors.PluginLoadError
+            If a plugin's hook raises; ``.plugin`` names it.
+
+        See Also
+        --------
+        casml.plugins.hookspecs.casml_run_start : The specification.
+        """
         self._call("casml_run_start", config=config, output_dir=output_dir, units=units)
 
     def trajectory(
@@ -468,7 +588,33 @@ class PluginManager:
         actions: Any,
         candidates: Any = None,
     ) -> None:
-        """Call ``casml_trajectory`` on every plugin."""
+        """Call ``casml_trajectory`` on every plugin.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit the trajectory belongs to.
+        role : {"sampled", "approximated", "reference"}
+            Where the trajectory comes from (simulator, model, or simulator
+            samples of an unseen policy).
+        index : int
+            The trajectory's index among those of its unit and role.
+        states : ndarray of shape (n_steps + 1, state_dim)
+            The states, metres for the Nao arm.
+        actions : ndarray of shape (n_steps, action_dim)
+            The actions.
+        candidates : casml.SuccessorsBatch or None, default=None
+            For an approximated trajectory, the candidate successors at each step.
+
+        Raises
+        ------
+        casml.errors.PluginLoadError
+            If a plugin's hook raises; ``.plugin`` names it.
+
+        See Also
+        --------
+        casml.plugins.hookspecs.casml_trajectory : The specification.
+        """
         self._call(
             "casml_trajectory",
             unit=unit,
@@ -480,15 +626,69 @@ class PluginManager:
         )
 
     def prediction_failure(self, *, unit: str, attempt: int, step: int, state: Any) -> None:
-        """Call ``casml_prediction_failure`` on every plugin."""
+        """Call ``casml_prediction_failure`` on every plugin.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit whose model failed.
+        attempt : int
+            The 0-based attempt at approximating the policy.
+        step : int
+            The 0-based index of the action that had no prediction.
+        state : ndarray of shape (state_dim,)
+            The state at which the prediction failed.
+
+        Raises
+        ------
+        casml.errors.PluginLoadError
+            If a plugin's hook raises; ``.plugin`` names it.
+
+        See Also
+        --------
+        casml.plugins.hookspecs.casml_prediction_failure : The specification.
+        """
         self._call("casml_prediction_failure", unit=unit, attempt=attempt, step=step, state=state)
 
     def unit_finished(self, *, unit: str, record: dict[str, Any]) -> None:
-        """Call ``casml_unit_finished`` on every plugin."""
+        """Call ``casml_unit_finished`` on every plugin.
+
+        Parameters
+        ----------
+        unit : str
+            The finished work unit.
+        record : dict
+            Its JSON-able results (metrics in metres, ``n_cases``, ``failures``,
+            timings in seconds).
+
+        Raises
+        ------
+        casml.errors.PluginLoadError
+            If a plugin's hook raises; ``.plugin`` names it.
+
+        See Also
+        --------
+        casml.plugins.hookspecs.casml_unit_finished : The specification.
+        """
         self._call("casml_unit_finished", unit=unit, record=record)
 
     def run_end(self, *, result: Any) -> None:
-        """Call ``casml_run_end`` on every plugin."""
+        """Call ``casml_run_end`` on every plugin.
+
+        Parameters
+        ----------
+        result : casml.RunResult
+            The finished run's metrics, counts and output paths.
+
+        Raises
+        ------
+        casml.errors.PluginLoadError
+            If a plugin's hook raises; ``.plugin`` names it.
+
+        See Also
+        --------
+        casml.plugins.hookspecs.casml_run_end : The specification.
+        """
         self._call("casml_run_end", result=result)
 
     def __repr__(self) -> str:
@@ -528,6 +728,15 @@ def get_plugin_manager() -> PluginManager:
 
 def set_plugin_manager(manager: PluginManager | None) -> PluginManager | None:
     """Replace the process-wide plugin manager (None: create it anew on next use).
+
+    Tests and embedding applications use it to run with a controlled set of
+    plugins; its backends are shared with :func:`casml.backends.get_backend_registry`
+    as :func:`get_plugin_manager`'s are.
+
+    Parameters
+    ----------
+    manager : PluginManager or None
+        The new process-wide manager.
 
     Returns
     -------

@@ -30,6 +30,13 @@ class StrategyRegistry:
     def add(self, cls: type[Strategy], *, plugin: str = "casml") -> None:
         """Register ``cls`` under ``cls.kind`` and ``cls.name``.
 
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind``, ``name`` and a pydantic ``Params`` model.
+        plugin : str, default="casml"
+            The contributing plugin's name, kept so that a clash names both plugins.
+
         Raises
         ------
         ValueError
@@ -59,19 +66,71 @@ class StrategyRegistry:
         self._owners[(kind, name)] = plugin
 
     def add_retrieval(self, cls: type[Strategy], *, plugin: str = "casml") -> None:
-        """Register a retrieval strategy class."""
+        """Register a retrieval strategy class, checking that its ``kind`` is ``"retrieval"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "retrieval"``.
+        plugin : str, default="casml"
+            The contributing plugin's name.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add`.
+        """
         self._add_kind("retrieval", cls, plugin)
 
     def add_reuse(self, cls: type[Strategy], *, plugin: str = "casml") -> None:
-        """Register a reuse strategy class."""
+        """Register a reuse strategy class, checking that its ``kind`` is ``"reuse"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "reuse"``.
+        plugin : str, default="casml"
+            The contributing plugin's name.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add`.
+        """
         self._add_kind("reuse", cls, plugin)
 
     def add_retention(self, cls: type[Strategy], *, plugin: str = "casml") -> None:
-        """Register a retention strategy class."""
+        """Register a retention strategy class, checking that its ``kind`` is ``"retention"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "retention"``.
+        plugin : str, default="casml"
+            The contributing plugin's name.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add`.
+        """
         self._add_kind("retention", cls, plugin)
 
     def add_scoring(self, cls: type[Strategy], *, plugin: str = "casml") -> None:
-        """Register a scoring strategy class."""
+        """Register a scoring strategy class, checking that its ``kind`` is ``"scoring"``.
+
+        Parameters
+        ----------
+        cls : type of casml.strategies.Strategy
+            The class, with ``kind = "scoring"``.
+        plugin : str, default="casml"
+            The contributing plugin's name.
+
+        Raises
+        ------
+        ValueError
+            If ``cls.kind`` is another kind, or as :meth:`add`.
+        """
         self._add_kind("scoring", cls, plugin)
 
     def _add_kind(self, kind: str, cls: type[Strategy], plugin: str) -> None:
@@ -84,15 +143,64 @@ class StrategyRegistry:
 
     # -- lookup -----------------------------------------------------------------
     def names(self, kind: str) -> list[str]:
-        """Registered names of one kind, sorted."""
+        """Registered names of one kind, sorted.
+
+        Parameters
+        ----------
+        kind : {"retrieval", "reuse", "retention", "scoring"}
+            The strategy kind.
+
+        Returns
+        -------
+        list of str
+            The names a config may use for that kind.
+        """
         return sorted(self._classes[kind])
 
     def owner(self, kind: str, name: str) -> str:
-        """The plugin that registered ``name``."""
+        """The plugin that registered ``name``.
+
+        Parameters
+        ----------
+        kind : {"retrieval", "reuse", "retention", "scoring"}
+            The strategy kind.
+        name : str
+            A registered name of that kind.
+
+        Returns
+        -------
+        str
+            The plugin's name (``"casml"`` for the built-ins).
+
+        Raises
+        ------
+        KeyError
+            If ``name`` is not registered.
+        """
         return self._owners[(kind, name)]
 
     def get(self, kind: str, name: str, path: str | None = None) -> type[Strategy]:
-        """The class registered as ``name``; a ConfigError lists the names that exist."""
+        """The class registered as ``name``.
+
+        Parameters
+        ----------
+        kind : {"retrieval", "reuse", "retention", "scoring"}
+            The strategy kind.
+        name : str
+            The name a config gives.
+        path : str, optional
+            The config section's dotted path for the error message (default: ``kind``).
+
+        Returns
+        -------
+        type of casml.strategies.Strategy
+            The registered class.
+
+        Raises
+        ------
+        casml.ConfigError
+            At ``<path>.name`` if the name is unknown, listing the names that exist.
+        """
         try:
             return self._classes[kind][name]
         except KeyError:
@@ -111,6 +219,21 @@ class StrategyRegistry:
 
         A fresh instance is returned even for an instance spec, so fitting
         it never mutates the caller's object.
+
+        Parameters
+        ----------
+        kind : {"retrieval", "reuse", "retention", "scoring"}
+            The strategy kind.
+        spec : str, mapping, pydantic.BaseModel or casml.strategies.Strategy
+            A name (default parameters), a ``{"name": ..., **params}`` mapping
+            or model (a config section), or a strategy of this kind.
+        path : str, optional
+            The spec's dotted path in the config, for error messages.
+
+        Returns
+        -------
+        casml.strategies.Strategy
+            A new strategy with validated parameters.
 
         Raises
         ------

@@ -64,6 +64,7 @@ class RerunSink:
     connect : str, optional
         gRPC URL of a running viewer to stream to as well.
     application_id : str, default="casml"
+        The Rerun application id, which groups recordings in the viewer.
 
     Attributes
     ----------
@@ -103,7 +104,10 @@ class RerunSink:
     # ------------------------------------------------------------------ hooks
     @hookimpl
     def casml_run_start(self, config: Any, output_dir: Path, units: list[str]) -> None:
-        """Open the recording and log the config."""
+        """Open the recording and log the config.
+
+        See :func:`casml.plugins.hookspecs.casml_run_start` for the parameters.
+        """
         import yaml
 
         rr = self._rr()
@@ -133,7 +137,10 @@ class RerunSink:
         actions: NDArray,
         candidates: Any,
     ) -> None:
-        """Buffer a sampled/reference trajectory; log an approximated one with its candidates."""
+        """Buffer a sampled/reference trajectory; log an approximated one with its candidates.
+
+        See :func:`casml.plugins.hookspecs.casml_trajectory` for the parameters.
+        """
         if self.recording is None:
             return
         if role != "approximated":
@@ -172,7 +179,10 @@ class RerunSink:
 
     @hookimpl
     def casml_prediction_failure(self, unit: str, attempt: int, step: int, state: NDArray) -> None:
-        """Buffer a failure; logged with the unit."""
+        """Buffer a failure; logged with the unit.
+
+        See :func:`casml.plugins.hookspecs.casml_prediction_failure` for the parameters.
+        """
         if self.recording is None:
             return
         pending = self._pending.setdefault(unit, {}).setdefault("failures", [])
@@ -180,7 +190,10 @@ class RerunSink:
 
     @hookimpl
     def casml_unit_finished(self, unit: str, record: dict[str, Any]) -> None:
-        """Log the unit's buffered trajectories, its counts, metrics and record."""
+        """Log the unit's buffered trajectories, its counts, metrics and record.
+
+        See :func:`casml.plugins.hookspecs.casml_unit_finished` for the parameters.
+        """
         if self.recording is None:
             return
         rr = self._rr()
@@ -212,7 +225,10 @@ class RerunSink:
 
     @hookimpl
     def casml_run_end(self, result: Any) -> None:
-        """Log the run's summary table and close the recording."""
+        """Log the run's summary table and close the recording.
+
+        See :func:`casml.plugins.hookspecs.casml_run_end` for the parameters.
+        """
         if self.recording is None:
             return
         rr = self._rr()

@@ -8,8 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml import strategies
 from casml.case_base import CaseBase
-from casml.strategies import Params, Strategy
+from casml.strategies import Strategy
 
 __all__ = ["CASMLRetention"]
 
@@ -42,7 +43,7 @@ class CASMLRetention(Strategy):
     kind = "retention"
     name = "casml"
 
-    class Params(Params):
+    class Params(strategies.Params):
         tau: float = Field(
             0.005,
             ge=0,
@@ -58,6 +59,8 @@ class CASMLRetention(Strategy):
             "the new one (>= 0).",
         )
 
+    params: Params  # the model above, so that type checkers know its fields
+
     def should_retain(
         self,
         case_base: CaseBase,
@@ -66,7 +69,27 @@ class CASMLRetention(Strategy):
         delta: NDArray,
         predicted: NDArray,
     ) -> bool:
-        """Return True unless ``C_A`` already predicts ``delta`` near ``state``."""
+        """Return True unless ``C_A`` already predicts ``delta`` near ``state``.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases before the new one.
+        reused : ndarray of intp, shape (n_reused,)
+            ``C_A``: the cases retrieved and reused for the new experience.
+        state : ndarray of shape (state_dim,)
+            The experience's state, metres for the Nao arm.
+        delta : ndarray of shape (state_dim,)
+            Its observed state change ``s' - s``.
+        predicted : ndarray of shape (n_reused, state_dim)
+            The state changes the reused cases predict for it (their own
+            ``Δs_c`` unless reuse adapts them).
+
+        Returns
+        -------
+        bool
+            True to add the experience as a new case.
+        """
         if len(reused) == 0:
             return True
         gap = case_base.states[reused] - state

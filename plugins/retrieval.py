@@ -5,8 +5,9 @@ from __future__ import annotations
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml import strategies
 from casml.case_base import CaseBase
-from casml.strategies import Params, Strategy
+from casml.strategies import Strategy
 
 __all__ = ["KNNRetrieval", "RadiusRetrieval"]
 
@@ -28,19 +29,68 @@ class RadiusRetrieval(Strategy):
     kind = "retrieval"
     name = "radius"
 
-    class Params(Params):
+    class Params(strategies.Params):
         radius: float = Field(
             0.001, gt=0, allow_inf_nan=False, description="Retrieval radius in metres (> 0)."
         )
 
+    params: Params  # the model above, so that type checkers know its fields
+
     def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
+        """Indices of the cases within ``radius`` of one query state.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        state : ndarray of shape (state_dim,)
+            The query state, metres for the Nao arm.
+
+        Returns
+        -------
+        ndarray of intp, shape (n_retrieved,)
+            Case indices, ascending; empty when no case is that near, which
+            makes the prediction fail.
+        """
         return case_base.index.within(state, self.params.radius)
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
+        """The cases within ``radius`` of each of many query states, as pairs.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+
+        Returns
+        -------
+        query_index, case_index : ndarray of intp, each of shape (n_pairs,)
+            The pairs, sorted by query, then case.
+        """
         return case_base.index.within_batch(states, self.params.radius)
 
     def retrieve_mask(self, case_base: CaseBase, states: NDArray) -> NDArray:
-        """Dense form of :meth:`retrieve_batch`: a (n_queries, n_cases) boolean mask."""
+        """Dense form of :meth:`retrieve_batch`: a (n_queries, n_cases) boolean mask.
+
+        The learner uses it for blocks of queries, where a dense mask is
+        cheaper to combine with :meth:`CosineReuse.similar_mask
+        <casml.plugins.reuse.CosineReuse.similar_mask>` than index pairs.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        states : ndarray of shape (n_queries, state_dim)
+            The query states; at most ``case_base.index.block_rows`` of them,
+            to bound the mask's memory.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_queries, n_cases)
+            Entry ``[q, c]`` is True when case c lies within ``radius`` of query q.
+        """
         return case_base.index.within_mask(states, self.params.radius)
 
 
@@ -59,11 +109,41 @@ class KNNRetrieval(Strategy):
     kind = "retrieval"
     name = "knn"
 
-    class Params(Params):
+    class Params(strategies.Params):
         k: int = Field(5, ge=1, description="Number of nearest cases to retrieve (>= 1).")
 
+    params: Params  # the model above, so that type checkers know its fields
+
     def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
+        """Indices of the ``k`` cases nearest one query state, nearest first.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        state : ndarray of shape (state_dim,)
+            The query state, metres for the Nao arm.
+
+        Returns
+        -------
+        ndarray of intp, shape (min(k, n_cases),)
+            Case indices; ties in distance go to the lower index.
+        """
         return case_base.index.nearest(state, self.params.k)
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
+        """The ``k`` cases nearest each of many query states, as pairs.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+
+        Returns
+        -------
+        query_index, case_index : ndarray of intp, each of shape (n_queries * min(k, n_cases),)
+            The pairs, sorted by query, each query's cases nearest first.
+        """
         return case_base.index.nearest_batch(states, self.params.k)

@@ -8,9 +8,10 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml import strategies
 from casml.case_base import CaseBase
 from casml.errors import ConfigError, ConfigIssue
-from casml.strategies import Params, Strategy
+from casml.strategies import Strategy
 
 __all__ = ["CosineReuse"]
 
@@ -41,7 +42,7 @@ class CosineReuse(Strategy):
     kind = "reuse"
     name = "cosine"
 
-    class Params(Params):
+    class Params(strategies.Params):
         rho: float = Field(
             0.97,
             ge=-1.0,
@@ -56,8 +57,27 @@ class CosineReuse(Strategy):
             "changes (needs action_dim == state_dim).",
         )
 
+    params: Params  # the model above, so that type checkers know its fields
+
     def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
-        """Refuse ``action_offset`` when actions and states differ in dimension."""
+        """Refuse ``action_offset`` when actions and states differ in dimension.
+
+        ``action_offset`` adds action differences to state changes, which only
+        makes sense when both live in one space.
+
+        Parameters
+        ----------
+        state_dim : int
+            Dimension of a state.
+        action_dim : int
+            Dimension of an action.
+
+        Raises
+        ------
+        casml.ConfigError
+            Naming ``reuse.adaptation``, for ``action_offset`` with
+            ``action_dim != state_dim``.
+        """
         if self.params.adaptation == "action_offset" and state_dim != action_dim:
             raise ConfigError(
                 [
@@ -70,11 +90,23 @@ class CosineReuse(Strategy):
             )
 
     def adapt(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
-        """State changes the ``cases`` predict for ``actions`` (one row, or one per case).
+        """State changes the ``cases`` predict for ``actions``.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases.
+        cases : ndarray of intp, shape (n,)
+            Indices of the reused cases.
+        actions : ndarray of shape (action_dim,) or (n, action_dim)
+            One query action for all cases, or one per case.  Unused with
+            ``adaptation="none"``.
 
         Returns
         -------
-        ndarray of shape (len(cases), state_dim)
+        ndarray of shape (n, state_dim)
+            ``Δs_c`` (``"none"``) or ``Δs_c + (a - a_c)`` (``"action_offset"``),
+            in state units.
         """
         if self.params.adaptation == "none":
             return case_base.deltas[cases]
@@ -83,7 +115,19 @@ class CosineReuse(Strategy):
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
         """Mask of the ``cases`` whose action is cosine-similar to ``actions``.
 
-        ``actions`` is one action of shape (action_dim,) or one row per case.
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases; their cached unit actions make each cosine one dot product.
+        cases : ndarray of intp, shape (n,)
+            Indices of the retrieved cases.
+        actions : ndarray of shape (action_dim,) or (n, action_dim)
+            One query action for all cases, or one per case.
+
+        Returns
+        -------
+        ndarray of bool, shape (n,)
+            True where ``cos(a_c, a) >= rho`` (zero against zero counts as similar).
         """
         rho = self.params.rho
         units = case_base.action_units[cases]
@@ -103,7 +147,20 @@ class CosineReuse(Strategy):
         return np.where(nonzero & case_nonzero, cos >= rho, ~nonzero & ~case_nonzero)
 
     def similar_mask(self, case_base: CaseBase, actions: NDArray) -> NDArray:
-        """Dense form of :meth:`similar`: (n_queries, n_cases), query rows against every case."""
+        """Dense form of :meth:`similar`: every query action against every case.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases.
+        actions : ndarray of shape (n_queries, action_dim)
+            The query actions.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_queries, n_cases)
+            Entry ``[q, c]`` is True when case c's action is similar to query q's.
+        """
         query_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
         nonzero = query_norms > 0.0
         units = actions / np.where(nonzero, query_norms, 1.0)[:, None]

@@ -9,9 +9,10 @@ from hmmlearn.hmm import GaussianHMM
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml import strategies
 from casml.errors import NotFittedError
 from casml.hmm import TwoStepForward, fit_gaussian_hmm
-from casml.strategies import Params, Strategy
+from casml.strategies import Strategy
 
 __all__ = ["HMMScorer"]
 
@@ -30,6 +31,7 @@ class HMMScorer(Strategy):
         Hidden states; >= 1.  (The authors' code defaults to 10 but crashes
         above 2; 2 is what their published runs could use.)
     covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
+        Form of each hidden state's emission covariance.
     n_iter : int, default=0
         Baum–Welch iterations after the mixture initialisation; >= 0.  The
         paper sets the HMM from the mixture alone (0); refinement raises the
@@ -46,7 +48,7 @@ class HMMScorer(Strategy):
     kind = "scoring"
     name = "hmm"
 
-    class Params(Params):
+    class Params(strategies.Params):
         n_states: int = Field(2, ge=1, description="Number of hidden states (>= 1).")
         covariance_type: Literal["full", "diag", "spherical", "tied"] = Field(
             "full", description="Shape of each state's emission covariance."
@@ -65,8 +67,26 @@ class HMMScorer(Strategy):
             "(unitless, > 0).",
         )
 
+    params: Params  # the model above, so that type checkers know its fields
+
     def fit(self, states: NDArray, lengths: NDArray, rng: np.random.Generator) -> Self:
-        """Fit the HMM to ``states`` (n_observations, state_dim) split into ``lengths``."""
+        """Fit the HMM to every observed state, episode by episode.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_observations, state_dim)
+            Every observed state, episodes concatenated.
+        lengths : ndarray of int, shape (n_episodes,)
+            Number of observations in each episode, so that no transition is
+            counted across two episodes.
+        rng : numpy.random.Generator
+            Draws the seed of the mixture's k-means initialisation.
+
+        Returns
+        -------
+        HMMScorer
+            ``self``, fitted.
+        """
         p = self.params
         self.hmm_ = fit_gaussian_hmm(
             states,
@@ -90,6 +110,27 @@ class HMMScorer(Strategy):
     def log_likelihood(
         self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
     ) -> NDArray:
+        """HMM log-likelihood of each two-step sequence ⟨query state, candidate⟩.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+        candidates : ndarray of shape (n_candidates, state_dim)
+            The candidate successors of all queries.
+        query_index : ndarray of intp, shape (n_candidates,), optional
+            The query of each candidate; None means every candidate belongs to query 0.
+
+        Returns
+        -------
+        ndarray of shape (n_candidates,)
+            ``log p(s, s')`` by the two-step forward pass.
+
+        Raises
+        ------
+        casml.NotFittedError
+            Before :meth:`fit`.
+        """
         if "_forward" not in self.__dict__:
             raise NotFittedError("this HMMScorer is not fitted yet; call fit first")
         return self._forward.log_likelihood(states, candidates, query_index)
