@@ -135,14 +135,23 @@ class BackendRegistry:
         return cls(**params)
 
 
-_DEFAULT = BackendRegistry()
-for _name, _entry in BUILTIN_BACKENDS:
-    _DEFAULT.add(_name, _entry)
-
-
 def get_backend_registry() -> BackendRegistry:
-    """The process-wide registry holding the built-in and plugin backends."""
-    return _DEFAULT
+    """The process-wide backends: the built-ins and those plugins contribute.
+
+    This is :attr:`casml.plugins.PluginManager.backends` of
+    :func:`casml.plugins.get_plugin_manager`, so a backend a third-party
+    plugin registers is built by :func:`make_backend` too, and replacing the
+    manager (:func:`casml.plugins.set_plugin_manager`) replaces the backends.
+
+    Returns
+    -------
+    BackendRegistry
+        The current manager's registry (fetch it anew rather than keeping it:
+        unregistering a plugin rebuilds it).
+    """
+    from casml.plugins.manager import get_plugin_manager  # plugins import this module
+
+    return get_plugin_manager().backends
 
 
 def make_backend(name: str, **params: Any) -> Backend:
@@ -167,4 +176,4 @@ def make_backend(name: str, **params: Any) -> Backend:
     (3,)
     >>> backend.close()
     """
-    return _DEFAULT.make(name, **params)
+    return get_backend_registry().make(name, **params)

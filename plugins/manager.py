@@ -29,7 +29,7 @@ from typing import Any
 import pluggy
 from pydantic import BaseModel
 
-from casml.backends.registry import BackendRegistry, get_backend_registry
+from casml.backends.registry import BackendRegistry
 from casml.errors import PluginLoadError
 from casml.plugins import hookspecs
 from casml.plugins.hookspecs import PROJECT_NAME
@@ -708,9 +708,9 @@ _lock = threading.Lock()
 def get_plugin_manager() -> PluginManager:
     """The process-wide plugin manager, created on first use (with entry points).
 
-    Backends that third-party plugins contribute are also added to
-    :func:`casml.backends.get_backend_registry`, so ``casml.make_backend``
-    builds them.
+    Its :attr:`~PluginManager.backends` are what
+    :func:`casml.backends.get_backend_registry` returns, so
+    ``casml.make_backend`` builds the backends third-party plugins contribute.
 
     Raises
     ------
@@ -720,9 +720,7 @@ def get_plugin_manager() -> PluginManager:
     global _default
     with _lock:
         if _default is None:
-            manager = PluginManager()
-            _share_backends(manager)
-            _default = manager
+            _default = PluginManager()
         return _default
 
 
@@ -730,8 +728,7 @@ def set_plugin_manager(manager: PluginManager | None) -> PluginManager | None:
     """Replace the process-wide plugin manager (None: create it anew on next use).
 
     Tests and embedding applications use it to run with a controlled set of
-    plugins; its backends are shared with :func:`casml.backends.get_backend_registry`
-    as :func:`get_plugin_manager`'s are.
+    plugins; its backends become those of :func:`casml.backends.make_backend`.
 
     Parameters
     ----------
@@ -746,14 +743,4 @@ def set_plugin_manager(manager: PluginManager | None) -> PluginManager | None:
     global _default
     with _lock:
         previous, _default = _default, manager
-    if manager is not None:
-        _share_backends(manager)
     return previous
-
-
-def _share_backends(manager: PluginManager) -> None:
-    shared = get_backend_registry()
-    for name in manager.backends.names():
-        if name not in shared.names():
-            spec = manager.backends.spec(name)
-            shared.add(name, spec.entry_point, plugin=spec.plugin)

@@ -238,6 +238,28 @@ def test_plugin_backend_with_params_model(manager):
         manager.register(ToyPlugin(), "again")
 
 
+def test_make_backend_builds_the_current_managers_backends(manager):
+    """casml.make_backend resolves names in the process-wide manager, and only there."""
+
+    class Alias:
+        @casml.hookimpl
+        def casml_register(self, registry):
+            registry.add_backend("quiet_arm", "casml.backends.mujoco_nao:MujocoNaoBackend")
+
+    manager.register(Alias(), "alias")
+    previous = set_plugin_manager(manager)
+    try:
+        assert casml.backends.get_backend_registry() is manager.backends
+        with casml.make_backend("quiet_arm", servo_noise=0.0) as arm:
+            assert arm.reset(seed=0).shape == (3,)
+        manager.unregister("alias")
+        with pytest.raises(ValueError, match=r"unknown backend 'quiet_arm'.*'mujoco'"):
+            casml.make_backend("quiet_arm")
+    finally:
+        set_plugin_manager(previous)
+    assert "quiet_arm" not in casml.backends.get_backend_registry().names()
+
+
 def test_unregister_removes_contributions(manager):
     manager.register(Contributor(), "contrib")
     before = build_run_config(manager)
