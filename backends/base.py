@@ -44,11 +44,50 @@ class Backend(Protocol):
     action_dim: int
 
     def reset(self, seed: int | None = None) -> np.ndarray:
-        """Start an episode; an int reseeds, None keeps the current generator."""
+        """Start an episode; an int reseeds, None keeps the current generator.
+
+        Unlike gymnasium's ``Env.reset``, this returns the state alone (no
+        info dict).
+
+        Parameters
+        ----------
+        seed : int or None, default=None
+            A non-negative int reseeds the backend's random generator, so one
+            seed gives one episode, bit for bit; None keeps the current
+            generator (built unseeded on first use), so consecutive episodes
+            differ.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            The first state (the hand position in metres for the Nao arm).
+        """
         ...
 
     def step(self, action: np.ndarray) -> np.ndarray:
-        """Apply one action and return the next state."""
+        """Apply one action and return the next state.
+
+        Parameters
+        ----------
+        action : ndarray of shape (action_dim,)
+            The commanded action (a Cartesian displacement in metres for the
+            Nao arm); a backend may scale an over-long one down to its cap.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            The state after the action, in the units of :meth:`reset`'s.
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape or a NaN/inf entry, leaving the simulation and
+            its generator as they were (:func:`casml.testing.check_backend`
+            checks both).
+        RuntimeError
+            When called before ``reset`` or after ``close``
+            (:class:`BaseBackend`'s rule).
+        """
         ...
 
     def close(self) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from pydantic import BaseModel
 
@@ -21,6 +21,18 @@ BUILTIN_BACKENDS = (
     ("mujoco", "casml.backends.mujoco_nao:MujocoNaoBackend"),
     ("pybullet", "casml.backends.pybullet_nao:PybulletNaoBackend"),
 )
+
+
+class _BackendClass(Protocol):
+    """What an entry point names: a backend class with a pydantic ``Params`` model.
+
+    Not :class:`Backend` itself: the protocol describes instances, and a
+    backend need not derive from :class:`~casml.backends.base.BaseBackend`.
+    """
+
+    Params: type[BaseModel]
+
+    def __call__(self, **params: Any) -> Backend: ...
 
 
 @dataclass(frozen=True)
@@ -41,7 +53,7 @@ class BackendSpec:
     entry_point: str
     plugin: str
 
-    def load(self) -> type:
+    def load(self) -> _BackendClass:
         """Import and return the backend class."""
         module_name, sep, attribute = self.entry_point.partition(":")
         if not sep or not module_name or not attribute:
@@ -110,7 +122,24 @@ class BackendRegistry:
         return sorted(self._specs)
 
     def spec(self, name: str) -> BackendSpec:
-        """The registration of ``name``; unknown names raise ValueError listing the known."""
+        """The registration of ``name``; unknown names raise ValueError listing the known.
+
+        Parameters
+        ----------
+        name : str
+            A registered backend name, e.g. ``"mujoco"``.
+
+        Returns
+        -------
+        BackendSpec
+            Its entry point and registering plugin; nothing is imported.
+
+        Raises
+        ------
+        ValueError
+            If ``name`` is not registered (or not a str); the message lists
+            the registered names.
+        """
         try:
             return self._specs[name]
         except (KeyError, TypeError):
@@ -118,11 +147,45 @@ class BackendRegistry:
             raise ValueError(f"unknown backend {name!r}; registered backends: {known}") from None
 
     def params_model(self, name: str) -> type[BaseModel]:
-        """The pydantic ``Params`` model of backend ``name`` (imports its module)."""
+        """The pydantic ``Params`` model of backend ``name`` (imports its module).
+
+        Parameters
+        ----------
+        name : str
+            A registered backend name.
+
+        Returns
+        -------
+        type of pydantic.BaseModel
+            The backend class's ``Params``: its parameters, with their
+            defaults, constraints and units in the field descriptions.
+
+        Raises
+        ------
+        ValueError
+            For an unknown name, or an entry point whose module lacks the class.
+        ImportError
+            If the backend's module cannot be imported (the built-in modules
+            import their simulator only when a backend is built).
+        """
         return self.spec(name).load().Params
 
     def make(self, name: str, **params: Any) -> Backend:
         """Build backend ``name`` with keyword parameters.
+
+        Parameters
+        ----------
+        name : str
+            A registered backend name.
+        **params
+            The backend's parameters, validated by its ``Params`` model
+            (e.g. ``servo_noise=0.0`` for ``"mujoco"``).
+
+        Returns
+        -------
+        Backend
+            A new backend instance; call ``reset`` before ``step``, and
+            ``close`` when done.
 
         Raises
         ------

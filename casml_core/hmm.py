@@ -141,6 +141,12 @@ class RegularizedGaussianHMM(GaussianHMM):
         How the forward-backward pass avoids underflow.
     """
 
+    # hmmlearn (untyped) stores the covariances here, in the compact shape of
+    # ``covariance_type``: (n_states,) spherical (hmmlearn's M-step tiles it to
+    # (n_states, state_dim); _do_mstep undoes that), (n_states, state_dim) diag,
+    # (state_dim, state_dim) tied, (n_states, state_dim, state_dim) full.
+    _covars_: NDArray
+
     def __init__(
         self,
         n_components: int = 1,

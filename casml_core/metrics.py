@@ -19,6 +19,7 @@ state-based ones (``minmax``, ``position``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,10 +37,19 @@ def _approximated(value: Trajectory | ArrayLike) -> NDArray:
     return as_finite_array(value, "approximated", 2)
 
 
+def _is_trajectories(value: object) -> TypeGuard[Sequence[Trajectory]]:
+    """Whether ``value`` is a non-empty sequence of trajectories (not an array of states)."""
+    return (
+        isinstance(value, Sequence)
+        and len(value) > 0
+        and all(isinstance(v, Trajectory) for v in value)
+    )
+
+
 def _sampled(value: Sequence[Trajectory] | ArrayLike, like: NDArray) -> NDArray:
     if isinstance(value, Trajectory):
         value = [value]
-    if isinstance(value, Sequence) and value and all(isinstance(v, Trajectory) for v in value):
+    if _is_trajectories(value):
         lengths = {v.states.shape for v in value}
         if len(lengths) != 1:
             raise ValueError(f"sampled trajectories must all have one shape, got {sorted(lengths)}")

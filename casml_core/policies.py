@@ -223,7 +223,7 @@ def smooth_random(
 # --------------------------------------------------------------------------- files
 
 
-def _validate(actions: object, where: str) -> NDArray:
+def _validate(actions: ArrayLike, where: str) -> NDArray:
     try:
         array = as_finite_array(actions, "actions", 2, ACTION_DIM)
     except ValueError as exc:

@@ -20,7 +20,17 @@ __all__ = ["casml_register"]
 def casml_register(registry: Registration) -> None:
     """Add the built-in strategies and backends (their modules are imported lazily).
 
-    See :func:`casml.plugins.hookspecs.casml_register` for the parameters.
+    The strategies are those of ``casml.plugins.BUILTIN_STRATEGIES``; the
+    backends (``"mujoco"``, ``"pybullet"``) are added as ``"module:Class"``
+    strings, so neither simulator is imported until a backend is built.  See
+    :func:`casml.plugins.hookspecs.casml_register`.
+
+    Parameters
+    ----------
+    registry : casml.plugins.manager.Registration
+        The plugin manager's registration object for this plugin
+        (``"casml"``); its ``add_strategy`` and ``add_backend`` check each
+        name at once.
     """
     from casml.backends.registry import BUILTIN_BACKENDS
     from casml.plugins import BUILTIN_STRATEGIES

@@ -25,13 +25,17 @@ from typing import TYPE_CHECKING, Any
 
 import pluggy
 
+# casml.schemas.RunConfig is generated at run time from the registered strategies
+# and backends (a module __getattr__), so it has no static type; its static base,
+# RunConfigBase, is what a type checker can know of it.  The alias keeps the
+# annotation (and the generated docs/hooks.md) reading "RunConfig".
 if TYPE_CHECKING:
     from pathlib import Path
 
     import numpy as np
 
     from casml.plugins.manager import Registration
-    from casml.schemas import RunConfig
+    from casml.schemas import RunConfigBase as RunConfig
     from casml.successors import SuccessorsBatch
 
 __all__ = ["PROJECT_NAME", "hookimpl", "hookspec"]

@@ -106,7 +106,21 @@ class RerunSink:
     def casml_run_start(self, config: Any, output_dir: Path, units: list[str]) -> None:
         """Open the recording and log the config.
 
-        See :func:`casml.plugins.hookspecs.casml_run_start` for the parameters.
+        Any recording still open is closed first, so a sink reused for a
+        second run starts a fresh stream.  See
+        :func:`casml.plugins.hookspecs.casml_run_start`.
+
+        Parameters
+        ----------
+        config : casml.schemas.RunConfig or dict
+            The validated run configuration, logged as YAML under ``config``
+            (a pydantic model is dumped in JSON mode first).
+        output_dir : pathlib.Path
+            The run's output folder (the recording's path is fixed at
+            construction, so it is not used here).
+        units : list of str
+            The run's work units in plan order; a unit's position is its time
+            on the ``unit`` timeline.
         """
         import yaml
 
@@ -139,7 +153,29 @@ class RerunSink:
     ) -> None:
         """Buffer a sampled/reference trajectory; log an approximated one with its candidates.
 
-        See :func:`casml.plugins.hookspecs.casml_trajectory` for the parameters.
+        Sampled and reference trajectories are logged together when their
+        unit finishes (one line-strip batch per role); an approximated one is
+        logged at once, with its state at each step on the ``step`` timeline.
+        Does nothing outside a run.  See
+        :func:`casml.plugins.hookspecs.casml_trajectory`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit, the entity path ``units/<unit>/...``.
+        role : {"sampled", "approximated", "reference"}
+            Which kind of trajectory it is.
+        index : int
+            Its index among its unit's trajectories of that role (unused:
+            the order of the calls keeps them apart).
+        states : ndarray of shape (n_steps + 1, state_dim)
+            The positions, metres in the Nao's torso frame.
+        actions : ndarray of shape (n_steps, action_dim)
+            The actions (not logged).
+        candidates : casml.SuccessorsBatch or None
+            For an approximated trajectory, the candidate successors at each
+            step, logged as points whose radius grows with their probability
+            (0.2 mm at probability 0, 2 mm at 1).
         """
         if self.recording is None:
             return
@@ -181,7 +217,20 @@ class RerunSink:
     def casml_prediction_failure(self, unit: str, attempt: int, step: int, state: NDArray) -> None:
         """Buffer a failure; logged with the unit.
 
-        See :func:`casml.plugins.hookspecs.casml_prediction_failure` for the parameters.
+        The failures of a unit are logged as labelled points under
+        ``units/<unit>/failures`` when it finishes.  Does nothing outside a
+        run.  See :func:`casml.plugins.hookspecs.casml_prediction_failure`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit whose model failed.
+        attempt : int
+            The 0-based attempt, shown in the point's label.
+        step : int
+            The 0-based index of the action without a prediction, shown in the label.
+        state : ndarray of shape (state_dim,)
+            Where the prediction failed, metres; the point's position.
         """
         if self.recording is None:
             return
@@ -192,7 +241,19 @@ class RerunSink:
     def casml_unit_finished(self, unit: str, record: dict[str, Any]) -> None:
         """Log the unit's buffered trajectories, its counts, metrics and record.
 
-        See :func:`casml.plugins.hookspecs.casml_unit_finished` for the parameters.
+        Does nothing outside a run.  See
+        :func:`casml.plugins.hookspecs.casml_unit_finished`.
+
+        Parameters
+        ----------
+        unit : str
+            The finished work unit; its buffered trajectories and failures
+            are logged and dropped.
+        record : dict
+            The unit's JSON-able results: ``n_cases`` and ``failures`` become
+            ``stats/*`` scalars, each non-None entry of ``metrics`` (metres) a
+            ``metrics/<name>`` scalar, and the whole record a JSON text
+            document.
         """
         if self.recording is None:
             return
@@ -227,7 +288,15 @@ class RerunSink:
     def casml_run_end(self, result: Any) -> None:
         """Log the run's summary table and close the recording.
 
-        See :func:`casml.plugins.hookspecs.casml_run_end` for the parameters.
+        Does nothing outside a run.  See
+        :func:`casml.plugins.hookspecs.casml_run_end`.
+
+        Parameters
+        ----------
+        result : casml.RunResult
+            The finished run: each group's metric means and standard
+            deviations (metres, shown in millimetres) make a markdown table
+            under ``summary``, followed by the failure and incomplete-unit counts.
         """
         if self.recording is None:
             return

@@ -34,10 +34,18 @@ class CASMLRetention(Strategy):
 
     Parameters
     ----------
-    tau : float, default=0.005
-        State-distance threshold in metres, >= 0.
-    sigma : float, default=0.001
-        Transition-error threshold in metres, >= 0.
+    params : CASMLRetention.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``CASMLRetention.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``retention.<field>``.
+
+        tau : float, default=0.005
+            State-distance threshold in metres, >= 0.
+        sigma : float, default=0.001
+            Transition-error threshold in metres, >= 0.
     """
 
     kind = "retention"

@@ -21,9 +21,17 @@ class RadiusRetrieval(Strategy):
 
     Parameters
     ----------
-    radius : float, default=0.001
-        Euclidean radius in state units (metres for the Nao arm); > 0.
-        The paper uses 1 mm (Figure 4) and 15 mm (Figures 6-7).
+    params : RadiusRetrieval.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``RadiusRetrieval.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``retrieval.<field>``.
+
+        radius : float, default=0.001
+            Euclidean radius in state units (metres for the Nao arm); > 0.
+            The paper uses 1 mm (Figure 4) and 15 mm (Figures 6-7).
     """
 
     kind = "retrieval"
@@ -102,8 +110,16 @@ class KNNRetrieval(Strategy):
 
     Parameters
     ----------
-    k : int, default=5
-        Number of neighbours; >= 1.
+    params : KNNRetrieval.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``KNNRetrieval.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``retrieval.<field>``.
+
+        k : int, default=5
+            Number of neighbours; >= 1.
     """
 
     kind = "retrieval"

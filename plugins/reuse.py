@@ -33,10 +33,18 @@ class CosineReuse(Strategy):
 
     Parameters
     ----------
-    rho : float, default=0.97
-        Threshold in [-1, 1] (the paper: 0.97, and 0.95 for unseen policies).
-    adaptation : {"none", "action_offset"}, default="none"
-        How a reused case's state change is adapted to the query action.
+    params : CosineReuse.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``CosineReuse.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``reuse.<field>``.
+
+        rho : float, default=0.97
+            Threshold in [-1, 1] (the paper: 0.97, and 0.95 for unseen policies).
+        adaptation : {"none", "action_offset"}, default="none"
+            How a reused case's state change is adapted to the query action.
     """
 
     kind = "reuse"

@@ -27,17 +27,25 @@ class HMMScorer(Strategy):
 
     Parameters
     ----------
-    n_states : int, default=2
-        Hidden states; >= 1.  (The authors' code defaults to 10 but crashes
-        above 2; 2 is what their published runs could use.)
-    covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
-        Form of each hidden state's emission covariance.
-    n_iter : int, default=0
-        Baum–Welch iterations after the mixture initialisation; >= 0.  The
-        paper sets the HMM from the mixture alone (0); refinement raises the
-        training likelihood but barely changes the candidates' weights.
-    regularization : float, default=1e-6
-        Variance floor as a fraction of the states' variance scale; > 0.
+    params : HMMScorer.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``HMMScorer.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``scoring.<field>``.
+
+        n_states : int, default=2
+            Hidden states; >= 1.  (The authors' code defaults to 10 but crashes
+            above 2; 2 is what their published runs could use.)
+        covariance_type : {"full", "diag", "spherical", "tied"}, default="full"
+            Form of each hidden state's emission covariance.
+        n_iter : int, default=0
+            Baum–Welch iterations after the mixture initialisation; >= 0.  The
+            paper sets the HMM from the mixture alone (0); refinement raises the
+            training likelihood but barely changes the candidates' weights.
+        regularization : float, default=1e-6
+            Variance floor as a fraction of the states' variance scale; > 0.
 
     Attributes
     ----------

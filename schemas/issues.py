@@ -29,7 +29,27 @@ SELF_DESCRIBING = frozenset({"output_is_file", "file_not_found", "unknown_policy
 
 
 def line_for(lines: Mapping[Loc, int], loc: Loc) -> int | None:
-    """The YAML line of ``loc`` or, failing that, of its nearest enclosing key."""
+    """The YAML line of ``loc`` or, failing that, of its nearest enclosing key.
+
+    pydantic reports some errors below any key the file has (a missing field,
+    an item of a list written inline), so the line of the nearest enclosing
+    key is the best place to point at.
+
+    Parameters
+    ----------
+    lines : mapping of tuple to int
+        The 1-based line of each key path, as :func:`casml.schemas.loading.read_yaml`
+        returns it, e.g. ``{("model", "retrieval", "radius"): 12}``.
+    loc : tuple of str and int
+        The path of the value in error, keys and list indices, without
+        pydantic's union tags.
+
+    Returns
+    -------
+    int or None
+        The 1-based line, or None when no prefix of ``loc`` (not even its
+        first key) is in ``lines``.
+    """
     for end in range(len(loc), 0, -1):
         line = lines.get(loc[:end])
         if line is not None:

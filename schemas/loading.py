@@ -76,6 +76,21 @@ def _mark_lines(
 def read_yaml(text: str, source: str | None = None) -> tuple[Any, dict[Loc, int]]:
     """Parse YAML text; return the data and the line of each key path.
 
+    Parameters
+    ----------
+    text : str
+        One YAML document (safe subset: no Python tags).
+    source : str, optional
+        Where the text came from, e.g. the file name, named in errors.
+
+    Returns
+    -------
+    data : object
+        The parsed document, usually a dict; None for an empty document.
+    lines : dict of tuple to int
+        The 1-based line of every mapping key and list item, by its path of
+        keys and indices, e.g. ``{("model", "retrieval", "radius"): 12}``.
+
     Raises
     ------
     casml.ConfigError
@@ -199,6 +214,22 @@ def apply_overrides(
 
     Missing intermediate sections are created, so an override can add a key;
     whether the key exists is the schema's to say.
+
+    Parameters
+    ----------
+    data : mapping
+        The config as read from YAML; not modified (the result is a deep copy).
+    overrides : list of str, mapping or None
+        As :func:`parse_overrides` takes them: ``"KEY=VALUE"`` strings with
+        YAML values, or a mapping of dotted keys to values.
+
+    Returns
+    -------
+    data : dict
+        The config with every override set, in the order given.
+    touched : set of tuple
+        The path (keys and list indices) of each value an override set, so
+        that an error there can be reported as coming from the override.
 
     Raises
     ------

@@ -139,7 +139,23 @@ def hooks_reference() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Write ``configs.md`` and ``hooks.md`` into the folder given (default ``docs``)."""
+    """Write ``configs.md`` and ``hooks.md`` into the folder given (default ``docs``).
+
+    The entry point of ``python -m casml.schemas.reference [FOLDER]``; both
+    files describe casml without third-party plugins, and the folder is
+    created if needed.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The command-line arguments after the program name: at most the
+        folder.  Default: ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     args = list(sys.argv[1:] if argv is None else argv)
     folder = Path(args[0] if args else "docs")
     folder.mkdir(parents=True, exist_ok=True)

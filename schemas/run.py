@@ -115,6 +115,24 @@ def build_model_config(strategies: StrategyRegistry) -> type[BaseModel]:
     Each of ``retrieval``, ``reuse``, ``retention`` and ``scoring`` is a union
     of the registered strategies' sections, chosen by ``name``; a missing one
     takes the default strategy with its default parameters.
+
+    Parameters
+    ----------
+    strategies : casml.plugins.registry.StrategyRegistry
+        The registered strategies, with the plugin that owns each.  A kind's
+        default is ``casml.CASML``'s default strategy when registered, else
+        its first registered name.
+
+    Returns
+    -------
+    type of pydantic.BaseModel
+        A :class:`~casml.schemas.sections.Section` subclass named
+        ``ModelConfig``, with one field per strategy kind.
+
+    Raises
+    ------
+    ValueError
+        If a strategy's ``Params`` model has a field called ``name``.
     """
     defaults = default_strategy_names()
     fields: dict[str, Any] = {}
@@ -148,6 +166,26 @@ def backend_section(name: str, manager: PluginManager) -> type[BaseModel]:
     A backend whose module cannot be imported here (its simulator is not
     installed) gets a section that checks only the name; building it then
     fails with ``casml.BackendUnavailable``.
+
+    Parameters
+    ----------
+    name : str
+        A backend registered with ``manager``.
+    manager : casml.plugins.manager.PluginManager
+        The plugin manager whose backends, and the ``Params`` models plugins
+        contributed for them, are used.
+
+    Returns
+    -------
+    type of pydantic.BaseModel
+        A subclass of the backend's ``Params`` model with a ``name`` field
+        that must equal ``name``; or, when the parameters cannot be loaded, a
+        model that allows any other key.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a registered backend.
     """
     spec = manager.backends.spec(name)
     title = f"Backend{_camel(name)}Section"
@@ -320,6 +358,21 @@ def _collect(model: type[BaseModel]) -> dict[str, type[BaseModel]]:
 
 def generated_class(name: str) -> type[BaseModel]:
     """A generated class of the default schema by name (``RunConfig``, ``ModelConfig``, ...).
+
+    What ``casml.schemas.<name>`` resolves to (and pickle, which finds the
+    generated classes there).  The schema is built, or taken from the cache,
+    for the process-wide plugin manager, so it follows the plugins loaded.
+
+    Parameters
+    ----------
+    name : str
+        The class's name, e.g. ``"RunConfig"``, ``"ModelConfig"`` or a
+        section such as ``"RetrievalRadiusSection"``.
+
+    Returns
+    -------
+    type of pydantic.BaseModel
+        The generated class.
 
     Raises
     ------

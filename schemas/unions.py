@@ -3,7 +3,7 @@
 pydantic puts the tag of a discriminated union into an error's ``loc``
 (``model.retrieval.radius.radius``).  The unions built here use tags of the
 form ``"<field>=<value>"`` that :func:`is_tag` recognises, so the error
-conversion in :mod:`casml.schemas.errors` can drop them and report
+conversion in :mod:`casml.schemas.issues` can drop them and report
 ``model.retrieval.radius``; an unknown or missing tag raises the custom error
 type :data:`UNKNOWN_CHOICE`, whose context lists the names that exist.
 """
@@ -24,7 +24,21 @@ _TAGS: set[str] = set()
 
 
 def is_tag(part: object) -> bool:
-    """True if a ``loc`` element is the tag of a union built by :func:`tagged_union`."""
+    """True if a ``loc`` element is the tag of a union built by :func:`tagged_union`.
+
+    Such tags (``"name=radius"``) are no config keys, so error paths drop them.
+
+    Parameters
+    ----------
+    part : object
+        One element of a pydantic error's ``loc``: a key (str), a list index
+        (int) or a union tag.
+
+    Returns
+    -------
+    bool
+        Whether ``part`` is a tag of one of the unions built so far.
+    """
     return isinstance(part, str) and part in _TAGS
 
 
