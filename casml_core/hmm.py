@@ -424,7 +424,7 @@ class TwoStepForward:
             ``t_j(s_q)`` in row q, column j.
         """
         alpha = self.log_startprob + self.log_emission(states)
-        return np.logaddexp.reduce(alpha[:, :, None] + self.log_transmat, axis=1)
+        return _logsumexp(alpha[:, :, None] + self.log_transmat, axis=1)
 
     def log_likelihood(
         self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
@@ -450,8 +450,48 @@ class TwoStepForward:
             alpha = self.log_startprob + emission[0]
             t = np.logaddexp.reduce(alpha[:, None] + self.log_transmat, axis=0)
             emission = emission[1:]
-        else:
-            t = self.first_step(states)[query_index]
-            emission = self.log_emission(candidates)
-        emission += t
-        return np.logaddexp.reduce(emission, axis=1)
+            emission += t
+            # one query's few candidates: a ufunc reduce has the least call overhead
+            return np.logaddexp.reduce(emission, axis=1)
+        first = self.first_step(states)
+        out = np.empty(len(candidates))
+        # Blocks of candidates bound the (block, n_states * state_dim) temporaries
+        # of a large batch to a few MB instead of hundreds.
+        for start in range(0, len(candidates), _SCORING_BLOCK):
+            block = slice(start, start + _SCORING_BLOCK)
+            emission = self.log_emission(candidates[block])
+            emission += first[query_index[block]]
+            out[block] = _logsumexp(emission, axis=1)
+        return out
+
+
+_SCORING_BLOCK = 16384
+"""Candidates scored per block by :meth:`TwoStepForward.log_likelihood` in a batch."""
+
+
+def _logsumexp(a: NDArray, axis: int) -> NDArray:
+    """``log Σ exp(a)`` along ``axis``, shifted by the maximum so nothing overflows.
+
+    One ``exp`` per entry and one ``log`` per result, about three times faster
+    than ``np.logaddexp.reduce`` (a ``log1p(exp)`` per pair) on the
+    (n_candidates, n_states) emissions of a batch; slower on one query's few
+    candidates, where its extra numpy calls dominate.  A slice that is
+    ``-inf`` throughout gives ``-inf``.
+
+    Parameters
+    ----------
+    a : ndarray
+        Log-values; ``-inf`` entries (impossible states or transitions) allowed.
+    axis : int
+        The axis to reduce.
+
+    Returns
+    -------
+    ndarray
+        ``a``'s shape without ``axis``.
+    """
+    peak = a.max(axis=axis, keepdims=True)
+    peak[~np.isfinite(peak)] = 0.0
+    total = np.exp(a - peak).sum(axis=axis)
+    with np.errstate(divide="ignore"):
+        return np.log(total) + np.squeeze(peak, axis=axis)

@@ -77,6 +77,32 @@ def test_forward_handles_zero_start_probability():
     np.testing.assert_allclose(forward.log_likelihood(s[None], candidates), expected, atol=1e-9)
 
 
+def test_logsumexp_against_scipy_and_at_the_edges():
+    from scipy.special import logsumexp
+
+    from casml.hmm import _logsumexp
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(scale=400.0, size=(50, 10))  # exp() of these alone overflows or underflows
+    a[3, :4] = -np.inf
+    np.testing.assert_allclose(_logsumexp(a, axis=1), logsumexp(a, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(_logsumexp(a, axis=0), logsumexp(a, axis=0), rtol=1e-14)
+    edges = np.array([[-np.inf, -np.inf], [0.0, -np.inf], [-1e300, -1e300]])
+    np.testing.assert_array_equal(_logsumexp(edges, axis=1), [-np.inf, 0.0, -1e300 + np.log(2.0)])
+
+
+def test_batch_scoring_in_blocks_equals_one_block(data, monkeypatch):
+    train, held = data
+    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    S, A = held.states[:-1], held.actions
+    whole = model.successors_batch(S, A)
+    assert len(whole.log_likelihoods) > 3 * 7
+    monkeypatch.setattr("casml.hmm._SCORING_BLOCK", 7)
+    blocked = model.successors_batch(S, A)
+    np.testing.assert_array_equal(blocked.log_likelihoods, whole.log_likelihoods)
+    np.testing.assert_array_equal(blocked.probs, whole.probs)
+
+
 def test_gmm_initialisation_follows_posteriors(data):
     train, _ = data
     X = np.vstack([t.states for t in train])
