@@ -6,7 +6,8 @@ augmented matrix ``[-2 pᵀ; |p|²]`` of shape (dim + 1, capacity), so the
 expanded squared distance ``|p|² - 2 p·q`` of every point is one
 matrix-vector product with ``[q, 1]`` (and of a block of queries one matrix
 product).  Below ``brute_force_threshold`` points that vectorised scan is the
-fastest search (measured in ``bench/bench_learner.py``); above it, a
+fastest radius search (``bench/bench_neighbors.py``: the scan wins up to
+about 20,000 3-D points, k-nearest queries break even near 8,000); above it, a
 :class:`scipy.spatial.cKDTree` covers a frozen prefix of the points and the
 scan covers the tail added since.  The tree is rebuilt only when the tail
 outgrows ``max(brute_force_threshold, n_tree // 4)``: amortised O(log n)
