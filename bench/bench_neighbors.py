@@ -85,8 +85,8 @@ def main() -> None:
         radius = (NEIGHBOURS * SIDE**3 / n / (4 / 3 * np.pi)) ** (1 / 3)
         scan, tree = build(points, n + 1), build(points, 1)
         row = [
-            median_us(lambda q, i=scan: i.within(q, radius), queries),
-            median_us(lambda q, i=tree: i.within(q, radius), queries),
+            median_us(lambda q, i=scan, r=radius: i.within(q, r), queries),
+            median_us(lambda q, i=tree, r=radius: i.within(q, r), queries),
             median_us(lambda q, i=scan: i.nearest(q, 5), queries),
             median_us(lambda q, i=tree: i.nearest(q, 5), queries),
         ]
