@@ -64,6 +64,12 @@ class CaseBase:
         self._action_units = np.empty((capacity, action_dim))
         self._n = 0
         self._views: dict[str, NDArray] = {}
+        d = state_dim
+        self._columns = {
+            "states": slice(0, d),
+            "deltas": slice(d, 2 * d),
+            "actions": slice(2 * d, None),
+        }
         self.index = NeighborIndex(state_dim, brute_force_threshold, capacity)
 
     def __len__(self) -> int:
@@ -78,14 +84,10 @@ class CaseBase:
         """A cached read-only view of the first ``n_cases`` rows of a column."""
         view = self._views.get(name)
         if view is None:
-            d, n = self.state_dim, self._n
-            view = {
-                "states": lambda: self._rows[:n, :d],
-                "deltas": lambda: self._rows[:n, d : 2 * d],
-                "actions": lambda: self._rows[:n, 2 * d :],
-                "action_norms": lambda: self._action_norms[:n],
-                "action_units": lambda: self._action_units[:n],
-            }[name]()
+            n = self._n
+            columns = self._columns.get(name)
+            # a column block of the rows, or the "action_norms"/"action_units" arrays
+            view = self._rows[:n, columns] if columns else getattr(self, f"_{name}")[:n]
             view.flags.writeable = False
             self._views[name] = view
         return view
