@@ -6,10 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from sklearn.utils.validation import check_is_fitted
 
 from casml.errors import NoPrediction
 from casml.model import CASML
 from casml.trajectory import Trajectory, as_finite_array
+from casml.validation import check_generator
 
 __all__ = ["ApproximationBatch", "approximate", "approximate_many"]
 
@@ -49,9 +51,9 @@ def approximate(
         At the first step with no candidate successor; ``.step`` is the index
         of that action and ``.partial`` the states reached before it.
     """
-    acts = as_finite_array(
-        actions, "actions", 2, model.action_dim_ if hasattr(model, "action_dim_") else None
-    )
+    check_is_fitted(model, "case_base_")
+    check_generator(rng)
+    acts = as_finite_array(actions, "actions", 2, model.action_dim_)
     if len(acts) == 0:
         raise ValueError("actions must hold at least one step, got shape (0, action_dim)")
     s = (
@@ -144,6 +146,8 @@ def approximate_many(
     """
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    check_is_fitted(model, "case_base_")
+    check_generator(rng)
     acts = as_finite_array(actions, "actions", 2, model.action_dim_)
     if len(acts) == 0:
         raise ValueError("actions must hold at least one step, got shape (0, action_dim)")

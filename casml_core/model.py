@@ -17,6 +17,7 @@ from casml.errors import ConfigError, ConfigIssue
 from casml.strategies import Strategy
 from casml.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
 from casml.trajectory import Trajectory, as_finite_array
+from casml.validation import check_generator
 
 __all__ = ["CASML"]
 
@@ -165,14 +166,14 @@ class CASML(BaseEstimator):
 
     def _initialize(self, state_dim: int, action_dim: int) -> None:
         strategies = self._resolve_strategies()
+        for strategy in strategies.values():  # before any assignment: a rejection changes nothing
+            check = getattr(strategy, "validate_dimensions", None)
+            if check is not None:
+                check(state_dim, action_dim)
         self.retrieval_ = strategies["retrieval"]
         self.reuse_ = strategies["reuse"]
         self.retention_ = strategies["retention"]
         self.scoring_ = strategies["scoring"]
-        for strategy in strategies.values():
-            check = getattr(strategy, "validate_dimensions", None)
-            if check is not None:
-                check(state_dim, action_dim)
         self.state_dim_ = state_dim
         self.action_dim_ = action_dim
         self.case_base_ = CaseBase(
@@ -198,7 +199,15 @@ class CASML(BaseEstimator):
         -------
         self
         """
-        episodes = list(trajectories)
+        if isinstance(trajectories, Trajectory):
+            raise ValueError("trajectories must be an iterable of Trajectory; wrap one in a list")
+        try:
+            episodes = list(trajectories)
+        except TypeError:
+            raise ValueError(
+                "trajectories must be an iterable of casml.Trajectory, "
+                f"got {type(trajectories).__name__}"
+            ) from None
         if not episodes:
             raise ValueError("trajectories must hold at least one Trajectory, got none")
         for i, episode in enumerate(episodes):
@@ -241,7 +250,10 @@ class CASML(BaseEstimator):
         new_episode : bool or None, default=None
             Whether ``state`` starts an episode (and joins ``D``).  None: it
             does when it is the first experience or differs from the previous
-            experience's ``next_state``.
+            experience's ``next_state``.  True starts one even where the state
+            continues the last episode; False continues the last episode and
+            requires ``state`` to equal the previous ``next_state`` (the first
+            experience always starts an episode).
 
         Returns
         -------
@@ -251,19 +263,25 @@ class CASML(BaseEstimator):
         Raises
         ------
         ValueError
-            For a wrong shape or a non-finite value; the model is unchanged.
+            For a wrong shape or a non-finite value, or ``new_episode=False``
+            with a ``state`` that does not continue the episode; the model is
+            unchanged.
         """
         first = not hasattr(self, "case_base_")
         s = as_finite_array(state, "state", 1, None if first else self.state_dim_)
         a = as_finite_array(action, "action", 1, None if first else self.action_dim_)
         s_next = as_finite_array(next_state, "next_state", 1, len(s))
+        if new_episode is not None and not isinstance(new_episode, bool | np.bool_):
+            raise ValueError(f"new_episode must be True, False or None, got {new_episode!r}")
+        continues = not first and self._last_next is not None and np.array_equal(s, self._last_next)
+        if new_episode is False and not first and not continues:
+            raise ValueError(
+                "new_episode=False, but state does not continue the episode: it differs from "
+                "the previous experience's next_state; pass new_episode=True or None"
+            )
         if first:
             self._initialize(len(s), len(a))
-        starts = (
-            self._last_next is None or not np.array_equal(s, self._last_next)
-            if new_episode is None
-            else bool(new_episode)
-        )
+        starts = first or (not continues if new_episode is None else bool(new_episode))
         if starts:
             self._start_episode(s)
         self._learn(s, a, s_next)
@@ -290,7 +308,7 @@ class CASML(BaseEstimator):
         for t in range(len(actions)):  # sequential: each retention decision sees the last
             self._retain(states[t], actions[t], deltas[t])
         self.n_observations_ += len(actions)
-        self._last_next = states[-1]
+        self._last_next = states[-1].copy()
         self._scorer_stale = True
 
     def _learn(self, s: NDArray, a: NDArray, s_next: NDArray) -> None:
@@ -298,7 +316,7 @@ class CASML(BaseEstimator):
         self._lengths[-1] += 1
         self._retain(s, a, s_next - s)
         self.n_observations_ += 1
-        self._last_next = s_next
+        self._last_next = s_next.copy()  # the caller may reuse its array
         self._scorer_stale = True
 
     def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
@@ -489,6 +507,7 @@ class CASML(BaseEstimator):
             A copy of one row of :attr:`initial_states`, so the caller may modify it.
         """
         initial = self.initial_states
+        check_generator(rng)
         return initial[int(rng.integers(len(initial)))].copy()
 
     def __sklearn_is_fitted__(self) -> bool:

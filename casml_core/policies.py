@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .trajectory import as_finite_array
+from .validation import check_generator
 
 __all__ = [
     "SCRIPTED_POLICIES",
@@ -204,8 +205,7 @@ def smooth_random(
     """
     if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 1:
         raise ValueError(f"n_steps must be an int >= 1, got {n_steps!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    check_generator(rng)
     if not 0.0 <= smoothness < 1.0:
         raise ValueError(f"smoothness must be in [0, 1), got {smoothness!r}")
     if intensity < 0 or bias < 0:

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.errors import NoPrediction
+from casml.validation import check_generator
 
 __all__ = ["Successors", "SuccessorsBatch", "normalize_log_likelihoods"]
 
@@ -99,7 +100,10 @@ class Successors:
         ------
         casml.NoPrediction
             When there is no candidate.
+        ValueError
+            If ``rng`` is not a numpy Generator.
         """
+        check_generator(rng)
         if self.empty:
             raise NoPrediction("no candidate successor: no similar case for this state and action")
         cum = np.cumsum(self.probs)
@@ -173,7 +177,7 @@ class SuccessorsBatch:
             Row q is query q's drawn successor, or NaN when it has no candidate.
         """
         n_queries = len(self)
-        u = rng.random(n_queries)
+        u = check_generator(rng).random(n_queries)
         out = np.full((n_queries, self.states.shape[1]), np.nan)
         ok = ~self.failed
         if not ok.any():

@@ -32,20 +32,26 @@ def as_finite_array(value: ArrayLike, name: str, ndim: int, dim: int | None = No
     Raises
     ------
     ValueError
-        Naming ``name`` and the expected form, for a wrong rank, wrong last
-        dimension, a non-numeric value or a NaN/inf entry.
+        Naming ``name`` and the expected form, for a wrong rank (a scalar is
+        not a 1-D array), a wrong or zero last dimension, a non-numeric or
+        complex value, or a NaN/inf entry.
     """
     try:
-        array = np.ascontiguousarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        complex_values = raw.dtype.kind == "c"
+        if not complex_values:
+            array = np.ascontiguousarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
-    if array.ndim != ndim:
+    if complex_values:
+        raise ValueError(f"{name} must be real, got complex values")
+    if raw.ndim != ndim:  # checked before ascontiguousarray's promotion of a scalar to 1-D
         form = {1: "(dim,)", 2: "(n, dim)", 3: "(m, n, dim)"}.get(ndim, f"{ndim}-D")
-        raise ValueError(
-            f"{name} must be a {ndim}-D array of shape {form}, got shape {array.shape}"
-        )
+        raise ValueError(f"{name} must be a {ndim}-D array of shape {form}, got shape {raw.shape}")
     if dim is not None and array.shape[-1] != dim:
         raise ValueError(f"{name} must have last dimension {dim}, got shape {array.shape}")
+    if array.shape[-1] == 0:
+        raise ValueError(f"{name} must have a last dimension >= 1, got shape {array.shape}")
     if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite; it contains NaN or inf")
     return array

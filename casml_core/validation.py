@@ -1,15 +1,47 @@
-"""Turning pydantic validation errors into casml's dotted-path issues."""
+"""Checks of arguments, and pydantic validation errors turned into casml's dotted-path issues."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 from pydantic_core import ErrorDetails
 
 from casml.errors import ConfigIssue
 
-__all__ = ["dotted_path", "issues_from_validation_error"]
+__all__ = ["check_generator", "dotted_path", "issues_from_validation_error"]
+
+
+def check_generator(rng: object, name: str = "rng") -> np.random.Generator:
+    """Return ``rng`` if it is a :class:`numpy.random.Generator`, else raise.
+
+    Every random draw in casml comes from a generator passed down explicitly,
+    so that one seed reproduces a run; a seed or ``None`` in its place is a
+    mistake to report, not to paper over with a fresh, unseeded generator.
+
+    Parameters
+    ----------
+    rng : object
+        The argument to check.
+    name : str, default="rng"
+        The argument's name, for the message.
+
+    Returns
+    -------
+    numpy.random.Generator
+        ``rng`` itself.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` when ``rng`` is not a Generator.
+    """
+    if not isinstance(rng, np.random.Generator):
+        seedlike = rng is None or isinstance(rng, int)
+        hint = " (use numpy.random.default_rng(seed))" if seedlike else ""
+        raise ValueError(f"{name} must be a numpy.random.Generator{hint}, got {rng!r}")
+    return rng
 
 
 def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
