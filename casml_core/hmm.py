@@ -15,6 +15,7 @@ sequence.
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from dataclasses import dataclass
 
@@ -291,13 +292,13 @@ def fit_gaussian_hmm(
             ConvergenceWarning,
             stacklevel=3,
         )
-    gmm = GaussianMixture(
-        n_components=k, covariance_type=covariance_type, reg_covar=reg, random_state=random_state
-    )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # sklearn's own convergence chatter; checked below
-        gmm.fit(states)
-    startprob, transmat = _start_and_transitions(gmm.predict_proba(states), lengths)
+    # Centred, so that states far from the origin (1e4 m with millimetre steps)
+    # do not lose their variance to cancellation in the mixture's covariances.
+    centre = states.mean(axis=0)
+    centred = states - centre
+    gmm = _fit_mixture(centred, k, covariance_type, reg, random_state)
+    k = gmm.n_components
+    startprob, transmat = _start_and_transitions(gmm.predict_proba(centred), lengths)
 
     def initialised(iterations: int) -> GaussianHMM:
         hmm = RegularizedGaussianHMM(
@@ -313,7 +314,7 @@ def fit_gaussian_hmm(
         hmm.n_features = states.shape[1]
         hmm.startprob_ = startprob
         hmm.transmat_ = transmat
-        hmm.means_ = gmm.means_
+        hmm.means_ = gmm.means_ + centre
         hmm.covars_ = gmm.covariances_
         return hmm
 
@@ -334,6 +335,45 @@ def fit_gaussian_hmm(
             )
             hmm = initialised(0)
     return hmm
+
+
+def _fit_mixture(
+    states: NDArray, k: int, covariance_type: str, reg: float, random_state: int
+) -> GaussianMixture:
+    """Fit the initialising mixture; never raise for valid, finite data.
+
+    sklearn raises when a covariance is not positive definite despite
+    ``reg_covar``; the fit is then retried with 1,000 and 10⁶ times the
+    regularisation, and finally with a single component, each with a
+    :class:`casml.ConvergenceWarning`.
+    """
+    attempts = [(k, reg), (k, 1e3 * reg), (k, 1e6 * reg), (1, 1e6 * reg)]
+    for (n_components, reg_covar), (n_next, reg_next) in itertools.pairwise(attempts):
+        try:
+            return _mixture(states, n_components, covariance_type, reg_covar, random_state)
+        except ValueError as exc:
+            warnings.warn(
+                f"the Gaussian-mixture initialisation of the HMM failed ({exc}); retrying "
+                f"with {n_next} state(s) and covariance regularisation {reg_next:.3g}",
+                ConvergenceWarning,
+                stacklevel=4,
+            )
+    n_last, reg_last = attempts[-1]
+    return _mixture(states, n_last, covariance_type, reg_last, random_state)
+
+
+def _mixture(
+    states: NDArray, n_components: int, covariance_type: str, reg_covar: float, random_state: int
+) -> GaussianMixture:
+    gmm = GaussianMixture(
+        n_components=n_components,
+        covariance_type=covariance_type,
+        reg_covar=reg_covar,
+        random_state=random_state,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # sklearn's own convergence chatter
+        return gmm.fit(states)
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,13 @@ METRICS = ("action", "minmax", "delta", "position")
 def _approximated(value: Trajectory | ArrayLike) -> NDArray:
     if isinstance(value, Trajectory):
         return value.states
-    return as_finite_array(value, "approximated", 2)
+    states = as_finite_array(value, "approximated", 2)
+    if len(states) < 2:
+        raise ValueError(
+            "approximated must hold at least 2 states (one step), got shape "
+            f"{states.shape}; expected (n_steps + 1, state_dim)"
+        )
+    return states
 
 
 def _is_trajectories(value: object) -> TypeGuard[Sequence[Trajectory]]:
@@ -55,7 +61,13 @@ def _sampled(value: Sequence[Trajectory] | ArrayLike, like: NDArray) -> NDArray:
             raise ValueError(f"sampled trajectories must all have one shape, got {sorted(lengths)}")
         array = np.stack([v.states for v in value])
     else:
-        array = np.asarray(value, dtype=float)
+        try:
+            array = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(
+                "sampled must be a sequence of Trajectory or an array of shape "
+                "(n_samples, n_steps + 1, state_dim) with trajectories of one length"
+            ) from None
         if array.ndim == 2:
             array = array[None]
         array = as_finite_array(array, "sampled", 3)

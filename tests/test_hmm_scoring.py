@@ -169,3 +169,45 @@ def test_ten_full_states_on_benchmark_data_fit_where_plain_hmmlearn_fails():
         hmm = fit_gaussian_hmm(X, lengths, n_states=10, n_iter=10)
     initial = fit_gaussian_hmm(X, lengths, n_states=10, n_iter=0)
     assert hmm.score(X, lengths) > initial.score(X, lengths)  # Baum-Welch improved it
+
+
+@pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
+def test_states_far_from_the_origin_fit_and_score_like_hmmlearn(covariance_type):
+    """1e5 m offsets with millimetre steps: the mixture is fitted on centred states."""
+    rng = np.random.default_rng(0)
+    steps = rng.normal(size=(3, 50, 3)) * 1e-3
+    X = 1e5 + np.concatenate([np.vstack([np.zeros(3), np.cumsum(s, 0)]) for s in steps])
+    lengths = np.array([51, 51, 51])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        hmm = fit_gaussian_hmm(X, lengths, n_states=10, covariance_type=covariance_type)
+    forward = TwoStepForward.from_hmm(hmm)
+    candidates = X[1:6]
+    expected = [hmm.score(np.vstack([X[0], c])) for c in candidates]
+    # the projected form x P - μ P cancels ~1e9-sized terms here: ~1e-9 relative, not 1e-13
+    np.testing.assert_allclose(forward.log_likelihood(X[:1], candidates), expected, rtol=1e-8)
+
+
+@pytest.mark.parametrize("n_failures", [2, 3])
+def test_a_failing_mixture_fit_is_retried_with_more_regularisation(data, monkeypatch, n_failures):
+    from sklearn.mixture import GaussianMixture
+
+    train, _ = data
+    X = np.vstack([t.states for t in train])
+    lengths = np.array([len(t.states) for t in train])
+    real_fit, regs = GaussianMixture.fit, []
+
+    def fit_failing_twice(self, X, y=None):
+        regs.append(self.reg_covar)
+        if len(regs) <= n_failures:
+            raise ValueError("Fitting the mixture model failed because some components have ...")
+        return real_fit(self, X, y)
+
+    monkeypatch.setattr(GaussianMixture, "fit", fit_failing_twice)
+    with pytest.warns(ConvergenceWarning, match="initialisation of the HMM failed") as record:
+        hmm = fit_gaussian_hmm(X, lengths, n_states=3)
+    assert len(record) == n_failures
+    np.testing.assert_allclose(regs[1:], [1e3 * regs[0], 1e6 * regs[0], 1e6 * regs[0]][:n_failures])
+    # the last resort is a single hidden state
+    assert hmm.n_components == (3 if n_failures < 3 else 1)
+    assert hmm.covariance_type == "full" and np.isfinite(hmm.score(X[:10]))

@@ -69,6 +69,12 @@ def test_metric_inputs_are_checked():
         metrics.action(APPROX, SAMPLED, ACTIONS[:1])
     with pytest.raises(ValueError, match="sampled must be finite"):
         metrics.delta(APPROX, np.full_like(SAMPLED, np.nan))
+    for metric in (metrics.position, metrics.delta, metrics.minmax):
+        with pytest.raises(ValueError, match=r"approximated must hold at least 2 states"):
+            metric(APPROX[:1], SAMPLED[:, :1])
+    ragged = [SAMPLED[0], SAMPLED[1][:2]]
+    with pytest.raises(ValueError, match=r"sampled must be a sequence of Trajectory or an array"):
+        metrics.position(APPROX, ragged)
 
 
 @settings(max_examples=60, deadline=None)

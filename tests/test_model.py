@@ -307,6 +307,9 @@ def test_bad_parameters_fail_at_fit_without_side_effects():
         ((np.array([0, np.nan, 0]), np.zeros(3), np.zeros(3)), r"state must be finite"),
         ((np.zeros(3), np.array([0, 0, np.inf]), np.zeros(3)), r"action must be finite"),
         ((np.zeros(3), "left", np.zeros(3)), r"action must be a numeric array"),
+        ((0.1, np.zeros(3), np.zeros(3)), r"state must be a 1-D array .* got shape \(\)"),
+        ((np.zeros(3), np.zeros(3) * 1j, np.zeros(3)), r"action must be real"),
+        ((np.zeros(3), np.zeros(3), np.ones(3)), r"new_episode=False, but state does not"),
     ],
 )
 def test_rejected_observation_leaves_the_model_unchanged(args, message):
@@ -315,7 +318,7 @@ def test_rejected_observation_leaves_the_model_unchanged(args, message):
     hmm = model.hmm
     before = (len(model.case_base), model.n_observations_, model.initial_states.copy())
     with pytest.raises(ValueError, match=message):
-        model.observe(*args)
+        model.observe(*args, new_episode=False)
     assert (len(model.case_base), model.n_observations_) == before[:2]
     np.testing.assert_array_equal(model.initial_states, before[2])
     assert model.hmm is hmm  # not marked stale: nothing was learned
@@ -354,3 +357,80 @@ def test_bad_fit_and_query_inputs():
         casml.approximate(model, np.zeros((4, 2)), np.random.default_rng(0))
     with pytest.raises(ValueError, match="n must be an integer >= 1"):
         casml.approximate_many(model, np.zeros((4, 3)), 0, np.random.default_rng(0))
+
+
+def test_first_observation_starts_an_episode_even_when_told_to_continue():
+    model = casml.CASML(retention=KEEP_ALL)
+    a = np.array([0.001, 0.0, 0.0])
+    model.observe(np.zeros(3), a, a, new_episode=False)
+    model.observe(a, a, 2 * a, new_episode=False)
+    np.testing.assert_array_equal(model.initial_states, [np.zeros(3)])
+    assert model._lengths == [3]  # s0, s1, s2 in one episode for the HMM
+    np.testing.assert_array_equal(model.successors(np.zeros(3), a).states, [a, a])  # s + Δs
+
+
+def test_new_episode_true_starts_one_where_the_state_continues():
+    model = casml.CASML(retention=KEEP_ALL)
+    a = np.array([0.001, 0.0, 0.0])
+    model.observe(np.zeros(3), a, a)
+    model.observe(a, a, 2 * a, new_episode=True)
+    np.testing.assert_array_equal(model.initial_states, [np.zeros(3), a])
+    with pytest.raises(ValueError, match="new_episode must be True, False or None"):
+        model.observe(2 * a, a, 3 * a, new_episode="yes")
+
+
+def test_observe_keeps_no_reference_to_the_callers_arrays():
+    """A caller that updates its state array in place still builds one episode."""
+    model = casml.CASML(retention=KEEP_ALL)
+    a = np.array([0.001, 0.0, 0.0])
+    s, nxt = np.zeros(3), a.copy()
+    for _ in range(5):
+        model.observe(s, a, nxt)
+        s = nxt.copy()
+        nxt += a
+    assert len(model.initial_states) == 1
+    assert model.n_observations_ == 5
+
+
+def test_a_fit_rejected_by_a_strategy_leaves_the_fitted_model_usable():
+    train, held = synthetic_benchmark(n_train=3, n_states=20)
+    model = casml.CASML(
+        retrieval={"name": "radius", "radius": 0.01},
+        reuse={"name": "cosine", "adaptation": "action_offset"},
+    ).fit(train)
+    before = model.successors(held.states[3], held.actions[3])
+    narrow = casml.Trajectory(train[0].states, train[0].actions[:, :2])
+    with pytest.raises(ConfigError, match=r"reuse\.adaptation"):
+        model.fit([narrow])
+    after = model.successors(held.states[3], held.actions[3])
+    np.testing.assert_array_equal(after.states, before.states)
+    np.testing.assert_array_equal(after.probs, before.probs)
+
+
+@pytest.mark.parametrize("rng", [None, 0, np.random.RandomState(0)])
+def test_every_draw_needs_a_generator(rng):
+    train, held = synthetic_benchmark(n_train=2, n_states=10)
+    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    for call in (
+        lambda: model.sample(held.states[0], held.actions[0], rng),
+        lambda: model.sample_initial(rng),
+        lambda: casml.approximate(model, held.actions, rng),
+        lambda: casml.approximate_many(model, held.actions, 2, rng),
+        lambda: model.successors_batch(held.states[:2], held.actions[:2]).sample(rng),
+    ):
+        with pytest.raises(ValueError, match=r"rng must be a numpy\.random\.Generator"):
+            call()
+
+
+def test_fit_and_approximate_name_their_arguments():
+    train, held = synthetic_benchmark(n_train=2, n_states=10)
+    with pytest.raises(ValueError, match=r"trajectories must be an iterable of casml\.Trajectory"):
+        casml.CASML().fit(None)
+    with pytest.raises(ValueError, match="wrap one in a list"):
+        casml.CASML().fit(train[0])
+    with pytest.raises(NotFittedError):
+        casml.approximate(casml.CASML(), held.actions, np.random.default_rng(0))
+    with pytest.raises(NotFittedError):
+        casml.approximate_many(casml.CASML(), held.actions, 2, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"states must have a last dimension >= 1"):
+        casml.Trajectory(np.zeros((3, 0)), np.zeros((2, 1)))
