@@ -22,6 +22,7 @@ import io
 import platform
 import sys
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -140,19 +141,80 @@ def _policies(resolved: Mapping[str, Any]) -> tuple[NDArray, list[NDArray]]:
 
 
 # --------------------------------------------------------------------------- execution
-def _execute(units: Sequence[WorkUnit], executor: Mapping[str, Any]) -> Iterator[UnitOutcome]:
-    """Run units, yielding their outcomes as they finish (in completion order)."""
+PluginSpec = tuple[bool, tuple[str, ...]]
+"""``(load_entrypoints, blocked)``: how a worker process builds its plugin manager."""
+
+_WORKER_MANAGERS: dict[PluginSpec, Any] = {}
+
+
+def _run_unit_with_plugins(unit: WorkUnit, plugins: PluginSpec) -> UnitOutcome:
+    """:func:`run_unit` in a worker process, with the plugins the parent run chose.
+
+    A worker builds its strategies and backends from its process-wide plugin
+    manager; this one loads the entry points only if the parent's manager did
+    and blocks the same names, so ``PluginManager(load_entrypoints=False)`` (or
+    a blocked broken plugin) holds in the workers too.
+    """
+    from casml.plugins.manager import PluginManager, set_plugin_manager
+
+    manager = _WORKER_MANAGERS.get(plugins)
+    if manager is None:
+        load_entrypoints, blocked = plugins
+        manager = PluginManager(load_entrypoints=load_entrypoints, blocked=blocked)
+        _WORKER_MANAGERS[plugins] = manager
+    previous = set_plugin_manager(manager)
+    try:
+        return run_unit(unit)
+    finally:
+        set_plugin_manager(previous)
+
+
+def _uses_processes(executor: Mapping[str, Any], n_units: int) -> bool:
+    """Whether :func:`_execute` would run ``n_units`` units in other processes."""
+    backend = executor.get("backend", "loky")
+    n_jobs = int(executor.get("n_jobs", 2))
+    if n_units == 0 or backend == "sequential":
+        return False
+    return not (backend == "loky" and (n_jobs == 1 or n_units == 1))
+
+
+def _in_process_plugins(pm: Any, resolved: Mapping[str, Any]) -> list[str]:
+    """The plugins registered only in this process whose strategies or backend the run uses.
+
+    Worker processes load plugins from their entry points; a plugin given to
+    ``PluginManager.register`` exists in this process only.
+    """
+    origins = {info.name: info.origin for info in pm.list_plugins()}
+    owners = []
+    model = resolved.get("model") or {}
+    for kind, section in model.items():
+        name = section.get("name") if isinstance(section, Mapping) else None
+        if name is not None and name in pm.strategies.names(kind):
+            owners.append(pm.strategies.owner(kind, name))
+    backend = (resolved.get("backend") or {}).get("name")
+    if backend is not None and backend in pm.backends.names():
+        owners.append(pm.backends.spec(backend).plugin)
+    return sorted({o for o in owners if origins.get(o) == "registered"})
+
+
+def _execute(
+    units: Sequence[WorkUnit], executor: Mapping[str, Any], plugins: PluginSpec = (True, ())
+) -> Iterator[UnitOutcome]:
+    """Run units, yielding their outcomes as they finish (in completion order).
+
+    ``plugins`` says how worker processes build their plugin manager.
+    """
     if not units:
         return
     backend = executor.get("backend", "loky")
     n_jobs = int(executor.get("n_jobs", 2))
-    if backend == "sequential" or (backend == "loky" and (n_jobs == 1 or len(units) == 1)):
+    if not _uses_processes(executor, len(units)):
         for unit in units:
             yield run_unit(unit)
         return
     from joblib import Parallel, delayed, parallel_config
 
-    tasks = (delayed(run_unit)(unit) for unit in units)
+    tasks = (delayed(_run_unit_with_plugins)(unit, plugins) for unit in units)
     if backend == "loky":
         parallel = Parallel(
             n_jobs=min(n_jobs, len(units)),
@@ -496,7 +558,11 @@ def run(
     quiet : bool, default=False
         No progress bar.
     plugin_manager : casml.plugins.manager.PluginManager, optional
-        Whose observer hooks to call; by default the process-wide one.
+        The plugins of the run: they validate the config, build the model's
+        strategies and the backend, and observe the run.  It is the
+        process-wide manager (:func:`casml.plugins.manager.set_plugin_manager`)
+        while the run lasts, and the previous one is restored afterwards.
+        Default: the process-wide one.
 
     Returns
     -------
@@ -510,16 +576,43 @@ def run(
         When the output folder holds units of a different config, or the
         executor is misconfigured.
 
+    Warns
+    -----
+    UserWarning
+        When the config uses a strategy or backend of a plugin registered
+        with ``plugin_manager.register`` (not installed as an entry point)
+        and the executor would use other processes: worker processes cannot
+        see such a plugin, so the units run one after another in this process.
+
     Notes
     -----
+    Worker processes (``executor.backend`` ``loky`` or ``dask``) build their
+    own plugin manager from the entry points, loading them only if
+    ``plugin_manager`` did and blocking the same names.
+
     The output folder holds ``run.json`` (config hash), ``units/`` (one
     ``.json`` + ``.npz`` per finished unit), ``results.json``,
     ``<kind>.csv`` (one row per unit), ``<kind>_groups.csv`` (one row per
     group), ``figures/*.png`` and ``recording.rrd``.  Running the same
     command again computes only the units that are missing.
     """
+    from casml.plugins.manager import get_plugin_manager, set_plugin_manager
+
+    if plugin_manager is None:
+        return _run(config, output_dir, quiet, get_plugin_manager())
+    # the model's strategies and the backend come from the process-wide registries,
+    # so the manager given is that one for as long as the run lasts
+    previous = set_plugin_manager(plugin_manager)
+    try:
+        return _run(config, output_dir, quiet, plugin_manager)
+    finally:
+        set_plugin_manager(previous)
+
+
+def _run(config: Any, output_dir: str | Path | None, quiet: bool, pm: Any) -> RunResult:
+    """:func:`run` with ``pm`` the process-wide plugin manager."""
     t_start = time.perf_counter()
-    cfg = _load_config(config, plugin_manager)
+    cfg = _load_config(config, pm)
     resolved = cfg.model_dump(mode="json")
     kind = resolved["experiment"]["kind"]
     out = Path(output_dir if output_dir is not None else resolved["output"])
@@ -531,11 +624,6 @@ def run(
     store = UnitStore(out, digest, relevant)
     store.open()
 
-    if plugin_manager is None:
-        from casml.plugins.manager import get_plugin_manager
-
-        plugin_manager = get_plugin_manager()
-    pm = plugin_manager
     rerun_cfg = resolved["logging"]["rerun"]
     recording = None
     registered = None
@@ -555,12 +643,14 @@ def run(
                 records[unit.id] = record
                 _notify(pm, unit.id, record, store.load_arrays(unit.id))
         todo = [u for u in units if u.id not in records]
+        executor = _executor_for(pm, resolved, len(todo))
         show = bool(resolved["logging"].get("progress", True)) and not quiet
         failures = sum(r["failures"] for r in records.values())
         computed: list[dict[str, Any]] = []
         with _progress(len(units), len(records), kind, show) as bar:
             bar.set_postfix(failures=failures)
-            for outcome in _execute(todo, resolved["executor"]):
+            plugins = (pm.load_entrypoints, pm.blocked)
+            for outcome in _execute(todo, executor, plugins):
                 record = outcome.record
                 store.write(record["unit"], record, outcome.arrays)
                 record = {**record, "config_hash": digest}
@@ -600,6 +690,27 @@ def run(
         if registered is not None:
             pm.unregister(registered)
     return result
+
+
+def _executor_for(pm: Any, resolved: Mapping[str, Any], n_units: int) -> Mapping[str, Any]:
+    """The executor section, made sequential if a plugin the run needs exists in-process only."""
+    executor = resolved["executor"]
+    if not _uses_processes(executor, n_units):
+        return executor
+    local = _in_process_plugins(pm, resolved)
+    if not local:
+        return executor
+    names = ", ".join(repr(n) for n in local)
+    warnings.warn(
+        f"the run uses plugin(s) {names}, registered in this process only (not installed as "
+        f"an entry point), which worker processes cannot load; running the {n_units} units "
+        f"one after another here instead of with executor.backend {executor['backend']!r}. "
+        "Install the plugin with an entry point in the group 'casml' to run it in parallel, "
+        "or set executor.backend: sequential to silence this warning.",
+        UserWarning,
+        stacklevel=4,
+    )
+    return {**executor, "backend": "sequential"}
 
 
 def _check_model_sections(units: Sequence[WorkUnit]) -> None:

@@ -42,6 +42,7 @@ __all__ = [
     "PluginInfo",
     "PluginManager",
     "Registration",
+    "current_plugin_manager",
     "get_plugin_manager",
     "set_plugin_manager",
 ]
@@ -265,6 +266,8 @@ def _disabled_from_env() -> tuple[bool, list[str]]:
 
 
 def _describe_exception(exc: BaseException) -> str:
+    if isinstance(exc, SystemExit):
+        return f"SystemExit: it called sys.exit({exc.code!r})"
     return f"{type(exc).__name__}: {exc}"
 
 
@@ -286,6 +289,11 @@ class PluginManager:
         Every registered strategy, by kind and name.
     backends : casml.backends.BackendRegistry
         Every registered backend.
+    load_entrypoints : bool
+        Whether the entry points were loaded (False also when
+        ``CASML_DISABLE_PLUGINS`` skipped them).
+    blocked : tuple of str
+        The names blocked, by the argument and by ``CASML_DISABLE_PLUGINS``.
     generation : int
         Incremented whenever a plugin that contributes strategies or backends
         is registered or unregistered (caches built from the registries, such
@@ -314,7 +322,9 @@ class PluginManager:
         self._plugins: dict[str, tuple[str, str | None, _Contributions]] = {}
         self.generation = 0
         skip_all, env_blocked = _disabled_from_env()
-        for name in [*blocked, *env_blocked]:
+        self.load_entrypoints = load_entrypoints and not skip_all
+        self.blocked = tuple(dict.fromkeys([*blocked, *env_blocked]))
+        for name in self.blocked:
             self._pm.set_blocked(name)
         for name, module_name in BUILTIN_PLUGINS:
             self._register(importlib.import_module(module_name), name, origin="builtin")
@@ -329,7 +339,11 @@ class PluginManager:
                 continue
             try:
                 plugin = ep.load()
-            except Exception as exc:
+            except KeyboardInterrupt:
+                raise
+            # SystemExit and other BaseExceptions too: a plugin that calls sys.exit at
+            # import must not end casml without a word
+            except BaseException as exc:
                 message = f"failed to import entry point {ep.value!r}: {_describe_exception(exc)}"
                 raise PluginLoadError(ep.name, message) from exc
             dist = getattr(ep, "dist", None)
@@ -383,7 +397,9 @@ class PluginManager:
             registration = Registration(registered, self.strategies, self.backends)
             try:
                 impl.function(**{arg: registration for arg in impl.argnames})
-            except Exception as exc:
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:
                 self._pm.unregister(name=registered)
                 raise PluginLoadError(
                     registered, f"casml_register failed: {_describe_exception(exc)}"
@@ -532,7 +548,9 @@ class PluginManager:
         caller = getattr(self._pm.hook, hook_name)
         try:
             caller(**kwargs)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
             plugin = self._culprit(caller, exc.__traceback__)
             raise PluginLoadError(
                 plugin, f"hook {hook_name} raised {_describe_exception(exc)}"
@@ -744,3 +762,18 @@ def set_plugin_manager(manager: PluginManager | None) -> PluginManager | None:
     with _lock:
         previous, _default = _default, manager
     return previous
+
+
+def current_plugin_manager() -> PluginManager | None:
+    """The process-wide plugin manager if it exists, without creating it.
+
+    Unlike :func:`get_plugin_manager`, this never loads entry points.
+
+    Returns
+    -------
+    PluginManager or None
+        The manager :func:`get_plugin_manager` would return, or None when it
+        has not been created (or was reset with ``set_plugin_manager(None)``).
+    """
+    with _lock:
+        return _default

@@ -289,24 +289,40 @@ def build_run_config(manager: PluginManager | None = None) -> type[RunConfigBase
     Parameters
     ----------
     manager : PluginManager, optional
-        Default: :func:`casml.plugins.manager.get_plugin_manager`.
+        Default: :func:`casml.plugins.manager.get_plugin_manager`.  When one
+        is given, only it is used: the process-wide manager is not created
+        (so its entry points are not loaded).
 
     Returns
     -------
     type of RunConfigBase
         Cached per manager until a plugin is registered or unregistered.
     """
-    from casml.plugins.manager import get_plugin_manager
+    from casml.plugins.manager import current_plugin_manager, get_plugin_manager
 
-    default = get_plugin_manager()
-    manager = manager or default
+    # only the manager given is used: creating the process-wide one would load every
+    # entry point, which ``PluginManager(load_entrypoints=False)`` is there to avoid
+    manager = manager if manager is not None else get_plugin_manager()
     cached = _CACHE.get(manager)
     if cached is not None and cached[0] == manager.generation:
-        return cached[1]
+        run_config = cached[1]
+    else:
+        run_config = _build(manager)
+        _CACHE[manager] = (manager.generation, run_config)
+    # casml.schemas.<name> (and pickle) follow the process-wide manager, which
+    # set_plugin_manager (and casml.run with a plugin_manager) can swap back and forth
+    if manager is current_plugin_manager() and _PUBLIC.get("RunConfig") is not run_config:
+        _PUBLIC.clear()
+        _PUBLIC.update(_collect(run_config))
+    return run_config
+
+
+def _build(manager: PluginManager) -> type[RunConfigBase]:
+    """:func:`build_run_config` without the cache."""
     model_config = build_model_config(manager.strategies)
     backends = {name: backend_section(name, manager) for name in manager.backends.names()}
     default_backend = DEFAULT_BACKEND if DEFAULT_BACKEND in backends else next(iter(backends))
-    run_config = create_model(
+    run_config: type[RunConfigBase] = create_model(
         "RunConfig",
         __base__=RunConfigBase,
         __doc__=RunConfigBase.__doc__,
@@ -328,10 +344,6 @@ def build_run_config(manager: PluginManager | None = None) -> type[RunConfigBase
             ),
         ),
     )
-    _CACHE[manager] = (manager.generation, run_config)
-    if manager is default:
-        _PUBLIC.clear()
-        _PUBLIC.update(_collect(run_config))
     return run_config
 
 

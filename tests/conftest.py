@@ -1,13 +1,77 @@
-"""Shared fixtures: seeds that an environment variable can override and the run prints."""
+"""Shared fixtures: seeds that an environment variable can override and the run prints.
+
+The suite runs with ``CASML_DISABLE_PLUGINS=1``, so a third-party plugin
+installed in the environment (a broken one above all) cannot change what the
+tests see.  The tests about entry points delete the variable with
+``monkeypatch.delenv`` and install their own distributions on ``sys.path``;
+the entry points installed before the session stay hidden from them.
+"""
 
 from __future__ import annotations
 
 import os
+from importlib import metadata
+from typing import Any
 
 import numpy as np
 import pytest
 
 SEED = int(os.environ.get("CASML_TEST_SEED", "0"))
+
+DISABLE_ENV = "CASML_DISABLE_PLUGINS"
+_saved: list[tuple[str | None, Any]] = []
+
+
+def _entry_point_key(ep: metadata.EntryPoint) -> tuple[str, str, str]:
+    dist = ep.dist
+    where = str(dist.locate_file("")) if dist is not None else ""
+    return (ep.name, ep.value, where)
+
+
+class _WithoutInstalledPlugins:
+    """``importlib.metadata`` as casml's plugin manager sees it during the tests.
+
+    The ``casml`` entry points installed before the session started are left
+    out, so that the tests which delete ``CASML_DISABLE_PLUGINS`` to load entry
+    points see the distributions they put on ``sys.path`` themselves, not a
+    broken plugin installed in the environment.
+    """
+
+    def __init__(self, hidden: set[tuple[str, str, str]]) -> None:
+        self.hidden = hidden
+
+    def entry_points(self, **params: Any) -> metadata.EntryPoints:
+        found = metadata.entry_points(**params)
+        if params.get("group") != "casml":
+            return found
+        return metadata.EntryPoints(ep for ep in found if _entry_point_key(ep) not in self.hidden)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(metadata, name)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # before collection, so that nothing (a parametrize list, a module-level manager)
+    # loads installed plugins; subprocesses and worker processes inherit the variable
+    import casml.plugins.manager as manager_module
+
+    installed = {_entry_point_key(ep) for ep in metadata.entry_points(group="casml")}
+    _saved.append((os.environ.get(DISABLE_ENV), manager_module.metadata))
+    os.environ[DISABLE_ENV] = "1"
+    manager_module.metadata = _WithoutInstalledPlugins(installed)  # type: ignore[assignment]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if not _saved:
+        return
+    import casml.plugins.manager as manager_module
+
+    previous, original = _saved.pop()
+    manager_module.metadata = original
+    if previous is None:
+        os.environ.pop(DISABLE_ENV, None)
+    else:
+        os.environ[DISABLE_ENV] = previous
 
 
 def pytest_report_header(config: pytest.Config) -> str:

@@ -145,6 +145,104 @@ def test_plugin_strategy_in_a_model(manager):
         set_plugin_manager(previous)
 
 
+RUN = {
+    "experiment": {"kind": "approximation", "n_instances": 2, "n_train": 3},
+    "policies": {"policy": {"kind": "random", "n_steps": 12, "seed": 0}},
+    "model": {"retrieval": {"name": "every", "limit": 50}},
+    "logging": {"rerun": {"enabled": False}, "progress": False},
+}
+
+
+def test_run_builds_the_model_with_the_given_manager(manager, tmp_path):
+    """casml.run(config, plugin_manager=pm) uses pm's strategies, not the process-wide ones."""
+    from casml.plugins.manager import current_plugin_manager
+
+    manager.register(Contributor(), "contrib")
+    before = current_plugin_manager()
+    config = validate_config(
+        {**RUN, "executor": {"backend": "sequential"}, "output": str(tmp_path / "seq")},
+        plugin_manager=manager,
+    )
+    result = casml.run(config, plugin_manager=manager, quiet=True)
+    assert result.n_computed == 2 and result.metrics["position"]["mean"] is not None
+    assert current_plugin_manager() is before  # restored
+    # the process-wide manager has no 'every' strategy
+    with pytest.raises(ConfigError, match="unknown retrieval strategy 'every'"):
+        casml.run(config, quiet=True, output_dir=tmp_path / "default")
+
+
+def test_run_with_an_in_process_plugin_runs_its_units_here(manager, tmp_path):
+    """Worker processes cannot load a plugin given to register(): the units run in-process."""
+    manager.register(Contributor(), "contrib")
+    config = validate_config(
+        {**RUN, "executor": {"backend": "loky", "n_jobs": 2}, "output": str(tmp_path / "loky")},
+        plugin_manager=manager,
+    )
+    with pytest.warns(UserWarning, match=r"plugin\(s\) 'contrib', registered in this process only"):
+        parallel = casml.run(config, plugin_manager=manager, quiet=True)
+    sequential = casml.run(
+        config.model_copy(
+            update={"executor": config.executor.model_copy(update={"backend": "sequential"})}
+        ),
+        plugin_manager=manager,
+        quiet=True,
+        output_dir=tmp_path / "seq",
+    )
+    assert parallel.metrics == sequential.metrics
+
+
+def test_only_used_in_process_plugins_keep_a_run_in_process(manager):
+    from casml.runner import _in_process_plugins
+
+    manager.register(Contributor(), "contrib")
+    builtin = validate_config(MINIMAL, plugin_manager=manager).model_dump(mode="json")
+    assert _in_process_plugins(manager, builtin) == []
+    every = validate_config(
+        {**MINIMAL, "model": {"retrieval": {"name": "every"}}}, plugin_manager=manager
+    ).model_dump(mode="json")
+    assert _in_process_plugins(manager, every) == ["contrib"]
+
+
+def test_workers_use_the_given_managers_entry_point_choice(tmp_path):
+    """A loky run with PluginManager(load_entrypoints=False) never loads a broken entry point."""
+    import os
+    import subprocess
+
+    site = tmp_path / "site"
+    make_distribution(site, "casml-broken", {"broken": "casml_broken_missing"}, {})
+    script = tmp_path / "run.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import casml
+            from casml.plugins.manager import PluginManager
+
+            manager = PluginManager(load_entrypoints=False)
+            config = casml.load_config(
+                {str(ROOT / "configs" / "smoke.yaml")!r},
+                ["experiment.n_instances=2", "experiment.n_train=3",
+                 "logging.rerun.enabled=false", "executor.backend=loky", "executor.n_jobs=2",
+                 "output={tmp_path / "out"}"],
+                plugin_manager=manager,
+            )
+            print("computed", casml.run(config, plugin_manager=manager, quiet=True).n_computed)
+            """
+        )
+    )
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    env.pop("CASML_DISABLE_PLUGINS", None)
+    done = subprocess.run(
+        [sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "computed 2" in done.stdout
+
+
 def test_duplicate_strategy_names_both_plugins(manager):
     class Clash:
         @casml.hookimpl
@@ -188,6 +286,36 @@ def test_register_hook_that_raises(manager):
         manager.register(Broken(), "broken")
     assert info.value.plugin == "broken"
     assert "casml_register failed: RuntimeError: no GPU here" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("exc", "words"),
+    [
+        (SystemExit(3), "SystemExit: it called sys.exit(3)"),
+        (GeneratorExit("closed"), "GeneratorExit: closed"),
+    ],
+    ids=["sys.exit", "base-exception"],
+)
+def test_register_hook_that_exits_is_named(manager, exc, words):
+    class Exiting:
+        @casml.hookimpl
+        def casml_register(self, registry):
+            raise exc
+
+    with pytest.raises(PluginLoadError) as info:
+        manager.register(Exiting(), "exiting")
+    assert info.value.plugin == "exiting" and words in str(info.value)
+    assert not manager.has_plugin("exiting")
+
+
+def test_keyboard_interrupt_in_a_plugin_is_not_swallowed(manager):
+    class Interrupted:
+        @casml.hookimpl
+        def casml_register(self, registry):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        manager.register(Interrupted(), "interrupted")
 
 
 def test_misspelled_hook_fails_check_pending(manager):
@@ -381,6 +509,28 @@ def distributions(tmp_path, monkeypatch):
         sys.modules.pop(name, None)
 
 
+def test_entry_point_that_calls_sys_exit_is_reported_by_name(tmp_path, monkeypatch, capsys):
+    from casml.cli import main
+
+    make_distribution(
+        tmp_path,
+        "casml-exiter",
+        {"exiter": "casml_exiter_mod"},
+        {"casml_exiter_mod": "raise SystemExit(3)\n"},
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(PluginLoadError) as info:
+        PluginManager()
+    assert info.value.plugin == "exiter" and "sys.exit(3)" in str(info.value)
+    previous = set_plugin_manager(None)
+    try:
+        assert main(["plugins"]) == 1  # not 3, and not silent
+    finally:
+        set_plugin_manager(previous)
+    err = capsys.readouterr().err
+    assert "plugin 'exiter'" in err and "SystemExit" in err
+
+
 def test_broken_entry_point_is_reported_by_name(distributions):
     with pytest.raises(PluginLoadError) as info:
         PluginManager()
@@ -409,6 +559,63 @@ def test_argument_disables_third_party_plugins(distributions):
     assert [i.name for i in PluginManager(load_entrypoints=False).list_plugins()] == ["casml"]
     manager = PluginManager(blocked=["badplug"])
     assert manager.has_plugin("goodplug")
+    assert (manager.load_entrypoints, manager.blocked) == (True, ("badplug",))
+
+
+def test_a_given_manager_is_the_only_one_used(distributions, tmp_path):
+    """load_config, validate_config and json_schema never create the process-wide manager.
+
+    Creating it would load every entry point, the broken 'badplug' among them.
+    """
+    from casml.plugins.manager import current_plugin_manager
+
+    previous = set_plugin_manager(None)
+    try:
+        manager = PluginManager(load_entrypoints=False)
+        config = casml.load_config(
+            ROOT / "configs" / "smoke.yaml", ["seed=4"], plugin_manager=manager
+        )
+        assert config.seed == 4
+        validate_config(MINIMAL, plugin_manager=manager)
+        json_schema(manager)
+        with pytest.raises(ConfigError):
+            casml.load_config(tmp_path / "missing.yaml", plugin_manager=manager)
+        assert current_plugin_manager() is None
+    finally:
+        set_plugin_manager(previous)
+
+
+def test_the_suite_ignores_plugins_installed_in_the_environment(tmp_path):
+    """With a broken plugin on PYTHONPATH, the tests that load entry points still pass.
+
+    conftest.py sets CASML_DISABLE_PLUGINS=1 and hides the entry points
+    installed before the session from the tests that delete the variable.
+    """
+    import os
+    import subprocess
+
+    if os.environ.get("CASML_TEST_NESTED"):
+        pytest.skip("already inside the nested run")
+    site = tmp_path / "site"
+    make_distribution(site, "casml-broken", {"broken": "casml_broken_missing"}, {})
+    env = {**os.environ, "PYTHONPATH": str(site), "CASML_TEST_NESTED": "1"}
+    env.pop("CASML_DISABLE_PLUGINS", None)
+    selected = "entry_point or environment or default_manager or manager_is_the_only or good_config"
+    done = subprocess.run(
+        [
+            *(sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"),
+            *("tests/test_plugins.py", "tests/test_config.py", "tests/test_example_plugin.py"),
+            *("-k", f"({selected} or example) and not ignores_plugins_installed"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        check=False,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert " passed" in done.stdout and "skipped" not in done.stdout
 
 
 # -- docs ------------------------------------------------------------------------------------------
