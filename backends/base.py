@@ -96,9 +96,14 @@ class Backend(Protocol):
 
 
 class BaseParams(BaseModel):
-    """Base of every backend's ``Params`` model: frozen, unknown keys refused."""
+    """Base of every backend's ``Params`` model: frozen, unknown keys and NaN/inf refused.
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    ``allow_inf_nan=False`` makes every float field, and every float inside a
+    tuple field, reject NaN and ±inf ("Input should be a finite number"), so
+    a field without bounds cannot let a non-finite value into a simulator.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) -> BaseModel:
@@ -134,13 +139,31 @@ def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) 
         raise ValueError("invalid backend parameters:\n  " + "\n  ".join(problems)) from None
 
 
+# Components up to _SCALE_MAX in magnitude square without overflow, and with the
+# largest at least _SCALE_MIN their sum of squares loses nothing that matters to
+# underflow: there the plain norm is exact to rounding.  Outside, clip_norm takes
+# the norm of the action divided by its largest component.
+_SCALE_MIN = 1e-140
+_SCALE_MAX = 1e140
+# The fast path of clip_action takes sums of squares in this range as they come:
+# no component's square overflowed, and a sum below the (squared) cap that has
+# underflowed is still below the cap when the cap is >= _SCALE_MIN.
+_SQUARED_MIN = _SCALE_MIN**2
+_SQUARED_MAX = _SCALE_MAX**2
+_vdot = np.vdot  # ndarray.dot's BLAS ddot, bit for bit, but no RuntimeWarning on overflow
+
+
 def clip_norm(action: NDArray, cap: float) -> NDArray:
     """Scale ``action`` down so its Euclidean norm is at most ``cap``.
+
+    Overflow- and underflow-safe: huge components (whose squares overflow)
+    are scaled down to the cap, not to zero, and tiny ones (whose squares
+    underflow) are compared with the cap correctly.
 
     Parameters
     ----------
     action : ndarray of shape (action_dim,)
-        A displacement.
+        A finite displacement.
     cap : float
         Largest allowed norm, same unit as ``action``.
 
@@ -150,10 +173,19 @@ def clip_norm(action: NDArray, cap: float) -> NDArray:
         ``action`` itself when within the cap, else a rescaled copy with the
         same direction.
     """
-    norm = math.sqrt(float(action @ action))
-    if norm <= cap:
+    scale = float(np.max(np.abs(action), initial=0.0))
+    if _SCALE_MIN <= scale <= _SCALE_MAX:  # the plain formula, exact to rounding
+        norm = math.sqrt(float(action @ action))
+        if norm <= cap:
+            return action
+        return action * (cap / norm)
+    if scale == 0.0:
         return action
-    return action * (cap / norm)
+    unit = action / scale  # largest component ±1: no overflow, nothing that matters lost
+    unit_norm = math.sqrt(float(unit @ unit))  # in [1, sqrt(action_dim)]
+    if scale <= cap / unit_norm:  # norm = scale * unit_norm <= cap, without overflow
+        return action
+    return unit * (cap / unit_norm)
 
 
 class BaseBackend(ABC):
@@ -216,7 +248,7 @@ class BaseBackend(ABC):
         ndarray of shape (state_dim,)
             The first state.
         """
-        self._check_open()
+        self._check_open("reset")
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
                 raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
@@ -243,20 +275,32 @@ class BaseBackend(ABC):
         ------
         ValueError
             For a wrong shape or a NaN/inf entry.
+        RuntimeError
+            After :meth:`close`.
         """
+        self._check_open("clip_action")
+        return self._clip_action(action)
+
+    def _clip_action(self, action: ArrayLike) -> NDArray:
+        """:meth:`clip_action` without the closed check (``step`` has made it)."""
         if (
             type(action) is np.ndarray
             and action.dtype is _FLOAT64
             and action.shape == (self.action_dim,)
         ):
             # fast path: one dot product checks finiteness and gives the norm
-            # (ndarray.dot: the same BLAS dot as ``@``, without matmul's dispatch)
-            squared = float(action.dot(action))
-            if math.isfinite(squared):
+            # (np.vdot: the same BLAS dot as ``@``, without matmul's dispatch);
+            # NaN, inf and an overflowed or underflowed sum of squares take the
+            # slow path (a NaN fails every comparison)
+            squared = float(_vdot(action, action))
+            if squared <= _SQUARED_MAX:
                 cap = self.action_cap
-                if cap is None or squared <= cap * cap:
+                if cap is None:
                     return action
-                return action * (cap / math.sqrt(squared))
+                if squared > cap * cap:
+                    return action * (cap / math.sqrt(squared))
+                if squared >= _SQUARED_MIN or cap >= _SCALE_MIN:
+                    return action
         array = np.asarray(action)
         if array.shape != (self.action_dim,):
             raise ValueError(
@@ -295,9 +339,9 @@ class BaseBackend(ABC):
             When called before :meth:`reset` or after :meth:`close`.
         """
         if self._needs_reset:
-            self._check_open()
+            self._check_open("step")
             raise RuntimeError(f"{type(self).__name__}.step called before reset()")
-        applied = self.clip_action(action)
+        applied = self._clip_action(action)
         if applied is action:
             applied = applied.copy()
         state = self._apply_action(applied)
@@ -305,7 +349,12 @@ class BaseBackend(ABC):
         return state
 
     def close(self) -> None:
-        """Release the simulator; calling it again does nothing."""
+        """Release the simulator; calling it again does nothing.
+
+        Afterwards every public method (``reset``, ``step``, ``clip_action``
+        and a subclass's simulator queries) raises ``RuntimeError``: "... the
+        backend is closed".
+        """
         if self._closed:
             return
         self._closed = True
@@ -313,6 +362,7 @@ class BaseBackend(ABC):
         self._close_sim()
 
     def __enter__(self) -> Self:
+        self._check_open("__enter__")
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -338,9 +388,13 @@ class BaseBackend(ABC):
         """Release simulator resources (nothing by default)."""
         return None
 
-    def _check_open(self) -> None:
+    def _check_open(self, method: str) -> None:
+        """Raise the closed-backend ``RuntimeError`` for ``method`` after :meth:`close`."""
         if self._closed:
-            raise RuntimeError(f"{type(self).__name__} is closed")
+            raise RuntimeError(
+                f"{type(self).__name__}.{method}: the backend is closed (close() was "
+                "called); make a new one"
+            )
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"

@@ -20,6 +20,15 @@ the latter (servo forces at their limits, 13 mm tracking errors against 4 mm).
 The IK's forward kinematics and Jacobian are MuJoCo's own
 (:func:`mujoco_kinematics`: ``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``
 on a second ``MjData`` that holds the joint command, never the episode's).
+
+Stability (measured, ``docs/backends.md``): the servos' stiffness is explicit
+in ``implicitfast``, so a long timestep or a high ``servo_frequency`` makes
+them ring or diverge; beyond ω = 500 rad/s the servos also saturate at their
+effort limits and chatter whatever the timestep.  ``physics_timestep`` ≤ 2.5 ms
+and ``servo_frequency`` in [200, 500] rad/s keep the largest step of
+``scripted("wave")`` ≤ 5.2 mm (cap 4 mm) and the 4 mm step error ≤ 1.9 mm.
+When MuJoCo still finds a NaN, inf or huge value in ``qpos``/``qvel``/``qacc``
+(it then resets ``MjData`` and carries on), the step raises ``RuntimeError``.
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ from pydantic import Field
 
 from casml.errors import BackendUnavailable
 
-from .nao_arm import NaoArmBackend, NaoArmParams
+from .nao_arm import MIN_PHYSICS_TIMESTEP, NaoArmBackend, NaoArmParams
 from .nao_model import ARM_JOINTS, EFFECTOR, MJCF_FILE, asset_path
 
 if TYPE_CHECKING:
@@ -93,13 +102,37 @@ def mujoco_kinematics(mujoco: Any, model: Any, data: Any, site: int) -> Kinemati
     return kinematics
 
 
-class MujocoNaoParams(NaoArmParams):
-    """Parameters of :class:`MujocoNaoBackend`: the shared ones plus the servo bandwidth."""
+MAX_PHYSICS_TIMESTEP = 0.0025
+"""Longest stable MuJoCo timestep, s: at 4 ms a 4 mm step errs by 3 mm (ω = 350 rad/s)
+and 8 mm (ω = 500), at 10 ms MuJoCo diverges (NaN/huge qacc)."""
 
+SERVO_FREQUENCY_RANGE = (200.0, 500.0)
+"""Stable and accurate servo bandwidths, rad/s: below 200 a 4 mm step errs by > 2 mm
+(servo lag and sag); above 500 the servos saturate at their effort limits and ring
+(largest ``wave`` step 5.3 mm at 600, 13.4 mm at 2000)."""
+
+
+class MujocoNaoParams(NaoArmParams):
+    """Parameters of :class:`MujocoNaoBackend`: the shared ones plus the servo bandwidth.
+
+    ``physics_timestep`` and ``servo_frequency`` are limited to where the
+    servos are stable (measured: the largest step of ``scripted("wave")``
+    ≤ 5.2 mm for the 4 mm cap, the 4 mm step error ≤ 1.9 mm; see
+    ``docs/backends.md``).
+    """
+
+    physics_timestep: float = Field(
+        0.002, ge=MIN_PHYSICS_TIMESTEP, le=MAX_PHYSICS_TIMESTEP,
+        description="Physics timestep, s; must divide the 0.02 s control cycle. At most "
+        "2.5 ms: the servo stiffness is explicit in implicitfast, and at 4 ms a 4 mm step "
+        "errs by 3 mm, at 10 ms the simulation diverges.",
+    )  # fmt: skip
     servo_frequency: float = Field(
-        350.0, gt=0, le=2000,
+        350.0, ge=SERVO_FREQUENCY_RANGE[0], le=SERVO_FREQUENCY_RANGE[1],
         description="Natural frequency ω of each joint's critically damped position servo, "
-        "rad/s (kp = ω² I_j, kv = 2 ω I_j, I_j = 1/(M⁻¹)_jj in the current pose).",
+        "rad/s (kp = ω² I_j, kv = 2 ω I_j, I_j = 1/(M⁻¹)_jj in the current pose). In "
+        "[200, 500]: below, a 4 mm step errs by > 2 mm (lag, sag); above, the servos "
+        "saturate at their effort limits and ring (13 mm steps at 2000).",
     )  # fmt: skip
 
 
@@ -132,6 +165,7 @@ class MujocoNaoBackend(NaoArmBackend):
 
     Params: ClassVar[type[BaseParams]] = MujocoNaoParams
     params: MujocoNaoParams
+    _stability_params: ClassVar[tuple[str, ...]] = ("physics_timestep", "servo_frequency")
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)
@@ -160,16 +194,41 @@ class MujocoNaoBackend(NaoArmBackend):
         self._bias = m.actuator_biasprm[:, 1:3]  # (-kp, -kv) per actuator
         self._ctrl = self.mj_data.ctrl
         self._effector = self.mj_data.site_xpos[self._site]
+        # MuJoCo's instability counters (a live view; mj_resetData zeroes them):
+        # on a NaN/inf/huge qpos, qvel or qacc mj_step warns, resets MjData and
+        # carries on from the model's reference pose
+        self._warnings = self.mj_data.warning.number
+        warning = mujoco.mjtWarning
+        self._bad_state = tuple(
+            (int(w), w.name.removeprefix("mjWARN_BAD"))
+            for w in (warning.mjWARN_BADQPOS, warning.mjWARN_BADQVEL, warning.mjWARN_BADQACC)
+        )
+        self._qpos, self._qvel, self._qacc = (int(w) for w, _ in self._bad_state)
 
     @property
     def kp(self) -> NDArray:
         """Servo position gains of the current cycle, ndarray of shape (5,), N·m/rad."""
+        self._check_open("kp")
         return self._kp.copy()
 
     @property
     def kv(self) -> NDArray:
         """Servo velocity gains of the current cycle, ndarray of shape (5,), N·m·s/rad."""
+        self._check_open("kv")
         return -self._bias[:, 1]
+
+    def _check_stable(self, where: str) -> None:
+        """Raise if MuJoCo flagged (and reset) an unstable state since the last reset."""
+        numbers = self._warnings
+        bad = [
+            f"{name} at DOF {self.mj_data.warning[w].lastinfo}"
+            for w, name in self._bad_state
+            if numbers[w]
+        ]
+        self._diverged(
+            where,
+            f"MuJoCo found a NaN, inf or huge value in {', '.join(bad)} and reset its state",
+        )
 
     def _update_gains(self) -> None:
         """Scale each servo's gains to its joint's effective inertia in the current pose."""
@@ -189,6 +248,9 @@ class MujocoNaoBackend(NaoArmBackend):
         for _ in range(self.params.settle_cycles):
             self._update_gains()
             mujoco.mj_step(m, d, self._substeps)
+        numbers = self._warnings
+        if numbers[self._qacc] or numbers[self._qvel] or numbers[self._qpos]:
+            self._check_stable("settling at reset")
         mujoco.mj_kinematics(m, d)
 
     def _sim_cycle(self, target: NDArray) -> None:
@@ -196,6 +258,9 @@ class MujocoNaoBackend(NaoArmBackend):
         self._ctrl[:] = target
         mujoco, m, d = self._mj, self.mj_model, self.mj_data
         mujoco.mj_step(m, d, self._substeps)
+        numbers = self._warnings  # ~0.2 µs; nonzero only after MuJoCo's auto-reset
+        if numbers[self._qacc] or numbers[self._qvel] or numbers[self._qpos]:
+            self._check_stable("step")
         mujoco.mj_kinematics(m, d)  # site_xpos after the step
 
     def _sim_effector(self) -> NDArray:
@@ -219,6 +284,7 @@ class MujocoNaoBackend(NaoArmBackend):
         -------
         ndarray of shape (3,)
         """
+        self._check_open("forward_kinematics")
         return np.array(self._kinematics(np.asarray(q, dtype=np.float64).tolist())[0])
 
     def jacobian(self, q: NDArray) -> NDArray:
@@ -234,9 +300,10 @@ class MujocoNaoBackend(NaoArmBackend):
         ndarray of shape (3, 5)
             m/rad.
         """
+        self._check_open("jacobian")
         return np.array(self._kinematics(np.asarray(q, dtype=np.float64).tolist())[1])
 
     def _close_sim(self) -> None:
         self.mj_data = None
         self._kin_data = None
-        self._ctrl = self._effector = None
+        self._ctrl = self._effector = self._warnings = None

@@ -12,7 +12,10 @@ One :meth:`~casml.backends.BaseBackend.step` is one 20 ms ALMotion cycle:
 2. the servo targets are the command plus the servo error of
    :class:`~.noise.ArmNoise` (drift + white noise), clipped to the limits;
 3. the simulator runs 20 ms of physics with gravity under position servos;
-4. the state is the simulated end-effector position plus sensor noise.
+4. the state is the simulated end-effector position plus sensor noise;
+5. a diverged simulation raises ``RuntimeError`` (:meth:`NaoArmBackend._check_motion`:
+   a NaN/inf or impossibly far-moved end effector; the MuJoCo backend also
+   reads MuJoCo's instability warnings).
 
 A simulator subclass implements only ``_sim_reset``, ``_sim_cycle``,
 ``_sim_effector``, ``_sim_joints``, ``forward_kinematics`` and, when it holds
@@ -27,8 +30,9 @@ preallocated buffers.
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +53,24 @@ DEFAULT_SERVO_DRIFT = (1.2e-3, 0.0, 0.0, 5.0e-4, 0.0)
 weight, some elbow roll; calibrated with the 74-step ``lift`` motion (docs/backends.md)."""
 
 Float5 = tuple[float, float, float, float, float]
+
+MAX_SERVO_DRIFT = 0.01
+"""Upper bound of each joint's drift-rate std, rad/cycle: 8× the calibrated shoulder
+value.  At 0.01 the offset's std reaches 1 rad after 100 cycles, a quarter to two
+thirds of a joint's range; more drives the servo targets into the joint limits
+within one episode."""
+
+DriftStd = Annotated[float, Field(ge=0, le=MAX_SERVO_DRIFT)]
+DriftStd5 = tuple[DriftStd, DriftStd, DriftStd, DriftStd, DriftStd]
+
+MIN_PHYSICS_TIMESTEP = 1e-4
+"""Shortest physics timestep, s (200 physics steps per cycle); shorter ones only
+cost time (from 0.5 ms down, the trajectories change by < 0.03 mm)."""
+
+DIVERGENCE_STEP_FACTOR = 10.0
+"""A cycle that moves the noise-free end effector by more than this many times
+``max_step`` (plus twice what the servo noise and drift can add) is a diverged
+simulation; see :meth:`NaoArmBackend._divergence_threshold`."""
 
 
 class NaoArmParams(BaseParams):
@@ -72,10 +94,12 @@ class NaoArmParams(BaseParams):
         description="Std of the Gaussian perturbation added to each start joint angle per "
         "episode, rad.",
     )  # fmt: skip
-    servo_drift: Float5 = Field(
+    servo_drift: DriftStd5 = Field(
         DEFAULT_SERVO_DRIFT,
         description="Per-joint std of the per-episode servo drift rate, rad per 20 ms cycle "
-        "(the servo offset grows by a rate drawn at reset, every cycle).",
+        "(the servo offset grows by a rate drawn at reset, every cycle); each in "
+        f"[0, {MAX_SERVO_DRIFT}]: at {MAX_SERVO_DRIFT} the offset's std reaches 1 rad "
+        "in 100 cycles.",
     )  # fmt: skip
     servo_noise: float = Field(
         6.5e-4, ge=0, le=0.1,
@@ -90,8 +114,9 @@ class NaoArmParams(BaseParams):
         description="Damping λ of the damped-least-squares IK, m.",
     )  # fmt: skip
     physics_timestep: float = Field(
-        0.002, gt=0, le=CYCLE,
-        description="Physics timestep, s; must divide the 0.02 s control cycle.",
+        0.002, ge=MIN_PHYSICS_TIMESTEP, le=CYCLE,
+        description="Physics timestep, s; must divide the 0.02 s control cycle (each "
+        "simulator narrows the range to where its servos are stable).",
     )  # fmt: skip
     settle_cycles: int = Field(
         3, ge=0, le=100,
@@ -110,8 +135,6 @@ class NaoArmParams(BaseParams):
         ]
         if bad:
             raise ValueError("start_pose outside the joint limits: " + "; ".join(bad))
-        if any(d < 0 for d in self.servo_drift):
-            raise ValueError(f"servo_drift must be >= 0 per joint, got {self.servo_drift}")
         n = CYCLE / self.physics_timestep
         if abs(n - round(n)) > 1e-9 * n:
             raise ValueError(
@@ -137,12 +160,18 @@ class NaoArmBackend(BaseBackend):
     ----------
     model : ArmModel
         Kinematics, limits and inertias of the arm.
+    max_effector_step : float
+        Divergence threshold, m: a cycle that moves the noise-free end effector
+        farther (or to a NaN/inf) raises ``RuntimeError`` "simulation diverged"
+        and voids the episode (``step`` then needs ``reset``).
     """
 
     Params: ClassVar[type[BaseParams]] = NaoArmParams
     state_dim = 3
     action_dim = 3
     params: NaoArmParams
+    _stability_params: ClassVar[tuple[str, ...]] = ("physics_timestep",)
+    """The parameters a diverged simulation's message names, with their values."""
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)
@@ -156,6 +185,25 @@ class NaoArmBackend(BaseBackend):
         self._upper = self.model.upper
         self._command: list[float] = list(self.params.start_pose)
         self._target = np.zeros(self.model.n_joints)
+        self.max_effector_step = self._divergence_threshold()
+        self._position: list[float] = list(self.model.zero_pose_effector)
+
+    def _divergence_threshold(self) -> float:
+        """Largest plausible move of the noise-free end effector in one cycle, m.
+
+        ``DIVERGENCE_STEP_FACTOR`` (10) × ``max_step``, plus twice (servo
+        overshoot) what the servo noise and drift can add: the arm's lever
+        (shoulder to effector along the links, a bound on every joint's
+        distance to the effector) times each joint's per-cycle change of servo
+        target at 6σ, a drift rate of 6 ``servo_drift_j`` and a white-noise
+        difference of 6√2 ``servo_noise``.  57 mm for the defaults; a real
+        4 mm step moves it ≤ 5 mm, a diverged simulation hundreds of mm.
+        """
+        p = self.params
+        lever = sum(math.hypot(*j.origin) for j in self.model.joints[1:])
+        lever += math.hypot(*self.model.effector_origin)
+        servo = sum(6.0 * d + 6.0 * math.sqrt(2.0) * p.servo_noise for d in p.servo_drift)
+        return DIVERGENCE_STEP_FACTOR * p.max_step + 2.0 * lever * servo
 
     def _set_kinematics(self, kinematics: Kinematics) -> None:
         """Make the IK use ``kinematics`` for forward kinematics and the Jacobian.
@@ -168,11 +216,13 @@ class NaoArmBackend(BaseBackend):
         kinematics : Kinematics
             ``q -> (position, jacobian rows)`` on plain floats.
         """
+        self._kinematics_fn = kinematics
         self._ik = CartesianIK(self.model, self.params.dls_damping, kinematics)
 
     @property
     def joint_command(self) -> NDArray:
         """The current joint command (before servo noise), ndarray of shape (5,), rad."""
+        self._check_open("joint_command")
         return np.array(self._command)
 
     # ------------------------------------------------------------------ template
@@ -181,8 +231,12 @@ class NaoArmBackend(BaseBackend):
         q0 = np.clip(np.asarray(self.params.start_pose) + perturb, self._lower, self._upper)
         self._noise.reset(rng)
         self._command = q0.tolist()
+        # the settling moves the arm from q0 by its gravity sag only
+        self._position = self._kinematics_fn(self._command)[0]
         self._sim_reset(q0)
-        return self._sim_effector() + self._noise.sensor
+        effector = self._sim_effector()
+        self._check_motion(effector.tolist(), "settling at reset")
+        return effector + self._noise.sensor
 
     def _apply_action(self, action: NDArray) -> NDArray:
         command = self._command = self._ik.solve(self._command, action.tolist())
@@ -193,15 +247,57 @@ class NaoArmBackend(BaseBackend):
         np.maximum(target, self._lower, out=target)  # np.clip, without its Python wrapper
         np.minimum(target, self._upper, out=target)
         self._sim_cycle(target)
-        return self._sim_effector() + noise.sensor
+        effector = self._sim_effector()
+        # divergence check, ~0.3 µs: a NaN or inf fails the comparison
+        position = effector.tolist()
+        if not math.dist(position, self._position) <= self.max_effector_step:
+            self._check_motion(position, "step")
+        self._position = position
+        return effector + noise.sensor
+
+    def _check_motion(self, position: list[float], where: str) -> None:
+        """Raise the divergence error if ``position`` is non-finite or jumped too far."""
+        jump = math.dist(position, self._position)
+        if jump <= self.max_effector_step:
+            self._position = position
+            return
+        what = (
+            f"a non-finite end-effector position {position}"
+            if not all(map(math.isfinite, position))
+            else f"an end-effector jump of {jump * 1e3:.1f} mm in one 20 ms cycle, more than "
+            f"the {self.max_effector_step * 1e3:.1f} mm that {DIVERGENCE_STEP_FACTOR:g} × "
+            "max_step and the servo noise allow"
+        )
+        self._diverged(where, what)
+
+    def _diverged(self, where: str, what: str) -> None:
+        """Void the episode and raise the divergence ``RuntimeError``.
+
+        Parameters
+        ----------
+        where : str
+            ``"step"`` or ``"settling at reset"``.
+        what : str
+            What was detected.
+        """
+        self._needs_reset = True  # the episode is void: step() refuses until reset()
+        settings = ", ".join(
+            f"{name}={getattr(self.params, name)!r}" for name in self._stability_params
+        )
+        raise RuntimeError(
+            f"{type(self).__name__}: simulation diverged during {where}: {what}; check "
+            f"physics_timestep / gains ({settings}); call reset() to start a new episode"
+        )
 
     # ------------------------------------------------------------------ extras
     def joint_positions(self) -> NDArray:
         """Measured joint angles, ndarray of shape (5,), rad."""
+        self._check_open("joint_positions")
         return self._sim_joints()
 
     def effector_position(self) -> NDArray:
         """Noise-free end-effector position in the torso frame, ndarray of shape (3,), m."""
+        self._check_open("effector_position")
         return np.array(self._sim_effector())
 
     @abstractmethod

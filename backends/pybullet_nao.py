@@ -14,6 +14,15 @@ removed per physics step), with forces limited to the joints' effort limits.
 One control cycle is one ``stepSimulation`` call of ``substeps`` internal
 physics steps (``fixedTimeStep`` = 20 ms, ``numSubSteps`` = 20 ms /
 ``physics_timestep``).
+
+Stability (measured, ``docs/backends.md``): with too little velocity gain the
+motors ring (168.7 mm steps at gains 1.0 / 0.0), at a velocity gain of 2 they
+overcorrect every physics step and diverge, and because the gains act per
+physics step, a long timestep makes weak gains lag and strong ones ring (and
+a very short one, 100+ steps per cycle, rings strong position gains).
+``physics_timestep`` in [0.25, 5] ms, ``position_gain`` in [0.2, 1] and
+``velocity_gain`` in [0.5, 1.25] keep the largest step of ``scripted("wave")``
+≤ 4.7 mm (cap 4 mm) and the 4 mm step error ≤ 2.0 mm.
 """
 
 from __future__ import annotations
@@ -47,21 +56,50 @@ def _import_pybullet() -> Any:
     return pybullet
 
 
+PHYSICS_TIMESTEP_RANGE = (0.00025, 0.005)
+"""PyBullet timesteps stable over the whole gain range, s.  At 10 ms a 4 mm step errs
+by 2.2–3.1 mm at position gain 0.2 and the motors ring (5.8 mm steps) at gains
+1.0 / 0.5; at 0.2 ms and below (100+ physics steps per cycle) strong position gains
+with weak velocity gains ring (a 4 mm step errs by 2.6–8 mm at gains 1.0 / 0.5–0.75)."""
+
+POSITION_GAIN_RANGE = (0.2, 1.0)
+"""Position gains with a 4 mm step error ≤ 2 mm over the velocity-gain range, at
+every allowed timestep (0.15 errs by up to 2.6 mm at 4–5 ms, 0.02–0.1 by 2.4–4.5 mm)."""
+
+VELOCITY_GAIN_RANGE = (0.5, 1.25)
+"""Velocity gains that damp the motors, at every allowed timestep and position gain.
+Below, they are underdamped (largest ``wave`` step 5.1 mm at 0.4, 7.3 mm at 0.25 and
+168.7 mm at 0, position gain 1); above, weak position gains lag (2.2 mm error on a
+4 mm step at 0.2 / 1.4 / 5 ms), and at 2 the motors diverge (36.6 mm steps)."""
+
+
 class PybulletNaoParams(NaoArmParams):
-    """Parameters of :class:`PybulletNaoBackend`: the shared ones plus PyBullet's motor gains."""
+    """Parameters of :class:`PybulletNaoBackend`: the shared ones plus PyBullet's motor gains.
+
+    ``physics_timestep``, ``position_gain`` and ``velocity_gain`` are limited
+    to where the motors are stable (measured on the whole box: the largest
+    step of ``scripted("wave")`` ≤ 4.7 mm for the 4 mm cap, the 4 mm step
+    error ≤ 2.0 mm; see ``docs/backends.md``).
+    """
 
     physics_timestep: float = Field(
-        0.004, gt=0, le=CYCLE,
-        description="Physics timestep, s; must divide the 0.02 s control cycle.",
+        0.004, ge=PHYSICS_TIMESTEP_RANGE[0], le=PHYSICS_TIMESTEP_RANGE[1],
+        description="Physics timestep, s; must divide the 0.02 s control cycle. In "
+        "[0.25, 5] ms: the motor gains act per physics step; at 10 ms weak gains lag "
+        "(2–3 mm errors on a 4 mm step) and strong ones ring, at 0.2 ms and below strong "
+        "position gains with weak velocity gains ring.",
     )  # fmt: skip
     position_gain: float = Field(
-        0.5, gt=0, le=1,
+        0.5, ge=POSITION_GAIN_RANGE[0], le=POSITION_GAIN_RANGE[1],
         description="PyBullet POSITION_CONTROL position gain: fraction of the position error "
-        "the motor removes per physics step; dimensionless.",
+        "the motor removes per physics step; dimensionless. In [0.2, 1]: below 0.2 a 4 mm "
+        "step errs by > 2 mm.",
     )  # fmt: skip
     velocity_gain: float = Field(
-        1.0, ge=0, le=2,
-        description="PyBullet POSITION_CONTROL velocity gain; dimensionless.",
+        1.0, ge=VELOCITY_GAIN_RANGE[0], le=VELOCITY_GAIN_RANGE[1],
+        description="PyBullet POSITION_CONTROL velocity gain; dimensionless. In [0.5, 1.25]: "
+        "below, the motors ring (169 mm steps at 0 with position gain 1); above, weak "
+        "position gains lag, and at 2 the motors diverge.",
     )  # fmt: skip
 
 
@@ -94,6 +132,11 @@ class PybulletNaoBackend(NaoArmBackend):
 
     Params: ClassVar[type[BaseParams]] = PybulletNaoParams
     params: PybulletNaoParams
+    _stability_params: ClassVar[tuple[str, ...]] = (
+        "physics_timestep",
+        "position_gain",
+        "velocity_gain",
+    )
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)
@@ -193,6 +236,10 @@ class PybulletNaoBackend(NaoArmBackend):
         -------
         ndarray of shape (3,)
         """
+        self._check_open("forward_kinematics")
+        return self._forward_kinematics(q)
+
+    def _forward_kinematics(self, q: NDArray) -> NDArray:
         p = self._p
         if self._kin_client is None:
             self._kin_client = p.connect(p.DIRECT)
@@ -229,7 +276,8 @@ class PybulletNaoBackend(NaoArmBackend):
         ndarray of shape (3, 5)
             m/rad.
         """
-        self.forward_kinematics(q)
+        self._check_open("jacobian")
+        self._forward_kinematics(q)
         zeros = [0.0] * len(self._joints)
         linear, _ = self._p.calculateJacobian(
             self._kin_body, self._effector, [0.0, 0.0, 0.0],
@@ -239,8 +287,11 @@ class PybulletNaoBackend(NaoArmBackend):
         return np.array(linear)
 
     def _close_sim(self) -> None:
-        p = self._p
-        for cid in (self.client, self._kin_client):
+        # getattr: also called (from __del__) on a backend whose __init__ failed
+        p = getattr(self, "_p", None)
+        if p is None:
+            return
+        for cid in (getattr(self, "client", None), getattr(self, "_kin_client", None)):
             if cid is not None and p.isConnected(physicsClientId=cid):
                 p.disconnect(physicsClientId=cid)
         self._kin_client = None

@@ -2,23 +2,29 @@
 
 from __future__ import annotations
 
+import inspect
+import math
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
+from pydantic import Field
 
 import casml
 from casml.backends import (
     Backend,
     BackendRegistry,
     check_backend,
+    clip_norm,
     get_backend_registry,
     make_backend,
 )
 from casml.backends.arm_control import CartesianIK
-from casml.backends.mujoco_nao import mujoco_kinematics
+from casml.backends.mujoco_nao import MujocoNaoBackend, MujocoNaoParams, mujoco_kinematics
 from casml.backends.nao_model import EFFECTOR
+from casml.backends.pybullet_nao import PybulletNaoBackend, PybulletNaoParams
 from casml.errors import BackendUnavailable
 from casml.policies import scripted
 from casml.rollout import rollout, sample_trajectories
@@ -92,7 +98,7 @@ def test_invalid_params_name_the_parameter() -> None:
     with pytest.raises(ValueError, match="start_pose outside the joint limits"):
         make_backend("pybullet", start_pose=(0.0, 0.0, 0.0, 0.0, 0.0))  # elbow roll limit
     with pytest.raises(ValueError, match="physics_timestep must divide"):
-        make_backend("mujoco", physics_timestep=0.003)
+        make_backend("mujoco", physics_timestep=0.0015)
 
 
 def test_params_share_one_definition() -> None:
@@ -105,6 +111,196 @@ def test_params_share_one_definition() -> None:
         assert mj[field].default == pb[field].default, field
     for fields in (mj, pb):
         assert all(f.description for f in fields.values())
+
+
+def _float_fields(name: str) -> dict[str, object]:
+    """Each float field of a backend's Params (or tuple of floats) with its default."""
+    fields = get_backend_registry().params_model(name).model_fields
+    found: dict[str, object] = {}
+    for field, info in fields.items():
+        default = info.default
+        if isinstance(default, float) or (
+            isinstance(default, tuple) and all(isinstance(x, float) for x in default)
+        ):
+            found[field] = default
+    return found
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+def test_non_finite_params_are_refused_naming_the_field(name, bad) -> None:
+    """Every float field, and every float inside a tuple field, refuses NaN and ±inf."""
+    fields = _float_fields(name)
+    expected = {"max_step", "start_pose", "start_perturbation", "servo_drift", "servo_noise"}
+    expected |= {"sensor_noise", "dls_damping", "physics_timestep"}
+    expected |= {"servo_frequency"} if name == "mujoco" else {"position_gain", "velocity_gain"}
+    assert set(fields) == expected  # a new float field is checked too, or this fails
+    for field, default in fields.items():
+        value = (bad, *default[1:]) if isinstance(default, tuple) else bad
+        where = rf"{field}\.0" if isinstance(default, tuple) else field
+        with pytest.raises(ValueError, match=rf"backend\.{where}: Input should be a finite"):
+            make_backend(name, **{field: value})
+
+
+@pytest.mark.parametrize(
+    "drift", [(0.011, 0, 0, 0, 0), (0, 0, 0, 0, 1e300), (-1e-4, 0, 0, 0, 0)], ids=str
+)
+def test_servo_drift_is_bounded(name, drift) -> None:
+    joint = next(i for i, d in enumerate(drift) if d)
+    with pytest.raises(ValueError, match=rf"backend\.servo_drift\.{joint}: Input should be"):
+        make_backend(name, servo_drift=drift)
+    with _make(name, servo_drift=(0.01,) * 5) as b:  # the bound itself is fine
+        rollout(b, scripted("wave")[:30], 0)
+
+
+# The ranges in which the servos are stable (docs/backends.md, "Stable physics"):
+# just outside each one is refused, its corners are checked below.
+UNSTABLE_PARAMS = [
+    ("mujoco", {"physics_timestep": 0.004}),
+    ("mujoco", {"physics_timestep": 0.02}),  # MuJoCo diverged: 377.5 mm steps
+    ("mujoco", {"physics_timestep": 5e-5}),
+    ("mujoco", {"servo_frequency": 2000.0}),  # 13.4 mm steps
+    ("mujoco", {"servo_frequency": 150.0}),
+    ("pybullet", {"physics_timestep": 0.01}),
+    ("pybullet", {"physics_timestep": 0.0002}),
+    ("pybullet", {"position_gain": 0.15}),
+    ("pybullet", {"velocity_gain": 0.0}),  # with position_gain=1: 168.7 mm steps
+    ("pybullet", {"velocity_gain": 2.0}),  # 36.6 mm steps
+]
+STABLE_CORNERS = [
+    ("mujoco", {"physics_timestep": dt, "servo_frequency": w})
+    for dt in (1e-4, 0.0025)
+    for w in (200.0, 500.0)
+] + [
+    ("pybullet", {"physics_timestep": dt, "position_gain": kp, "velocity_gain": kd})
+    for dt in (0.00025, 0.005)
+    for kp in (0.2, 1.0)
+    for kd in (0.5, 1.25)
+]
+
+
+@pytest.mark.parametrize(("backend_name", "params"), UNSTABLE_PARAMS, ids=str)
+def test_unstable_physics_params_are_refused(backend_name, params) -> None:
+    (field,) = params
+    with pytest.raises(ValueError, match=rf"backend\.{field}: Input should be"):
+        make_backend(backend_name, **params)
+
+
+@pytest.mark.parametrize(("backend_name", "params"), STABLE_CORNERS, ids=str)
+def test_stable_range_corners(backend_name, params) -> None:
+    """At each corner of the allowed physics box the arm neither rings nor lags.
+
+    Measured: the largest step of ``wave`` ≤ 5.2 mm (cap 4 mm) and the 4 mm step
+    error from rest ≤ 2.0 mm; outside the box they reach 6–400 mm.
+    """
+    with _make(backend_name, **params) as b:
+        states = rollout(b, scripted("wave"), 0).states
+        assert np.linalg.norm(np.diff(states, axis=0), axis=1).max() < 5.5e-3
+    with _make(backend_name, **params, **NOISE_FREE) as quiet:
+        for direction in DIRECTIONS:
+            action = 0.004 * np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+            states = np.array([quiet.reset(seed=0)] + [quiet.step(action) for _ in range(5)])
+            errors = np.linalg.norm(np.diff(states, axis=0) - action, axis=1)
+            assert errors.max() < 2.1e-3, (direction, errors)
+
+
+# --------------------------------------------------------------------------- divergence
+
+
+class _LooseMujocoParams(MujocoNaoParams):
+    """The MuJoCo parameters before the stable ranges: to provoke a divergence."""
+
+    physics_timestep: float = Field(0.002, gt=0, le=0.02, description="Timestep, s.")
+    servo_frequency: float = Field(350.0, gt=0, le=2000, description="Servo ω, rad/s.")
+
+
+class _LooseMujoco(MujocoNaoBackend):
+    Params = _LooseMujocoParams
+
+
+class _LoosePybulletParams(PybulletNaoParams):
+    """The PyBullet parameters before the stable ranges: to provoke a divergence."""
+
+    position_gain: float = Field(0.5, gt=0, le=1, description="Position gain.")
+    velocity_gain: float = Field(1.0, ge=0, le=2, description="Velocity gain.")
+
+
+class _LoosePybullet(PybulletNaoBackend):
+    Params = _LoosePybulletParams
+
+
+@pytest.mark.parametrize(
+    ("cls", "params", "named"),
+    [
+        (_LooseMujoco, {"physics_timestep": 0.02}, r"physics_timestep=0\.02, servo_frequency"),
+        (_LoosePybullet, {"position_gain": 1.0, "velocity_gain": 0.0}, r"velocity_gain=0\.0"),
+    ],
+    ids=["mujoco-timestep", "pybullet-gains"],
+)
+def test_diverging_simulation_raises(cls, params, named, tmp_path, monkeypatch) -> None:
+    """Unstable physics used to return 377.5 mm (MuJoCo) and 168.7 mm (PyBullet) steps."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo may write MUJOCO_LOG.TXT
+    with cls(**params) as b:
+        with pytest.raises(RuntimeError, match=rf"simulation diverged during step: .*{named}"):
+            rollout(b, scripted("wave"), 0)
+        with pytest.raises(RuntimeError, match="before reset"):  # the episode is void
+            b.step([0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(("field", "which"), [("qvel", "QVEL"), ("qfrc_applied", "QACC")])
+def test_mujoco_auto_reset_raises(field, which, tmp_path, monkeypatch) -> None:
+    """MuJoCo resets MjData on a huge qvel/qacc and carries on; the backend must not."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT
+    with _make("mujoco") as b:
+        b.reset(seed=0)
+        getattr(b.mj_data, field)[:] = 1e12 if field == "qvel" else 1e15
+        with pytest.raises(
+            RuntimeError,
+            match=r"MujocoNaoBackend: simulation diverged during step: MuJoCo found a NaN, inf "
+            rf"or huge value in {which} at DOF 0 and reset its state; check physics_timestep",
+        ):
+            b.step([0.004, 0.0, 0.0])
+        first = b.reset(seed=0)  # a new episode is clean
+        assert np.array_equal(first, _make("mujoco").reset(seed=0))
+        b.step([0.004, 0.0, 0.0])
+
+
+def test_pybullet_non_finite_state_raises() -> None:
+    p = pytest.importorskip("pybullet")
+    with _make("pybullet") as b:
+        b.reset(seed=0)
+        p.resetJointState(b.body, b._joints[0], math.nan, 0.0, physicsClientId=b.client)
+        with pytest.raises(RuntimeError, match="diverged during step: a non-finite end-effector"):
+            b.step([0.004, 0.0, 0.0])
+        settle = b._sim_reset
+
+        def nan_reset(q):
+            settle(q)
+            p.resetJointState(b.body, b._joints[1], math.inf, 0.0, physicsClientId=b.client)
+
+        b._sim_reset = nan_reset
+        with pytest.raises(RuntimeError, match="diverged during settling at reset: a non-finite"):
+            b.reset(seed=0)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [{"servo_noise": 0.1}, {"servo_drift": (0.01,) * 5}, {"settle_cycles": 0}],
+    ids=["max-servo-noise", "max-drift", "no-settling"],
+)
+def test_divergence_check_accepts_legitimate_extremes(name, params) -> None:
+    """Large but allowed noise moves the hand up to ~85 mm a cycle: not a divergence."""
+    with _make(name, **params) as b:
+        for seed in range(3):
+            rollout(b, scripted("wave"), seed)
+    with _make(name, max_step=0.05) as b:  # 50 mm steps, up to the velocity limits
+        rollout(b, scripted("wave", max_step=0.05), 0)
+
+
+def test_divergence_threshold() -> None:
+    with _make("mujoco") as b:  # 10 × the cap plus twice the servo noise's 6σ reach
+        assert 0.04 < b.max_effector_step < 0.06
+    with _make("mujoco", servo_noise=0.0, servo_drift=(0.0,) * 5) as b:
+        assert b.max_effector_step == pytest.approx(0.04)
 
 
 # --------------------------------------------------------------------------- conformance
@@ -246,6 +442,50 @@ def test_larger_action_is_clipped_to_the_cap_on_its_norm(quiet) -> None:
     assert quiet.clip_action([0.001, 0.0, 0.0]).tolist() == [0.001, 0.0, 0.0]
 
 
+@pytest.mark.parametrize("as_array", [True, False], ids=["ndarray", "list"])
+def test_huge_and_tiny_actions_clip_without_overflow(quiet, as_array) -> None:
+    """1e200 used to overflow the squared norm and be applied as [0, 0, 0]."""
+    cases = [
+        ([1e200, 0.0, 0.0], [0.004, 0.0, 0.0]),
+        ([-1e200, 1e200, 0.0], [-0.004 / np.sqrt(2), 0.004 / np.sqrt(2), 0.0]),
+        (
+            [1.7e308, -1.7e308, 1.7e308],
+            [0.004 / np.sqrt(3), -0.004 / np.sqrt(3), 0.004 / np.sqrt(3)],
+        ),
+        ([1e200, 1e-200, 0.0], [0.004, 0.0, 0.0]),
+        ([1e-200, 0.0, 0.0], [1e-200, 0.0, 0.0]),  # within the cap: unchanged
+        ([1e-200, -1e-200, 5e-324], [1e-200, -1e-200, 5e-324]),
+    ]
+    quiet.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "overflow encountered" either
+        for action, expected in cases:
+            given = np.array(action) if as_array else action
+            np.testing.assert_allclose(quiet.clip_action(given), expected, rtol=1e-15, atol=0)
+            quiet.step(given)
+            np.testing.assert_allclose(quiet.last_action, expected, rtol=1e-15, atol=0)
+    assert np.any(quiet.last_action)  # tiny, not flushed to zero
+
+
+def test_clip_norm_is_overflow_and_underflow_safe() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_allclose(clip_norm(np.array([3e200, 4e200]), 5.0), [3.0, 4.0])
+        np.testing.assert_allclose(clip_norm(np.array([3e-200, 4e-200]), 5e-201), [3e-201, 4e-201])
+        small = np.array([3e-200, 4e-200])
+        assert clip_norm(small, 5e-200) is small
+        assert clip_norm(np.zeros(3), 1.0).tolist() == [0.0, 0.0, 0.0]
+        normal = np.array([0.003, 0.004])
+        assert clip_norm(normal, 0.005) is normal
+        np.testing.assert_allclose(clip_norm(normal, 0.0025), [0.0015, 0.002])
+    with _make("mujoco", max_step=1e-150) as b:  # a cap whose square underflows
+        np.testing.assert_allclose(
+            b.clip_action(np.array([3e-150, 4e-150, 0])), [6e-151, 8e-151, 0]
+        )
+        tiny = np.array([1e-160, 0.0, 0.0])
+        assert b.clip_action(tiny) is tiny
+
+
 @pytest.mark.parametrize("direction", DIRECTIONS[:6], ids=str)
 def test_arm_stops_at_limits_instead_of_diverging(quiet, direction) -> None:
     """Pushing one way for 150 steps (0.6 m) ends at a joint limit or full reach, at rest."""
@@ -295,6 +535,52 @@ def test_step_before_reset_and_after_close(name) -> None:
     b.close()
     with pytest.raises(RuntimeError, match="closed"):
         b.reset(seed=0)
+
+
+CLOSED_CALLS = {
+    "reset": lambda b: b.reset(seed=0),
+    "step": lambda b: b.step([0.0, 0.0, 0.004]),
+    "clip_action": lambda b: b.clip_action([0.0, 0.0, 0.004]),
+    "joint_positions": lambda b: b.joint_positions(),
+    "effector_position": lambda b: b.effector_position(),
+    "joint_command": lambda b: b.joint_command,
+    "forward_kinematics": lambda b: b.forward_kinematics(np.zeros(5)),
+    "jacobian": lambda b: b.jacobian(np.zeros(5)),
+    "kp": lambda b: b.kp,
+    "kv": lambda b: b.kv,
+    "__enter__": lambda b: b.__enter__(),
+}
+
+
+def test_every_public_method_of_a_closed_backend_raises(name) -> None:
+    """MuJoCo returned array(None) or worked on; PyBullet opened a new client, never freed."""
+    b = _make(name)
+    cls = type(b)
+    public = {
+        attr
+        for attr in dir(cls)
+        if not attr.startswith("_")
+        and (inspect.isfunction(getattr(cls, attr)) or isinstance(getattr(cls, attr), property))
+    }
+    # close is idempotent; the generator is not the simulator and stays readable
+    assert public - {"close", "np_random"} <= set(CLOSED_CALLS), public - set(CLOSED_CALLS)
+    b.reset(seed=0)
+    b.step([0.0, 0.0, 0.004])
+    b.forward_kinematics(np.zeros(5))  # PyBullet: opens its kinematics client
+    clients = [b.client, b._kin_client] if name == "pybullet" else []
+    b.close()
+    for method, call in CLOSED_CALLS.items():
+        if method in public or method == "__enter__":
+            with pytest.raises(
+                RuntimeError, match=rf"^{cls.__name__}\.{method}: the backend is closed"
+            ):
+                call(b)
+    b.close()  # idempotent
+    if name == "pybullet":  # both clients released, and none opened after close
+        import pybullet as p
+
+        assert b._kin_client is None
+        assert not any(p.isConnected(physicsClientId=c) for c in clients)
 
 
 # --------------------------------------------------------------------------- determinism
