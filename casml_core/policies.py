@@ -36,6 +36,18 @@ __all__ = [
 
 ACTION_DIM = 3
 CSV_HEADER = ("dx", "dy", "dz")
+_NPY_FORM = "a .npy array of shape (n, 3), floats or integers (numpy.save)"
+_CSV_FORM = "comma-separated values with 3 columns, one action per row (header dx,dy,dz optional)"
+_DTYPE_KINDS = {
+    "b": "booleans",
+    "c": "complex numbers",
+    "O": "Python objects",
+    "U": "text",
+    "S": "bytes",
+    "V": "structured records",
+    "M": "dates",
+    "m": "time spans",
+}
 
 
 # --------------------------------------------------------------------------- sticks
@@ -236,8 +248,14 @@ def _validate(actions: ArrayLike, where: str) -> NDArray:
 def load_actions(path: str | os.PathLike[str]) -> NDArray:
     """Read an action sequence from a ``.csv`` or ``.npy`` file.
 
-    A CSV file has one action per row, three numeric columns in metres, and
-    an optional header row (``dx,dy,dz``).
+    A CSV file is UTF-8 text (a byte-order mark is allowed) of
+    comma-separated values: one action per row, three numeric columns in
+    metres, and an optional header row ``dx,dy,dz``, as :func:`save_actions`
+    writes it (matched case-insensitively, spaces around names allowed).
+    Any other first row is data and must be numeric.  Blank lines are
+    skipped.  A ``.npy`` file holds a 2-D array of shape (n, 3) of floats or
+    integers; boolean, complex, text, object and structured arrays are
+    refused rather than converted.
 
     Parameters
     ----------
@@ -247,25 +265,23 @@ def load_actions(path: str | os.PathLike[str]) -> NDArray:
     Returns
     -------
     ndarray of shape (n_steps, 3)
-        Displacements in metres.
+        Displacements in metres, float64.
 
     Raises
     ------
     ValueError
-        Naming the file and the problem: unknown suffix, unreadable
-        content, not 2-D, not 3 columns, no rows, NaN or inf.
+        Naming the file, the problem and the expected form: unknown suffix,
+        content that is not UTF-8 text or not a ``.npy`` array (empty,
+        truncated, pickled), another delimiter than commas, a row without 3
+        columns, a non-numeric data row (with its number), a non-real dtype,
+        not 2-D, no rows, NaN or inf.
     FileNotFoundError
         If the file does not exist.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npy":
-        try:
-            data = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise
-        except (ValueError, OSError) as exc:
-            raise ValueError(f"{path}: not a readable .npy array ({exc})") from None
+        data: ArrayLike = _read_npy(path)
     elif suffix == ".csv":
         data = _read_csv(path)
     else:
@@ -273,31 +289,92 @@ def load_actions(path: str | os.PathLike[str]) -> NDArray:
     return _validate(data, str(path))
 
 
+def _read_npy(path: Path) -> NDArray:
+    """Read a ``.npy`` file without pickles, refusing non-real dtypes by name."""
+    fmt = np.lib.format
+    try:
+        with path.open("rb") as handle:
+            version = fmt.read_magic(handle)
+            if version in ((1, 0), (2, 0)):  # learn the dtype before reading the data
+                read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+                dtype = read(handle)[2]
+                handle.seek(0)
+            if version not in ((1, 0), (2, 0)) or _is_real(dtype):
+                array = fmt.read_array(handle, allow_pickle=False)
+                dtype = array.dtype
+    except FileNotFoundError:
+        raise
+    except (ValueError, OSError, EOFError) as exc:
+        problem = f"not a readable .npy file ({exc})"
+        raise ValueError(f"{path}: {problem}; expected {_NPY_FORM}") from None
+    if not _is_real(dtype):
+        what = _DTYPE_KINDS.get(dtype.kind, "no numbers")
+        raise ValueError(f"{path}: the array holds {what} (dtype {dtype}); expected {_NPY_FORM}")
+    return array
+
+
+def _is_real(dtype: np.dtype) -> bool:
+    return dtype.kind in "fiu"
+
+
 def _read_csv(path: Path) -> list[list[float]]:
-    with path.open(newline="", encoding="utf-8") as handle:
-        rows = [row for row in csv.reader(handle) if row and any(c.strip() for c in row)]
-    if rows and not _is_numeric_row(rows[0]):
-        rows = rows[1:]  # header
-    widths = {len(row) for row in rows}
-    if len(widths) > 1:
-        raise ValueError(f"{path}: rows have different numbers of columns {sorted(widths)}")
+    """Parse a CSV action file; every error names the file and the row."""
+    rows: list[tuple[int, list[str]]] = []
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as handle:
+            reader = csv.reader(handle)
+            for cells in reader:
+                if any(cell.strip() for cell in cells):
+                    rows.append((reader.line_num, cells))
+    except FileNotFoundError:
+        raise
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); expected {_CSV_FORM}"
+        ) from None
+    except (csv.Error, OSError) as exc:
+        raise ValueError(f"{path}: not readable as CSV ({exc}); expected {_CSV_FORM}") from None
+    header = bool(rows) and [cell.strip().lower() for cell in rows[0][1]] == list(CSV_HEADER)
+    if header:
+        rows = rows[1:]
+    if not rows:
+        has = "only the header" if header else "none"
+        raise ValueError(f"{path}: actions must have at least one row; the file has {has}")
     data = []
-    for line, row in enumerate(rows, start=1):
+    for number, (line, cells) in enumerate(rows, start=1):
+        if len(cells) != ACTION_DIM:
+            raise ValueError(
+                f"{path}: data row {number} (line {line}) has {len(cells)} column(s): {cells}"
+                f"{_separator_hint(cells)}; expected {_CSV_FORM}"
+            )
         try:
-            data.append([float(cell) for cell in row])
+            data.append([float(cell) for cell in cells])
         except ValueError:
-            raise ValueError(f"{path}: data row {line} is not numeric: {row}") from None
-    if not data:
-        raise ValueError(f"{path}: actions must have at least one row; the file has none")
+            looks_like_header = number == 1 and not any(_is_number(cell) for cell in cells)
+            hint = "; the only header accepted is dx,dy,dz" if looks_like_header else ""
+            raise ValueError(
+                f"{path}: data row {number} is not numeric: {cells} (line {line}){hint}"
+            ) from None
     return data
 
 
-def _is_numeric_row(row: list[str]) -> bool:
+def _is_number(cell: str) -> bool:
     try:
-        [float(cell) for cell in row]
+        float(cell)
     except ValueError:
         return False
     return True
+
+
+def _separator_hint(cells: list[str]) -> str:
+    """Name the delimiter a row seems to use instead of commas, if any."""
+    names = {";": "semicolons", "\t": "tabs", "|": "'|'"}
+    for sep, name in names.items():
+        if any(sep in cell for cell in cells):
+            return f" (the file seems to be separated by {name}, not commas)"
+    if len(cells) == 1 and len(cells[0].split()) == ACTION_DIM:
+        return " (the file seems to be separated by spaces, not commas)"
+    return ""
 
 
 def save_actions(path: str | os.PathLike[str], actions: ArrayLike) -> Path:

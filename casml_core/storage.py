@@ -196,13 +196,16 @@ class UnitStore:
                 stored = json.loads(manifest.read_text())
             except (OSError, ValueError) as exc:
                 raise CasmlError(f"cannot read the run manifest {manifest}: {exc}") from None
+            if not isinstance(stored, dict):
+                raise CasmlError(f"cannot read the run manifest {manifest}: not a JSON object")
             if stored.get("config_hash") != self.config_hash:
                 changed = diff_keys(stored.get("config", {}), self.config)
                 detail = ", ".join(changed) if changed else "the policies' actions"
-                n = len(self.finished_ids()) if self.units_dir.exists() else 0
+                theirs = stored.get("config_hash")
+                n = len(self._finished(theirs)) if isinstance(theirs, str) else 0
                 raise CasmlError(
                     f"output folder {self.root} holds {n} finished unit(s) of a different "
-                    f"configuration (config hash {stored.get('config_hash')} != "
+                    f"configuration (config hash {theirs} != "
                     f"{self.config_hash}; changed: {detail}); resuming would mix results. "
                     "Remove the folder or choose another one (casml run --out DIR)."
                 )
@@ -250,6 +253,10 @@ class UnitStore:
             exist, the JSON parses and its ``config_hash`` is this run's, so a
             resumed run recomputes any unit a killed run left half-written.
         """
+        return self._record(unit, self.config_hash)
+
+    def _record(self, unit: str, config_hash: str) -> dict[str, Any] | None:
+        """The unit's record if it is finished under ``config_hash``, else None."""
         json_path, npz_path = self._paths(unit)
         if not json_path.is_file() or not npz_path.is_file():
             return None
@@ -257,7 +264,7 @@ class UnitStore:
             record = json.loads(json_path.read_text())
         except (OSError, ValueError):
             return None
-        if not isinstance(record, dict) or record.get("config_hash") != self.config_hash:
+        if not isinstance(record, dict) or record.get("config_hash") != config_hash:
             return None
         return record
 
@@ -281,12 +288,18 @@ class UnitStore:
             return {key: data[key] for key in data.files}
 
     def finished_ids(self) -> list[str]:
-        """Ids of every unit with a valid record, sorted."""
+        """Ids of every unit with a valid record of this run's config, sorted."""
+        return self._finished(self.config_hash)
+
+    def _finished(self, config_hash: str) -> list[str]:
+        """Ids of the units finished under ``config_hash``, sorted."""
+        if not self.units_dir.is_dir():
+            return []
         ids = []
         for path in self.units_dir.rglob("*.json"):
             if TMP_MARKER in path.name:
                 continue
             unit = path.relative_to(self.units_dir).with_suffix("").as_posix()
-            if self.load_record(unit) is not None:
+            if self._record(unit, config_hash) is not None:
                 ids.append(unit)
         return sorted(ids)

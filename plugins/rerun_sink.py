@@ -26,22 +26,33 @@ Timeline ``unit`` is the unit's index in the run's plan (not the order units
 happen to finish in), so one seed gives one recording whatever the executor.
 Positions are metres in the Nao's torso frame.
 
-Replay with ``rerun recording.rrd``; stream to a running viewer instead by
-setting ``logging.rerun.connect`` (e.g. ``rerun+http://127.0.0.1:9876/proxy``).
+Replay with ``rerun recording.rrd``.  Setting ``logging.rerun.connect``
+(e.g. ``rerun+http://127.0.0.1:9876/proxy``) also streams the run to a
+running viewer; the ``.rrd`` file is written all the same.  A missing or
+failing viewer never fails a run: one that cannot be reached when the run
+starts (a TCP connection is tried first, ``connect_timeout`` seconds) is
+skipped, and one whose final flush fails or exceeds ``flush_timeout`` seconds
+is given up; both emit a :class:`RerunStreamWarning` naming
+``logging.rerun.connect`` and the address, and the results and the file
+stand.  Only a URL that is not a Rerun gRPC URL is an error, raised at run
+start.
 """
 
 from __future__ import annotations
 
 import json
+import socket
+import warnings
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 from numpy.typing import NDArray
 
 from casml.plugins.hookspecs import hookimpl
 
-__all__ = ["RerunSink"]
+__all__ = ["RerunSink", "RerunStreamWarning"]
 
 _COLORS = {
     "sampled": (31, 119, 180, 110),
@@ -52,6 +63,34 @@ _COLORS = {
 }
 _MIN_RADIUS = 0.0002  # m, a candidate of probability 0
 _RADIUS_PER_PROB = 0.0018  # m added per unit of probability
+_DEFAULT_GRPC_PORT = 9876  # what rerun uses for a rerun+http:// URL without a port
+
+
+class RerunStreamWarning(UserWarning):
+    """Streaming to the viewer of ``logging.rerun.connect`` failed; the ``.rrd`` file is whole."""
+
+
+def _unreachable(url: str, timeout: float) -> str | None:
+    """Why a TCP connection to the viewer of ``url`` failed, or None if it succeeded.
+
+    Rerun's gRPC client retries an absent viewer for seconds at every flush
+    and on shutdown; one plain connection attempt tells much sooner.  A URL
+    whose port cannot be known is not probed (None).
+    """
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        return None
+    if port is None and parts.scheme == "rerun+http":
+        port = _DEFAULT_GRPC_PORT
+    if parts.hostname is None or port is None:
+        return None
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=timeout):
+            return None
+    except OSError as exc:
+        return f"cannot connect to {parts.hostname}:{port} ({str(exc) or type(exc).__name__})"
 
 
 class RerunSink:
@@ -62,23 +101,46 @@ class RerunSink:
     path : pathlib.Path
         The ``.rrd`` file to write.
     connect : str, optional
-        gRPC URL of a running viewer to stream to as well.
+        gRPC URL of a running viewer to stream to as well as to ``path``.
     application_id : str, default="casml"
         The Rerun application id, which groups recordings in the viewer.
+    connect_timeout : float, default=2.0
+        Seconds to wait, when the run starts, for a TCP connection to the
+        viewer; without one the run is recorded to the file only.
+    flush_timeout : float, default=10.0
+        Seconds to wait, when the run ends, for the viewer to take the
+        streamed data.
 
     Attributes
     ----------
     recording : rerun.RecordingStream or None
         The open stream, between run start and run end.
+    streaming : bool
+        Whether the open stream also goes to the viewer of ``connect``.
+
+    Warns
+    -----
+    RerunStreamWarning
+        When the viewer cannot be reached or does not take the data; the
+        run and its ``.rrd`` file go on regardless.
     """
 
     def __init__(
-        self, path: Path, *, connect: str | None = None, application_id: str = "casml"
+        self,
+        path: Path,
+        *,
+        connect: str | None = None,
+        application_id: str = "casml",
+        connect_timeout: float = 2.0,
+        flush_timeout: float = 10.0,
     ) -> None:
         self.path = Path(path)
         self.connect = connect
         self.application_id = application_id
+        self.connect_timeout = connect_timeout
+        self.flush_timeout = flush_timeout
         self.recording: Any = None
+        self.streaming = False
         self._index: dict[str, int] = {}
         self._pending: dict[str, dict[str, list]] = {}
 
@@ -94,20 +156,47 @@ class RerunSink:
     def _at_unit(self, unit: str) -> None:
         self.recording.set_time("unit", sequence=self._index.get(unit, 0))
 
+    def _warn_stream(self, message: str) -> None:
+        warnings.warn(f"logging.rerun.connect: {message}", RerunStreamWarning, stacklevel=2)
+
     def close(self) -> None:
-        """Flush and close the recording; idempotent."""
-        if self.recording is not None:
-            self.recording.flush()
-            self.recording.disconnect()
-            self.recording = None
+        """Flush and close the recording; idempotent.
+
+        While streaming, the flush waits at most ``flush_timeout`` seconds
+        for the viewer, and a viewer that fails is reported with a
+        :class:`RerunStreamWarning`, not an exception: the file gets all the
+        data either way (closing the stream flushes it).
+        """
+        rec, streaming = self.recording, self.streaming
+        self.recording, self.streaming = None, False
+        if rec is None:
+            return
+        if not streaming:
+            rec.flush()
+            rec.disconnect()
+            return
+        problems = []
+        for step in (lambda: rec.flush(timeout_sec=self.flush_timeout), rec.disconnect):
+            try:
+                step()
+            except Exception as exc:  # rerun raises RuntimeError; any is the viewer's fault
+                problems.append(str(exc) or type(exc).__name__)
+        if problems:
+            self._warn_stream(
+                f"streaming to the Rerun viewer at {self.connect} failed "
+                f"({'; '.join(problems)}); the recording {self.path} is complete and "
+                "the run's results are unaffected"
+            )
 
     # ------------------------------------------------------------------ hooks
     @hookimpl
     def casml_run_start(self, config: Any, output_dir: Path, units: list[str]) -> None:
-        """Open the recording and log the config.
+        """Open the recording (the file, and the viewer of ``connect``) and log the config.
 
         Any recording still open is closed first, so a sink reused for a
-        second run starts a fresh stream.  See
+        second run starts a fresh stream.  A viewer that does not accept a
+        TCP connection within ``connect_timeout`` seconds is skipped with a
+        :class:`RerunStreamWarning`; the file is written regardless.  See
         :func:`casml.plugins.hookspecs.casml_run_start`.
 
         Parameters
@@ -121,6 +210,12 @@ class RerunSink:
         units : list of str
             The run's work units in plan order; a unit's position is its time
             on the ``unit`` timeline.
+
+        Raises
+        ------
+        ValueError
+            If ``connect`` is not a Rerun gRPC URL (``rerun+http://host:port/proxy``),
+            before any work is done.
         """
         import yaml
 
@@ -133,9 +228,21 @@ class RerunSink:
         rec.set_log_time_enabled(False)
         sinks: list[Any] = [rr.FileSink(str(self.path))]
         if self.connect:
-            sinks.append(rr.GrpcSink(self.connect))
+            try:
+                grpc = rr.GrpcSink(self.connect)
+            except (RuntimeError, ValueError) as exc:
+                raise ValueError(f"logging.rerun.connect: {exc}") from None
+            problem = _unreachable(self.connect, self.connect_timeout)
+            if problem is None:
+                sinks.append(grpc)
+            else:
+                self._warn_stream(
+                    f"no Rerun viewer at {self.connect} ({problem}); "
+                    f"the run is recorded to {self.path} only, its results are unaffected"
+                )
         rec.set_sinks(*sinks)
         self.recording = rec
+        self.streaming = len(sinks) > 1
         dumped = config.model_dump(mode="json") if hasattr(config, "model_dump") else config
         text = yaml.safe_dump(dumped, sort_keys=False)
         rec.log("config", rr.TextDocument(text, media_type="text/plain"), static=True)
@@ -288,7 +395,8 @@ class RerunSink:
     def casml_run_end(self, result: Any) -> None:
         """Log the run's summary table and close the recording.
 
-        Does nothing outside a run.  See
+        Closing never fails because of the viewer: see :meth:`close`.  Does
+        nothing outside a run.  See
         :func:`casml.plugins.hookspecs.casml_run_end`.
 
         Parameters

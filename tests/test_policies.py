@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +35,30 @@ def test_csv_without_header_loads(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
+    "header",
+    ["dx,dy,dz", "DX,DY,DZ", " dx , Dy ,dZ ", '"dx","dy","dz"', "\ufeffdx,dy,dz"],
+)
+def test_csv_header_is_the_documented_one_in_any_case(tmp_path: Path, header: str) -> None:
+    path = tmp_path / "policy.csv"
+    path.write_text(f"{header}\n0.001,0,0\n\n0.002,0,0\n", encoding="utf-8")
+    np.testing.assert_array_equal(load_actions(path), [[0.001, 0, 0], [0.002, 0, 0]])
+
+
+@pytest.mark.parametrize(
     ("content", "problem"),
     [
-        ("dx,dy,dz\n", "at least one row"),
-        ("dx,dy,dz\n0.001,0.0\n", "last dimension 3"),
+        # a bad first row is data, not a header to drop
+        ("0.001,0.002,oops\n0.002,0,0\n0.003,0,0\n", r"data row 1 is not numeric: .*oops"),
+        ("x,y,z\n0.001,0,0\n", r"data row 1 is not numeric.*only header accepted is dx,dy,dz"),
+        ("dx,dy,dz\n0.001,abc,0\n", r"data row 1 is not numeric.*\(line 2\)"),
+        ("dx,dy,dz\n0.001,0,0\n\n0.001,abc,0\n", r"data row 2 is not numeric.*\(line 4\)"),
+        ("dx,dy,dz\n", "at least one row; the file has only the header"),
+        ("", "at least one row; the file has none"),
+        ("dx,dy,dz\n0.001,0.0\n", r"data row 1 \(line 2\) has 2 column\(s\).*3 columns"),
+        ("dx,dy,dz\n0.001,0,0\n0.001,0\n", r"data row 2 \(line 3\) has 2 column"),
+        ("dx,dy,dz\n0.001,0,0,\n", "has 4 column"),
         ("dx,dy,dz\n0.001,nan,0\n", "finite"),
-        ("dx,dy,dz\n0.001,abc,0\n", "not numeric"),
-        ("dx,dy,dz\n0.001,0,0\n0.001,0\n", "different numbers of columns"),
+        ("dx,dy,dz\n1e400,0,0\n", "finite"),
     ],
 )
 def test_bad_csv_names_file_and_problem(tmp_path: Path, content: str, problem: str) -> None:
@@ -48,7 +66,53 @@ def test_bad_csv_names_file_and_problem(tmp_path: Path, content: str, problem: s
     path.write_text(content, encoding="utf-8")
     with pytest.raises(ValueError, match=problem) as info:
         load_actions(path)
-    assert str(path) in str(info.value)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+@pytest.mark.parametrize(
+    ("content", "separator"),
+    [
+        ("0.001;0;0\n0.002;0;0\n", "semicolons"),
+        ("dx;dy;dz\n0.001;0;0\n", "semicolons"),
+        ("0,001;0;0\n", "semicolons"),  # decimal commas
+        ("0.001\t0\t0\n", "tabs"),
+        ("0.001 0 0\n", "spaces"),
+    ],
+)
+def test_csv_with_another_delimiter_says_the_expected_form(
+    tmp_path: Path, content: str, separator: str
+) -> None:
+    path = tmp_path / "other.csv"
+    path.write_text(content, encoding="utf-8")
+    with pytest.raises(ValueError, match=f"separated by {separator}") as info:
+        load_actions(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and "the file has none" not in message
+    assert "expected comma-separated values with 3 columns" in message
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"\xff\xfe0\x00.\x001\x00", "dx,dy,dz\n0.001,0,0\n".encode("utf-16"), b"0.001,0,\xe9\n"],
+)
+def test_csv_that_is_not_utf8_names_file(tmp_path: Path, payload: bytes) -> None:
+    path = tmp_path / "binary.csv"
+    path.write_bytes(payload)
+    with pytest.raises(ValueError, match=r"not UTF-8 text.*comma-separated") as info:
+        load_actions(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+def test_unreadable_paths_name_file(tmp_path: Path) -> None:
+    for name in ("folder.csv", "folder.npy"):
+        (tmp_path / name).mkdir()
+        with pytest.raises(ValueError, match=r"not (a )?readable") as info:
+            load_actions(tmp_path / name)
+        assert str(info.value).startswith(f"{tmp_path / name}: ")
+    with pytest.raises(FileNotFoundError):
+        load_actions(tmp_path / "missing.csv")
+    with pytest.raises(FileNotFoundError):
+        load_actions(tmp_path / "missing.npy")
 
 
 @pytest.mark.parametrize(
@@ -66,6 +130,62 @@ def test_bad_npy_names_file_and_problem(tmp_path: Path, array: np.ndarray, probl
     with pytest.raises(ValueError, match=problem) as info:
         load_actions(path)
     assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("array", "kind"),
+    [
+        (np.ones((2, 3), dtype=complex), "complex numbers"),
+        (np.zeros((2, 3), dtype=complex), "complex numbers"),  # real-valued, still refused
+        (np.ones((2, 3), dtype=bool), "booleans"),
+        (np.array([["a", "b", "c"]]), "text"),
+        (np.array([[b"a", b"b", b"c"]]), "bytes"),
+        (np.zeros(2, dtype=[("dx", "f8"), ("dy", "f8"), ("dz", "f8")]), "structured records"),
+        (np.array([[0.0, 1.0, 2.0]], dtype=object), "Python objects"),
+    ],
+)
+def test_npy_of_other_than_real_numbers_is_refused(
+    tmp_path: Path, array: np.ndarray, kind: str
+) -> None:
+    path = tmp_path / "odd.npy"
+    np.save(path, array, allow_pickle=array.dtype.kind == "O")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: nothing is cast
+        with pytest.raises(ValueError, match=rf"holds {kind} .*expected a \.npy array") as info:
+            load_actions(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"", b"not numpy", b"PK\x03\x04 an npz", b"\x93NUMPY"],
+    ids=["empty", "garbage", "npz", "magic-only"],
+)
+def test_npy_that_is_not_an_array_names_file(tmp_path: Path, payload: bytes) -> None:
+    path = tmp_path / "bad.npy"
+    path.write_bytes(payload)
+    with pytest.raises(ValueError, match=r"not a readable \.npy file.*expected") as info:
+        load_actions(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+def test_truncated_npy_names_file(tmp_path: Path) -> None:
+    path = tmp_path / "cut.npy"
+    np.save(path, np.zeros((4, 3)))
+    path.write_bytes(path.read_bytes()[:-8])
+    with pytest.raises(ValueError, match=r"not a readable \.npy file") as info:
+        load_actions(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+@pytest.mark.parametrize("dtype", ["<f4", ">f8", "<f2", "<i8", "<u2"])
+def test_npy_of_floats_or_integers_loads_as_float64(tmp_path: Path, dtype: str) -> None:
+    path = tmp_path / "ok.npy"
+    values = np.asfortranarray(np.arange(6).reshape(2, 3).astype(dtype))
+    np.save(path, values)
+    loaded = load_actions(path)
+    assert loaded.dtype == np.float64
+    np.testing.assert_array_equal(loaded, np.arange(6.0).reshape(2, 3))
 
 
 def test_save_refuses_bad_actions_and_keeps_old_file(tmp_path: Path) -> None:

@@ -125,8 +125,13 @@ def test_changed_config_is_refused(tmp_path: Path, seed: int) -> None:
     run(tiny_config(seed), output_dir=tmp_path)
     changed = tiny_config(seed)
     changed["model"]["retrieval"]["radius"] = 0.003
-    with pytest.raises(CasmlError, match=r"model\.retrieval\.radius"):
+    # the count is of the units finished under the folder's own config, not the new one
+    with pytest.raises(CasmlError, match=r"holds 3 finished unit\(s\).*model\.retrieval\.radius"):
         run(changed, output_dir=tmp_path)
+    (tmp_path / "units" / "i01.json").unlink()
+    with pytest.raises(CasmlError, match=r"holds 2 finished unit\(s\)"):
+        run(changed, output_dir=tmp_path)
+    run(tiny_config(seed), output_dir=tmp_path)  # the folder's own config resumes it
     # executor and logging do not change results: the folder is reused
     again = run(tiny_config(seed, logging__progress=True), output_dir=tmp_path, quiet=True)
     assert again.n_computed == 0
