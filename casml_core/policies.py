@@ -15,13 +15,13 @@ import csv
 import io
 import math
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .storage import atomic_write_bytes
 from .trajectory import as_finite_array
 from .validation import check_generator
 
@@ -417,12 +417,5 @@ def save_actions(path: str | os.PathLike[str], actions: ArrayLike) -> Path:
         writer.writerow(CSV_HEADER)
         writer.writerows([[repr(float(v)) for v in row] for row in array])
         payload = text.getvalue().encode("utf-8")
-    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, payload)
     return path

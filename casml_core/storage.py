@@ -43,8 +43,22 @@ __all__ = [
     "diff_keys",
 ]
 
-TMP_MARKER = ".tmp-"
-"""Infix of the temporary files written before an atomic rename."""
+TMP_MARKER = ".casml-tmp-"
+"""Infix of the temporary files written before an atomic rename.
+
+A temporary file is named ``.<name>.casml-tmp-<random>``: hidden, and
+distinct enough that cleaning up after a killed run never touches a user's
+own files."""
+
+
+def _file_mode() -> int:
+    """``0o666`` less the process umask: the mode ``open()`` would have given."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+_FILE_MODE = _file_mode()  # read once, at import (os.umask is process-wide)
 
 MANIFEST = "run.json"
 
@@ -60,8 +74,9 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         The whole content.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + TMP_MARKER, dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)
     try:
+        os.fchmod(fd, _FILE_MODE)  # mkstemp's 0600 would survive the rename
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -210,7 +225,10 @@ class UnitStore:
                     "Remove the folder or choose another one (casml run --out DIR)."
                 )
         self.units_dir.mkdir(parents=True, exist_ok=True)
-        for tmp in self.root.rglob(f"*{TMP_MARKER}*"):
+        # leftovers of a killed run, only where casml writes and only by its marker
+        pattern = f".*{TMP_MARKER}*"
+        stale = [*self.root.glob(pattern), *(self.root / "figures").glob(pattern)]
+        for tmp in [*stale, *self.units_dir.rglob(pattern)]:
             tmp.unlink(missing_ok=True)
         if not manifest.exists():
             atomic_write_json(manifest, {"config_hash": self.config_hash, "config": self.config})

@@ -18,7 +18,7 @@ def check_png(path: Path) -> None:
     assert path.read_bytes()[:8] == PNG_MAGIC
     image = matplotlib.image.imread(path)
     assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
-    assert not list(path.parent.glob("*.tmp-*"))
+    assert not list(path.parent.glob(".*.casml-tmp-*"))
 
 
 @pytest.fixture

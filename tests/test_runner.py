@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -108,17 +110,36 @@ def test_resume_computes_only_missing_units(tmp_path: Path, seed: int) -> None:
     first = run(tiny_config(seed), output_dir=tmp_path)
     before = json.loads(first.results_json.read_text())
     (tmp_path / "units" / "i01.json").unlink()  # killed before i01 was committed
-    (tmp_path / "units" / "i02.json.tmp-x1y2z3").write_text('{"unit": "i02", "partial')
+    (tmp_path / "units" / ".i02.json.casml-tmp-x1y2z3").write_text('{"unit": "i02", "partial')
     (tmp_path / "units" / "i02.json").unlink()
     (tmp_path / "units" / "i02.npz").write_bytes(b"truncated")
     second = run(tiny_config(seed), output_dir=tmp_path)
     assert second.n_computed == 2
     after = json.loads(second.results_json.read_text())
     assert after["metrics"] == before["metrics"]
-    assert not list((tmp_path / "units").glob("*.tmp-*"))
+    assert not list((tmp_path / "units").glob(".*.casml-tmp-*"))
     third = run(tiny_config(seed), output_dir=tmp_path)
     assert third.n_computed == 0
     assert json.loads(third.results_json.read_text())["metrics"] == before["metrics"]
+
+
+def test_outputs_respect_the_umask_and_cleanup_spares_user_files(tmp_path: Path, seed: int) -> None:
+    user_files = [
+        tmp_path / "notes.tmp-backup.csv",  # the old marker, in a user's own name
+        tmp_path / "project" / ".data.casml-tmp-copy",  # casml's marker, outside its folders
+    ]
+    for path in user_files:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("keep me")
+    stale = tmp_path / ".results.json.casml-tmp-abc123"
+    stale.write_text("{")
+    result = run(tiny_config(seed), output_dir=tmp_path)
+    assert all(path.read_text() == "keep me" for path in user_files)
+    assert not stale.exists()
+    umask = os.umask(0o022)
+    os.umask(umask)
+    for path in [result.results_json, *sorted((tmp_path / "units").iterdir())]:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask, path
 
 
 def test_changed_config_is_refused(tmp_path: Path, seed: int) -> None:
