@@ -9,18 +9,35 @@ product).  Below ``brute_force_threshold`` points that vectorised scan is the
 fastest radius search (``bench/bench_neighbors.py``: the scan wins up to
 about 20,000 3-D points, k-nearest queries break even near 8,000); above it, a
 :class:`scipy.spatial.cKDTree` covers a frozen prefix of the points and the
-scan covers the tail added since.  The tree is rebuilt only when the tail
-outgrows ``max(brute_force_threshold, n_tree // 4)``: amortised O(log n)
-work per insert.
+scan covers the tail added since (:attr:`NeighborIndex.uses_tree`).  The tree
+is rebuilt only when the tail outgrows ``max(brute_force_threshold, n_tree //
+4)``: amortised O(log n) work per insert.  Batch queries use the tree too:
+one vectorised ``query_ball_point`` or ``query`` call for all queries; the
+tail is scanned block by block, or, for a batch of 64 queries or more, served
+by a second KD-tree built over it and kept until the next insert (building it
+costs about what 70 scans of the tail cost).
 
-Radius queries are exact: the expanded form, whose rounding is bounded, gives
-a superset, and only points inside the rounding band are re-checked with
-``sqrt(sum((p - q) ** 2)) <= r``, so a point at exactly distance ``r`` is
-found whatever path is taken.
+Every query is exact, whatever path serves it (scan, warm-started scan, tree
+and tail, single or batch), and all paths return the same answer:
+
+- The *distance* of a point ``p`` to a query ``q`` is
+  ``sqrt(sum_j (p_j - q_j) ** 2)``, the squares summed in dimension order
+  (one private function computes it for every path, so its value for a pair
+  does not depend on the path).
+- Radius queries: the expanded form (or the tree, with a radius widened by a
+  relative 1e-9), whose rounding is bounded, gives a superset, and only points
+  inside the rounding band are re-checked with the distance above, so a point
+  at exactly distance ``r`` is found.
+- k-nearest queries: the expanded form (or the tree) selects the k nearest,
+  then every point whose expanded squared distance is within the rounding
+  band of the k-th one is added (in the tree, by a ball query of the k-th
+  distance), so no point tied with the k-th is missed.  The candidates are
+  then ranked by (distance, index): ties in distance go to the lower index.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -32,8 +49,15 @@ __all__ = ["NeighborIndex"]
 _EMPTY = np.empty(0, dtype=np.intp)
 # Upper bound on the number of float64 entries in one block of a batch distance matrix.
 _BLOCK_ENTRIES = 1 << 21
+# Entries of one block of the internal batch scans: small enough to stay in the cache.
+_SCAN_ENTRIES = 1 << 16
 # Relative rounding slack of the expanded squared distance.
 _SLACK = 1e-9
+# Absolute slack, for distances that round to zero.
+_TINY = 1e-300
+# Batch queries at least this many build a KD-tree over the tail (kept until the next
+# insert): building costs about 70 scans of the tail.
+_TAIL_TREE_QUERIES = 64
 
 
 class NeighborIndex:
@@ -59,6 +83,9 @@ class NeighborIndex:
         self._n = 0
         self._tree: cKDTree | None = None
         self._n_tree = 0
+        # batch queries only: a tree over the tail, valid while (n_tree, n) is unchanged
+        self._tail_tree: cKDTree | None = None
+        self._tail_span = (0, 0)
         self._query = np.ones(dim + 1)  # [q, 1], reused by single queries
         # k-nearest warm start: the last query, its k, and its k-th squared distance
         self._last_knn: tuple[NDArray, int, float] | None = None
@@ -94,6 +121,7 @@ class NeighborIndex:
         if self._tree is None or tail > max(self.brute_force_threshold, self._n_tree // 4):
             self._tree = cKDTree(self._points[:n].copy())
             self._n_tree = n
+            self._tail_tree = None
 
     def __len__(self) -> int:
         return self._n
@@ -104,8 +132,26 @@ class NeighborIndex:
         return self._query @ self._aug[:, lo : self._n]
 
     def _exact_within(self, cand: NDArray, q: NDArray, radius: float) -> NDArray:
-        diff = self._points[cand] - q
-        return cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius]
+        """The ``cand`` whose distance to ``q`` is at most ``radius``."""
+        return cand[np.sqrt(_sq_norms(self._points[cand] - q)) <= radius]
+
+    @property
+    def uses_tree(self) -> bool:
+        """Whether a KD-tree currently serves the queries (read-only).
+
+        True once the index holds ``brute_force_threshold`` points: the tree
+        then covers a frozen prefix and a scan covers the points added since.
+        While False, every query scans all points, and the dense
+        :meth:`within_mask` costs what :meth:`within_batch` costs; while True,
+        :meth:`within_batch` and :meth:`nearest_batch` are the fast batch
+        forms, as :meth:`within_mask` still scans every point.
+
+        Returns
+        -------
+        bool
+            True when a KD-tree is built.
+        """
+        return self._tree is not None
 
     # -- single queries --------------------------------------------------------
     def _within_scan(self, lo: int, q: NDArray, radius: float) -> NDArray:
@@ -113,11 +159,11 @@ class NeighborIndex:
         d2 = self._expanded(q, lo)
         qq = float(q @ q)
         r2 = radius * radius
-        slack = _SLACK * (qq + r2) + 1e-300
-        cand = np.nonzero(d2 <= r2 - qq + slack)[0]
+        slack = _SLACK * (qq + r2) + _TINY
+        cand = (d2 <= r2 - qq + slack).nonzero()[0]
         borderline = d2[cand] > r2 - qq - slack
         if borderline.any():
-            exact = self._exact_within(cand[borderline], q, radius)
+            exact = self._exact_within(cand[borderline] + lo, q, radius) - lo
             cand = np.union1d(cand[~borderline], exact)
         return cand + lo if lo else cand
 
@@ -141,19 +187,54 @@ class NeighborIndex:
         if self._tree is None:
             return self._within_scan(0, q, radius)
         head = np.asarray(
-            self._tree.query_ball_point(q, radius * (1 + _SLACK) + 1e-300), dtype=np.intp
+            self._tree.query_ball_point(q, radius * (1 + _SLACK) + _TINY), dtype=np.intp
         )
         head.sort()
         return np.concatenate(
             [self._exact_within(head, q, radius), self._within_scan(self._n_tree, q, radius)]
         )
 
+    @staticmethod
+    def _tied_with_kth(d2: NDArray, k: int, qq: float) -> NDArray:
+        """Positions in ``d2`` (expanded, len >= k) not beyond the k-th smallest, to rounding."""
+        part = d2.copy()
+        part.partition(k - 1)
+        kth = float(part[k - 1])
+        bound = kth + _SLACK * (qq + max(kth + qq, 0.0)) + _TINY
+        return (d2 <= bound).nonzero()[0]
+
+    def _scan_knn(self, q: NDArray, k: int, lo: int, qq: float) -> NDArray:
+        """Points in ``[lo, n)`` that may be among their k nearest to ``q`` (a superset)."""
+        if k >= self._n - lo:
+            return np.arange(lo, self._n)
+        return self._tied_with_kth(self._expanded(q, lo), k, qq) + lo
+
+    def _tree_knn(self, q: NDArray, k: int) -> NDArray:
+        """Tree points that may be among their k nearest to ``q``, ties included."""
+        assert self._tree is not None
+        n_tree = self._n_tree
+        if k >= n_tree:
+            return np.arange(n_tree)
+        dist, idx = self._tree.query(q, k=k + 1)
+        radius = float(dist[k - 1]) * (1 + 2 * _SLACK) + _TINY
+        if dist[k] > radius:  # nothing tied with the k-th
+            return np.asarray(idx[:k], dtype=np.intp)
+        ball = np.asarray(self._tree.query_ball_point(q, radius), dtype=np.intp)
+        return np.union1d(np.asarray(idx[:k], dtype=np.intp), ball)
+
+    def _rank(self, q: NDArray, cand: NDArray, k: int) -> tuple[NDArray, float]:
+        """The first ``k`` distinct ``cand`` by (distance, index), and the last one's d²."""
+        d2 = _sq_norms(self._points[cand] - q)
+        order = np.lexsort((cand, d2))[:k]
+        return cand[order], float(d2[order[-1]])
+
     def nearest(self, q: NDArray, k: int) -> NDArray:
         """Indices of the ``k`` points nearest ``q`` (all points if fewer), nearest first.
 
-        Ties in distance are broken by the lower index.  Ranks come from the
-        expanded squared distance, whose rounding (~1e-16 of ``|p|²``) can
-        only reorder points that are equally near to that precision.
+        Ties in distance are broken by the lower index, in every path: all
+        points tied with the k-th nearest are considered, and the candidates
+        are ranked by (distance, index), the distance being computed the same
+        way as in :meth:`nearest_batch`, so both return the same points.
 
         Consecutive queries along a trajectory are close, so the previous
         query's k-th distance bounds this one's by the triangle inequality
@@ -176,33 +257,27 @@ class NeighborIndex:
         if n == 0:
             return _EMPTY
         if k >= n:
-            d2 = self._expanded(q)
-            cand = np.arange(n)
-            return cand[np.lexsort((cand, d2))]
-        if self._tree is not None:
-            _, head = self._tree.query(q, k=min(k, self._n_tree))
-            head = np.atleast_1d(np.asarray(head, dtype=np.intp))
-            d2_tail = self._expanded(q, self._n_tree)
-            kt = min(k, n - self._n_tree)
-            tail = np.argpartition(d2_tail, kt - 1)[:kt] + self._n_tree if kt else _EMPTY
-            cand = np.concatenate([head, tail])
-            self._query[: self.dim] = q
-            d2 = self._query @ self._aug[:, cand]
-            return cand[np.lexsort((cand, d2))[:k]]
-        d2 = self._expanded(q)
+            return self._rank(q, np.arange(n), k)[0]
         qq = float(q @ q)
-        warm: NDArray | None = None
+        if self._tree is not None:
+            cand = self._tree_knn(q, k)
+            if n > self._n_tree:
+                cand = np.concatenate([cand, self._scan_knn(q, k, self._n_tree, qq)])
+            return self._rank(q, cand, k)[0]
+        d2 = self._expanded(q)
+        found: NDArray | None = None
         if self._last_knn is not None and self._last_knn[1] == k:
             last_q, _, last_kth2 = self._last_knn
-            bound = math.sqrt(last_kth2) + math.sqrt(float((q - last_q) @ (q - last_q)))
+            step = q - last_q
+            bound = math.sqrt(last_kth2) + math.sqrt(float(step @ step))
             bound2 = bound * bound
-            inside = np.nonzero(d2 <= bound2 - qq + _SLACK * (qq + bound2) + 1e-300)[0]
+            inside = (d2 <= bound2 - qq + _SLACK * (qq + bound2) + _TINY).nonzero()[0]
             if len(inside) >= k:
-                warm = inside[np.argpartition(d2[inside], k - 1)[:k]]
-        cand = np.argpartition(d2, k - 1)[:k] if warm is None else warm
-        result = cand[np.lexsort((cand, d2[cand]))]
-        kth = self._points[result[-1]] - q
-        self._last_knn = (q.copy(), k, float(kth @ kth) * (1 + _SLACK))
+                found = inside[self._tied_with_kth(d2[inside], k, qq)]
+        if found is None:
+            found = self._tied_with_kth(d2, k, qq)
+        result, kth2 = self._rank(q, found, k)
+        self._last_knn = (q.copy(), k, kth2 * (1 + _SLACK))
         return result
 
     # -- batch queries -----------------------------------------------------------
@@ -211,19 +286,46 @@ class NeighborIndex:
         """Queries per block, so that a block's distance matrix stays near 16 MB."""
         return max(1, _BLOCK_ENTRIES // max(self._n, 1))
 
-    def _expanded_block(self, queries: NDArray) -> NDArray:
-        """``|p|² - 2 p·q`` for a block of queries, shape (n_block, n)."""
-        aug = self._aug[:, : self._n]
-        d2 = queries @ aug[: self.dim]
-        d2 += aug[self.dim]
-        return d2
+    def _expanded_block(self, queries: NDArray, lo: int = 0) -> NDArray:
+        """``|p|² - 2 p·q`` for a block of queries and points ``lo..n-1``.
+
+        One matrix product of the queries ``[q, 1]`` with the augmented
+        points; shape (n_block, n - lo).
+        """
+        augmented = np.ones((len(queries), self.dim + 1))
+        augmented[:, : self.dim] = queries
+        return augmented @ self._aug[:, lo : self._n]
+
+    def _within_block(self, queries: NDArray, radius: float, lo: int) -> tuple[NDArray, NDArray]:
+        """Exact (query, point) pairs within ``radius`` among points ``lo..n-1``.
+
+        Point indices relative to ``lo``, sorted by query then point.
+        """
+        d2 = self._expanded_block(queries, lo)
+        qq = _sq_norms(queries)
+        r2 = radius * radius
+        slack = _SLACK * (qq + r2) + _TINY
+        flat = np.flatnonzero(d2 <= ((r2 - qq) + slack)[:, None])
+        qi, pi = np.divmod(flat, d2.shape[1])
+        border = np.flatnonzero(d2.ravel()[flat] > ((r2 - qq) - slack)[qi])
+        if len(border) == 0:
+            return qi, pi
+        bq, bp = qi[border], pi[border]
+        outside = np.sqrt(_sq_norms(self._points[bp + lo] - queries[bq])) > radius
+        if not outside.any():
+            return qi, pi
+        keep = np.ones(len(qi), dtype=bool)
+        keep[border[outside]] = False
+        return qi[keep], pi[keep]
 
     def within_mask(self, queries: NDArray, radius: float) -> NDArray:
         """Exact boolean mask of the points within ``radius`` of each query.
 
         Meant for blocks of at most :attr:`block_rows` queries, as the mask is
-        dense.  Only entries in the rounding band of the expanded distance are
-        re-checked exactly.
+        dense; it scans every point whether or not a tree exists
+        (:attr:`uses_tree`), so above the threshold :meth:`within_batch` is
+        the faster form.  Only entries in the rounding band of the expanded
+        distance are re-checked exactly.
 
         Parameters
         ----------
@@ -235,22 +337,33 @@ class NeighborIndex:
         Returns
         -------
         ndarray of bool, shape (n_queries, n_points)
-            Entry ``[i, j]`` is True when point j lies within ``radius`` of query i.
+            Entry ``[i, j]`` is True when point j lies within ``radius`` of query
+            i, exactly as :meth:`within` finds it.
         """
-        d2 = self._expanded_block(queries)
-        qq = np.einsum("ij,ij->i", queries, queries)[:, None]
-        r2 = radius * radius
-        slack = _SLACK * (qq + r2) + 1e-300
-        mask = d2 <= (r2 - qq) + slack
-        band = mask & (d2 > (r2 - qq) - slack)
-        if band.any():
-            qi, pi = np.nonzero(band)
-            diff = self._points[pi] - queries[qi]
-            mask[qi, pi] = np.sqrt(np.einsum("ij,ij->i", diff, diff)) <= radius
+        queries = np.asarray(queries, dtype=float)
+        mask = np.zeros((len(queries), self._n), dtype=bool)
+        if self._n:
+            qi, pi = self._scan_pairs(queries, radius, 0)
+            mask[qi, pi] = True
         return mask
+
+    def _scan_pairs(self, queries: NDArray, radius: float, lo: int) -> tuple[NDArray, NDArray]:
+        """(query, point) pairs within ``radius`` among points ``lo..n-1``, blockwise."""
+        rows = max(1, _SCAN_ENTRIES // max(self._n - lo, 1))
+        qi_parts, pi_parts = [_EMPTY], [_EMPTY]
+        for start in range(0, len(queries), rows):
+            qi, pi = self._within_block(queries[start : start + rows], radius, lo)
+            qi_parts.append(qi + start)
+            pi_parts.append(pi + lo)
+        return np.concatenate(qi_parts), np.concatenate(pi_parts)
 
     def within_batch(self, queries: NDArray, radius: float) -> tuple[NDArray, NDArray]:
         """All (query, point) pairs within ``radius``, sorted by query then point.
+
+        With a KD-tree (:attr:`uses_tree`), one vectorised ball query serves
+        all queries and a blocked scan covers the points added since the
+        tree's build; otherwise a blocked scan covers all points.  The pairs of
+        query ``i`` are exactly ``within(queries[i], radius)``.
 
         Parameters
         ----------
@@ -264,18 +377,108 @@ class NeighborIndex:
         query_index, point_index : ndarray of intp, each of shape (n_pairs,)
             The pairs, as two flat arrays (a CSR-like layout without offsets).
         """
+        queries = np.asarray(queries, dtype=float)
         if self._n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
-        qi_parts, pi_parts = [], []
-        for start in range(0, len(queries), self.block_rows):
-            qb = queries[start : start + self.block_rows]
-            qi, pi = np.nonzero(self.within_mask(qb, radius))
+        if self._tree is None:
+            return self._scan_pairs(queries, radius, 0)
+        qi, pi = self._tree_within_pairs(self._tree, 0, queries, radius)
+        if self._n > self._n_tree:
+            tail_tree = self._tail_tree_for(len(queries))
+            if tail_tree is None:
+                tail_qi, tail_pi = self._scan_pairs(queries, radius, self._n_tree)
+            else:
+                tail_qi, tail_pi = self._tree_within_pairs(tail_tree, self._n_tree, queries, radius)
+            # tree points precede tail points, so a stable sort by query keeps (query, point) order
+            qi, pi = np.concatenate([qi, tail_qi]), np.concatenate([pi, tail_pi])
+            order = np.argsort(qi, kind="stable")
+            qi, pi = qi[order], pi[order]
+        return qi, pi
+
+    def _tail_tree_for(self, n_queries: int) -> cKDTree | None:
+        """A KD-tree over the tail ``n_tree..n-1`` for a large batch, or None to scan it."""
+        span = (self._n_tree, self._n)
+        if self._tail_tree is None or self._tail_span != span:
+            if n_queries < _TAIL_TREE_QUERIES:
+                return None
+            self._tail_tree = cKDTree(self._points[span[0] : span[1]].copy())
+            self._tail_span = span
+        return self._tail_tree
+
+    def _tree_within_pairs(
+        self, tree: cKDTree, lo: int, queries: NDArray, radius: float
+    ) -> tuple[NDArray, NDArray]:
+        """Exact (query, point) pairs within ``radius`` among ``tree``'s points (from ``lo``)."""
+        balls = tree.query_ball_point(queries, radius * (1 + _SLACK) + _TINY, return_sorted=True)
+        qi, pi = _flatten(balls)
+        pi += lo
+        keep = np.sqrt(_sq_norms(self._points[pi] - queries[qi])) <= radius
+        return qi[keep], pi[keep]
+
+    def _scan_knn_pairs(self, queries: NDArray, k: int, lo: int) -> tuple[NDArray, NDArray]:
+        """Pairs that may be among each query's k nearest of points ``lo..n-1`` (ties included)."""
+        m = self._n - lo
+        n_queries = len(queries)
+        if k >= m:
+            return np.repeat(np.arange(n_queries), m), np.tile(np.arange(lo, self._n), n_queries)
+        rows = max(1, _SCAN_ENTRIES // m)
+        qi_parts, pi_parts = [_EMPTY], [_EMPTY]
+        for start in range(0, n_queries, rows):
+            qb = queries[start : start + rows]
+            d2 = self._expanded_block(qb, lo)
+            kth = np.partition(d2, k - 1, axis=1)[:, k - 1]
+            qq = _sq_norms(qb)
+            bound = kth + _SLACK * (qq + np.maximum(kth + qq, 0.0)) + _TINY
+            qi, pi = np.divmod(np.flatnonzero(d2 <= bound[:, None]), m)
             qi_parts.append(qi + start)
-            pi_parts.append(pi)
+            pi_parts.append(pi + lo)
         return np.concatenate(qi_parts), np.concatenate(pi_parts)
+
+    def _tree_knn_pairs(
+        self, tree: cKDTree, lo: int, size: int, queries: NDArray, k: int
+    ) -> tuple[NDArray, NDArray]:
+        """Pairs that may be among each query's k nearest of the ``size`` points of ``tree``.
+
+        The tree holds points ``lo..lo+size-1``; ties with the k-th are included.
+        """
+        n_queries = len(queries)
+        if k >= size:
+            return np.repeat(np.arange(n_queries), size), np.tile(
+                np.arange(lo, lo + size), n_queries
+            )
+        dist, idx = tree.query(queries, k=k + 1)
+        qi = np.repeat(np.arange(n_queries), k)
+        pi = np.asarray(idx[:, :k], dtype=np.intp).ravel()
+        radius = dist[:, k - 1] * (1 + 2 * _SLACK) + _TINY
+        tied = np.flatnonzero(dist[:, k] <= radius)  # a point tied with the k-th
+        if len(tied):
+            ball_qi, ball_pi = _flatten(tree.query_ball_point(queries[tied], radius[tied]))
+            qi = np.concatenate([qi, tied[ball_qi]])
+            pi = np.concatenate([pi, ball_pi])
+        return qi, pi + lo
+
+    def _rank_pairs(
+        self, queries: NDArray, qi: NDArray, pi: NDArray, k: int
+    ) -> tuple[NDArray, NDArray]:
+        """Each query's first ``k`` distinct candidates by (distance, index), as pairs."""
+        d2 = _sq_norms(self._points[pi] - queries[qi])
+        order = np.lexsort((pi, d2, qi))
+        qi, pi = qi[order], pi[order]
+        if len(qi) > 1:  # a candidate found twice is adjacent to itself
+            new = np.ones(len(qi), dtype=bool)
+            new[1:] = (qi[1:] != qi[:-1]) | (pi[1:] != pi[:-1])
+            qi, pi = qi[new], pi[new]
+        starts = np.searchsorted(qi, np.arange(len(queries)))
+        keep = np.arange(len(qi)) - starts[qi] < k
+        return qi[keep], pi[keep]
 
     def nearest_batch(self, queries: NDArray, k: int) -> tuple[NDArray, NDArray]:
         """The ``k`` nearest points of every query as pairs sorted by query, nearest first.
+
+        With a KD-tree (:attr:`uses_tree`), one vectorised tree query (and
+        one ball query for the queries with a tie at the k-th distance) serves
+        all queries and a blocked scan covers the points added since the
+        tree's build; otherwise a blocked scan covers all points.
 
         Parameters
         ----------
@@ -287,33 +490,49 @@ class NeighborIndex:
         Returns
         -------
         query_index, point_index : ndarray of intp, each of shape (n_queries * min(k, n_points),)
-            The pairs; ties in distance are broken by the lower index, as in
-            :meth:`nearest`.
+            The pairs; the points of query ``i`` are exactly
+            ``nearest(queries[i], k)``, ties in distance broken by the lower index.
         """
+        queries = np.asarray(queries, dtype=float)
         n = self._n
         if n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
-        if self._tree is not None:
-            return self._pairs_from_lists([self.nearest(q, k) for q in queries])
-        kk = min(k, n)
-        qi_parts, pi_parts = [], []
-        for start in range(0, len(queries), self.block_rows):
-            qb = queries[start : start + self.block_rows]
-            d2 = self._expanded_block(qb)
-            if kk < n:
-                cand = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
-            else:
-                cand = np.broadcast_to(np.arange(n), (len(qb), n))
-            # sort each row by (squared distance, index), as nearest() does
-            order = np.lexsort((cand, np.take_along_axis(d2, cand, axis=1)), axis=-1)
-            cand = np.take_along_axis(cand, order, axis=1)
-            qi_parts.append(np.repeat(np.arange(start, start + len(qb)), kk))
-            pi_parts.append(cand.ravel())
-        return np.concatenate(qi_parts), np.concatenate(pi_parts)
+        if self._tree is None:
+            qi, pi = self._scan_knn_pairs(queries, k, 0)
+        else:
+            qi, pi = self._tree_knn_pairs(self._tree, 0, self._n_tree, queries, k)
+            if n > self._n_tree:
+                tail_tree = self._tail_tree_for(len(queries))
+                if tail_tree is None:
+                    tail_qi, tail_pi = self._scan_knn_pairs(queries, k, self._n_tree)
+                else:
+                    tail_qi, tail_pi = self._tree_knn_pairs(
+                        tail_tree, self._n_tree, n - self._n_tree, queries, k
+                    )
+                qi, pi = np.concatenate([qi, tail_qi]), np.concatenate([pi, tail_pi])
+        return self._rank_pairs(queries, qi, pi, min(k, n))
 
-    @staticmethod
-    def _pairs_from_lists(lists: list[NDArray]) -> tuple[NDArray, NDArray]:
-        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
-        qi = np.repeat(np.arange(len(lists)), counts)
-        pi = np.concatenate(lists) if lists else _EMPTY
-        return qi, pi.astype(np.intp, copy=False)
+
+def _sq_norms(diff: NDArray) -> NDArray:
+    """Squared norms of the rows of ``diff``, summed in dimension order.
+
+    Elementwise products and sums only (no BLAS, no pairwise reduction), so
+    the value for a row does not depend on how many rows come with it: every
+    query path ranks and re-checks with bit-identical distances.
+    """
+    squares = diff * diff
+    if diff.shape[1] == 1:
+        return squares[:, 0]
+    out = squares[:, 0] + squares[:, 1]
+    for j in range(2, diff.shape[1]):
+        out += squares[:, j]
+    return out
+
+
+def _flatten(lists: NDArray) -> tuple[NDArray, NDArray]:
+    """(row, item) pairs of an object array of index lists, in order."""
+    counts = np.fromiter(map(len, lists), dtype=np.intp, count=len(lists))
+    items = np.fromiter(
+        itertools.chain.from_iterable(lists), dtype=np.intp, count=int(counts.sum())
+    )
+    return np.repeat(np.arange(len(lists)), counts), items

@@ -65,6 +65,10 @@ class RadiusRetrieval(Strategy):
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
         """The cases within ``radius`` of each of many query states, as pairs.
 
+        Query ``i``'s cases are exactly ``retrieve(case_base, states[i])``,
+        whether the index scans or uses its KD-tree (one vectorised ball query
+        for all the states then).
+
         Parameters
         ----------
         case_base : casml.case_base.CaseBase
@@ -82,9 +86,12 @@ class RadiusRetrieval(Strategy):
     def retrieve_mask(self, case_base: CaseBase, states: NDArray) -> NDArray:
         """Dense form of :meth:`retrieve_batch`: a (n_queries, n_cases) boolean mask.
 
-        The learner uses it for blocks of queries, where a dense mask is
-        cheaper to combine with :meth:`CosineReuse.similar_mask
-        <casml.plugins.reuse.CosineReuse.similar_mask>` than index pairs.
+        The learner uses it for blocks of queries while the index scans
+        (``not case_base.index.uses_tree``), where a dense mask is cheaper to
+        combine with :meth:`CosineReuse.similar_mask
+        <casml.plugins.reuse.CosineReuse.similar_mask>` than index pairs; the
+        mask scans every case, so with a KD-tree :meth:`retrieve_batch` is
+        faster.  Row ``q`` is True exactly at ``retrieve(case_base, states[q])``.
 
         Parameters
         ----------
@@ -149,6 +156,11 @@ class KNNRetrieval(Strategy):
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
         """The ``k`` cases nearest each of many query states, as pairs.
+
+        Query ``i``'s cases are exactly ``retrieve(case_base, states[i])``, in
+        the same order (ties in distance to the lower index), whether the
+        index scans or uses its KD-tree (one vectorised tree query for all the
+        states then).
 
         Parameters
         ----------

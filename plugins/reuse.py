@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -21,7 +22,15 @@ class CosineReuse(Strategy):
 
     Similar means ``cos(a_c, a) >= rho``.  Two zero vectors are similar
     (cos = 1 by convention: doing nothing is like doing nothing); a zero and
-    a non-zero vector are never similar, whatever ``rho``.
+    a non-zero vector are never similar, whatever ``rho``.  The cosine is the
+    dot product of the two unit vectors, set to exactly ``±1`` within
+    rounding (about 1e-14) of ``±1``: an identical action (of norm 1e-150 to
+    1e150, where its squared norm neither underflows nor overflows) has
+    cosine 1, so ``rho = 1`` accepts it, and an opposite one has cosine -1.
+    Every path judges a pair by the same cosine, bit for bit: the case's
+    cached unit action against the query's, one function computing the
+    query's, one summation order for the dot product (:meth:`similar_mask`
+    takes a BLAS shortcut only for the pairs clearly on one side of ``rho``).
 
     A reused case predicts its own state change ``Δs_c`` (the paper).  With
     ``adaptation="action_offset"`` it predicts ``Δs_c + (a - a_c)`` instead:
@@ -123,6 +132,9 @@ class CosineReuse(Strategy):
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
         """Mask of the ``cases`` whose action is cosine-similar to ``actions``.
 
+        A (case, query) pair is judged the same way, from the same cosine, in
+        this method's two forms and in :meth:`similar_mask`.
+
         Parameters
         ----------
         case_base : casml.case_base.CaseBase
@@ -137,22 +149,21 @@ class CosineReuse(Strategy):
         ndarray of bool, shape (n,)
             True where ``cos(a_c, a) >= rho`` (zero against zero counts as similar).
         """
-        rho = self.params.rho
-        units = case_base.action_units[cases]
-        if actions.ndim == 1:
-            query_norm = np.sqrt(actions @ actions)
-            if query_norm == 0.0:
-                return case_base.action_norms[cases] == 0.0
-            similar = (units @ actions) / query_norm >= rho
-            if rho <= 0.0:  # a zero case action has cos 0 here, but is never similar
-                similar &= case_base.action_norms[cases] > 0.0
-            return similar
-        query_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
-        nonzero = query_norms > 0.0
-        cos = np.einsum("ij,ij->i", units, actions) / np.where(nonzero, query_norms, 1.0)
+        actions = np.asarray(actions, dtype=float)
+        case_units = case_base.action_units[cases].T  # (action_dim, n)
         case_nonzero = case_base.action_norms[cases] > 0.0
-        # a zero against a zero is similar; a zero against a non-zero never is
-        return np.where(nonzero & case_nonzero, cos >= rho, ~nonzero & ~case_nonzero)
+        threshold = _threshold(self.params.rho, case_base.action_dim)
+        if actions.ndim == 1:
+            unit = _unit_action(actions)
+            if unit is None:  # a zero query: only the zero cases are similar
+                return ~case_nonzero
+            similar = _dot(case_units, unit) >= threshold
+            if threshold <= 0.0:  # a zero case has a raw cosine of 0: never similar
+                similar &= case_nonzero
+            return similar
+        units, nonzero = _unit_actions(actions)
+        similar = _dot(case_units, units.T) >= threshold
+        return _zero_rule(similar, case_nonzero, nonzero, threshold)
 
     def similar_mask(self, case_base: CaseBase, actions: NDArray) -> NDArray:
         """Dense form of :meth:`similar`: every query action against every case.
@@ -167,16 +178,177 @@ class CosineReuse(Strategy):
         Returns
         -------
         ndarray of bool, shape (n_queries, n_cases)
-            Entry ``[q, c]`` is True when case c's action is similar to query q's.
+            Entry ``[q, c]`` is True when case c's action is similar to query
+            q's, exactly as :meth:`similar` judges the pair.
         """
-        query_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
-        nonzero = query_norms > 0.0
-        units = actions / np.where(nonzero, query_norms, 1.0)[:, None]
-        cos = units @ case_base.action_units.T
-        mask = cos >= self.params.rho
-        case_zero = case_base.action_norms == 0.0
-        if case_zero.any() or not nonzero.all() or self.params.rho <= 0.0:
-            # zero against zero is similar; zero against non-zero never is
-            mask &= nonzero[:, None] & ~case_zero[None, :]
-            mask |= ~nonzero[:, None] & case_zero[None, :]
-        return mask
+        units, nonzero = _unit_actions(np.asarray(actions, dtype=float))
+        case_units = case_base.action_units
+        n_queries, n_cases = len(units), len(case_units)
+        threshold = _threshold(self.params.rho, case_base.action_dim)
+        margin = _blas_margin(case_base.action_dim)
+        case_columns = np.ascontiguousarray(case_units.T)  # (action_dim, n_cases)
+        mask = np.empty((n_queries, n_cases), dtype=bool)
+        # Tiles of query rows that stay in the cache.  A BLAS product decides every
+        # entry farther than `margin` from the threshold, as _dot would; the
+        # others are recomputed with _dot, so each entry is what similar() says.
+        rows = max(1, _TILE_ENTRIES // max(n_cases, 1))
+        cos = np.empty((min(rows, n_queries), n_cases))
+        maybe = np.empty(cos.shape, dtype=bool)
+        for start in range(0, n_queries, rows):
+            tile = units[start : start + rows]
+            n_tile = len(tile)
+            np.matmul(tile, case_columns, out=cos[:n_tile])
+            sure = mask[start : start + n_tile]
+            np.greater_equal(cos[:n_tile], threshold + margin, out=sure)
+            np.greater_equal(cos[:n_tile], threshold - margin, out=maybe[:n_tile])
+            np.not_equal(sure, maybe[:n_tile], out=maybe[:n_tile])
+            unsure = np.flatnonzero(maybe[:n_tile])
+            if len(unsure):
+                qi, ci = np.divmod(unsure, n_cases)
+                sure[qi, ci] = _dot(case_columns[:, ci], tile[qi].T) >= threshold
+        case_nonzero = case_base.action_norms > 0.0
+        return _zero_rule(mask, case_nonzero[None, :], nonzero[:, None], threshold)
+
+
+# Entries of one tile of the dense cosine matrix (512 KB of float64).
+_TILE_ENTRIES = 1 << 16
+_EPS = float(np.finfo(float).eps)
+
+
+def _unit_actions(actions: NDArray) -> tuple[NDArray, NDArray]:
+    """Scale actions to unit Euclidean norm, as :class:`CosineReuse` compares them.
+
+    The one function every path of :class:`CosineReuse` computes a query's
+    unit vector with, so one action has one unit vector, bit for bit.  The
+    squares are summed in dimension order by elementwise operations, so a row's
+    result does not depend on the other rows.
+
+    Parameters
+    ----------
+    actions : ndarray of shape (n, action_dim)
+        The actions, one per row.
+
+    Returns
+    -------
+    units : ndarray of shape (n, action_dim)
+        ``a / ‖a‖``; a zero row stays zero.
+    nonzero : ndarray of bool, shape (n,)
+        False for the zero rows.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> units, nonzero = _unit_actions(np.array([[3.0, 4.0], [0.0, 0.0]]))
+    >>> units.tolist(), nonzero.tolist()
+    ([[0.6, 0.8], [0.0, 0.0]], [True, False])
+    """
+    squares = actions[:, 0] * actions[:, 0]
+    for j in range(1, actions.shape[1]):
+        squares += actions[:, j] * actions[:, j]
+    norms = np.sqrt(squares)
+    nonzero = norms > 0.0
+    return actions / np.where(nonzero, norms, 1.0)[:, None], nonzero
+
+
+def _unit_action(action: NDArray) -> list[float] | None:
+    """:func:`_unit_actions` of one action, in Python floats; None for a zero action.
+
+    The same IEEE operations in the same order (Python floats are doubles, and
+    ``math.sqrt`` is correctly rounded like ``np.sqrt``), so the result equals
+    ``_unit_actions(action[None])[0]`` bit for bit, without the array overhead
+    of a one-row batch.
+    """
+    values = action.tolist()
+    squares = values[0] * values[0]
+    for value in values[1:]:
+        squares += value * value
+    norm = math.sqrt(squares)
+    if norm == 0.0:
+        return None
+    return [value / norm for value in values]
+
+
+def _dot(case_units: NDArray, query_units: NDArray | list[float]) -> NDArray:
+    """Raw cosines ``sum_j case_units[j] * query_units[j]`` of unit vectors, dimension first.
+
+    ``case_units[j]`` and ``query_units[j]`` broadcast against each other
+    (one query against many cases, or one query per case).  The products are
+    summed in dimension order by elementwise operations, never by BLAS, whose
+    summation order depends on the shapes: so one (case, query) pair has one
+    value, bit for bit, whatever the path.
+    """
+    cos = case_units[0] * query_units[0]
+    for j in range(1, len(case_units)):
+        cos += case_units[j] * query_units[j]
+    return cos
+
+
+def _blas_margin(dim: int) -> float:
+    """Bound on how far a BLAS dot product of two unit vectors is from :func:`_dot`'s.
+
+    Each is within ``dim`` roundings of ``sum_j |x_j y_j| <= 1`` of the exact
+    value (with or without fused multiply-adds); ``4 (dim + 1)`` ulps bounds
+    their difference with margin.
+    """
+    return 4 * (dim + 1) * _EPS
+
+
+def _cosine(case_units: NDArray, query_units: NDArray) -> NDArray:
+    """The cosines :class:`CosineReuse` judges: :func:`_dot`, clipped and snapped to ``±1``.
+
+    The dot product of two computed unit vectors is a few ulps off: beyond
+    ``[-1, 1]``, or below the exact 1 of an action and itself.  Values within
+    :func:`_tolerance` of ``±1`` are therefore set to ``±1`` (which also
+    clips).  The paths compare :func:`_dot` with :func:`_threshold` instead,
+    which decides exactly as ``_cosine(...) >= rho`` without the extra passes.
+    """
+    cos = _dot(case_units, query_units)
+    tol = _tolerance(len(case_units))
+    np.copyto(cos, 1.0, where=cos >= 1.0 - tol)
+    np.copyto(cos, -1.0, where=cos <= tol - 1.0)
+    return cos
+
+
+def _threshold(rho: float, dim: int) -> float:
+    """The ``t`` such that ``_dot(...) >= t`` exactly when ``_cosine(...) >= rho``.
+
+    The snapped cosine is non-decreasing in the raw one: raw values up to
+    ``-1 + tol`` become -1, from ``1 - tol`` on they become 1, and the others
+    stay.  So ``rho = -1`` accepts everything, ``rho`` in ``(-1, -1 + tol]``
+    needs a raw value above ``-1 + tol``, ``rho`` in ``[1 - tol, 1]`` needs
+    one of at least ``1 - tol``, and any other ``rho`` is its own threshold.
+    """
+    tol = _tolerance(dim)
+    if rho <= -1.0:
+        return -math.inf
+    if rho <= tol - 1.0:
+        return math.nextafter(tol - 1.0, math.inf)
+    return min(rho, 1.0 - tol)
+
+
+def _tolerance(dim: int) -> float:
+    """Bound on the rounding of the dot product of two computed unit vectors.
+
+    Each unit component is off by at most about ``(dim / 2 + 2)`` ulps (the
+    norm's sum of squares, its square root, the division) and the dot product
+    adds ``dim`` roundings: ``8 (dim + 2)`` ulps bounds the total with margin,
+    about 9e-15 for 3-D actions (an angle of 1.3e-7 rad).
+    """
+    return 8 * (dim + 2) * _EPS
+
+
+def _zero_rule(
+    similar: NDArray, case_nonzero: NDArray, query_nonzero: NDArray, threshold: float
+) -> NDArray:
+    """Apply the zero-vector rule to ``similar``: zero ~ zero, zero !~ non-zero.
+
+    A zero unit vector has a raw cosine of exactly 0, which is rejected when
+    ``threshold > 0``, so only a pair of zeros then needs changing; otherwise
+    every pair with a zero is decided by the rule.
+    """
+    cases_nonzero, queries_nonzero = bool(case_nonzero.all()), bool(query_nonzero.all())
+    if cases_nonzero and queries_nonzero:
+        return similar
+    if threshold > 0.0 and (cases_nonzero or queries_nonzero):
+        return similar
+    return np.where(case_nonzero & query_nonzero, similar, ~case_nonzero & ~query_nonzero)

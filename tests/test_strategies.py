@@ -12,6 +12,7 @@ from casml.case_base import CaseBase
 from casml.errors import ConfigError
 from casml.neighbors import NeighborIndex
 from casml.plugins import CASMLRetention, CosineReuse, KNNRetrieval, RadiusRetrieval
+from casml.plugins import reuse as reuse_module
 
 
 def make_case_base(states, actions=None, deltas=None, threshold=16384):
@@ -104,6 +105,140 @@ def test_cosine_rules(case_action, query, rho, similar):
     assert reuse.similar(cb, np.array([0]), np.array(query)).tolist() == [similar]
     # the batch (one query per case) form agrees with the single-query form
     assert reuse.similar(cb, np.array([0]), np.array([query])).tolist() == [similar]
+
+
+def _zero_the_tiny(actions):
+    """Zero the rows whose squared norm would underflow (|a| < 1e-100): not actions."""
+    actions = actions.copy()
+    actions[np.abs(actions).max(axis=1) < 1e-100] = 0.0
+    return actions
+
+
+finite_actions = st.integers(1, 6).flatmap(
+    lambda dim: arrays(
+        np.float64,
+        st.tuples(st.integers(1, 30), st.just(dim)),
+        elements=st.floats(-1e3, 1e3, allow_subnormal=False),
+    ).map(_zero_the_tiny)
+)
+
+
+def cosine_case_base(actions):
+    n = len(actions)
+    return make_case_base(np.zeros((n, 1)), actions=actions, deltas=np.zeros((n, 1)))
+
+
+def all_paths(reuse, cb, queries):
+    """The (n_queries, n_cases) judgement by each path: single query, one per case, mask."""
+    n = len(cb)
+    single = np.array([reuse.similar(cb, np.arange(n), q) for q in queries])
+    qi, ci = np.repeat(np.arange(len(queries)), n), np.tile(np.arange(n), len(queries))
+    per_row = reuse.similar(cb, ci, queries[qi]).reshape(len(queries), n)
+    return single, per_row, reuse.similar_mask(cb, queries)
+
+
+@settings(max_examples=60, deadline=None)
+@given(actions=finite_actions, scale=st.floats(1e-3, 1e3))
+def test_an_action_has_cosine_one_with_itself_and_minus_one_with_its_opposite(actions, scale):
+    """rho = 1 accepts an identical (or positively scaled) action; an opposite one is at -1."""
+    cb = cosine_case_base(actions)
+    nonzero = cb.action_norms > 0
+    units, _ = reuse_module._unit_actions(actions)
+    cos_same = reuse_module._cosine(cb.action_units.T, units.T)
+    cos_opposite = reuse_module._cosine(cb.action_units.T, -units.T)
+    np.testing.assert_array_equal(cos_same[nonzero], 1.0)
+    np.testing.assert_array_equal(cos_opposite[nonzero], -1.0)
+    for queries in (actions, actions * scale):
+        for path in all_paths(CosineReuse(rho=1.0), cb, queries):
+            assert path.diagonal().all()  # itself; a zero action is similar to a zero one
+    for path in all_paths(CosineReuse(rho=-1.0), cb, -actions):
+        assert path.diagonal().all()  # cos = -1 >= rho; zero against zero
+    just_above = float(np.nextafter(-1.0, 0.0))
+    for path in all_paths(CosineReuse(rho=just_above), cb, -actions):
+        np.testing.assert_array_equal(path.diagonal(), ~nonzero)  # cos = -1 < rho
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    actions=finite_actions,
+    data=st.data(),
+)
+def test_cosine_paths_agree_bit_for_bit(actions, data):
+    """single == per-row == mask, also for rho set to one of the cosines, exactly computed."""
+    n, d = actions.shape
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    actions = actions.copy()
+    actions[rng.random(n) < 0.2] = 0.0  # some zero actions
+    cb = cosine_case_base(actions)
+    queries = rng.normal(size=(8, d)) * 10.0 ** rng.uniform(-3, 3, size=(8, 1))
+    queries[0] = 0.0
+    queries[1] = actions[0]
+    queries[2] = -actions[-1]
+    queries[3] = actions[n // 2] + 1e-12  # nearly identical
+    units, query_nonzero = reuse_module._unit_actions(queries)
+    cos = reuse_module._cosine(cb.action_units.T[:, None, :], units.T[:, :, None])
+    assert np.all(np.abs(cos) <= 1.0)
+    case_nonzero = cb.action_norms > 0
+    both = query_nonzero[:, None] & case_nonzero[None, :]
+    rhos = [-1.0, 0.0, 0.97, 1.0, data.draw(st.floats(-1, 1))]
+    rhos += [float(c) for c in rng.choice(cos[both], size=min(3, both.sum()), replace=False)]
+    for rho in rhos:
+        expected = np.where(both, cos >= rho, ~query_nonzero[:, None] & ~case_nonzero[None, :])
+        for path in all_paths(CosineReuse(rho=rho), cb, queries):
+            np.testing.assert_array_equal(path, expected)
+
+
+@pytest.mark.parametrize("margin", [None, 4.0])  # 4: every entry of the mask takes the exact path
+def test_similar_mask_decides_borderline_pairs_exactly(monkeypatch, margin):
+    rng = np.random.default_rng(5)
+    actions = rng.normal(size=(300, 3))
+    actions[::7] = 0.0
+    cb = cosine_case_base(actions)
+    queries = np.vstack([actions[:40], -actions[40:60], rng.normal(size=(40, 3)), np.zeros((2, 3))])
+    if margin is not None:
+        monkeypatch.setattr(reuse_module, "_blas_margin", lambda dim: margin)
+    units, _ = reuse_module._unit_actions(queries)
+    cos = reuse_module._cosine(cb.action_units.T[:, None, :], units.T[:, :, None])
+    for rho in [1.0, -1.0, 0.0, *rng.choice(cos[np.abs(cos) < 1], size=5)]:
+        single, per_row, mask = all_paths(CosineReuse(rho=float(rho)), cb, queries)
+        np.testing.assert_array_equal(mask, per_row)
+        np.testing.assert_array_equal(mask, single)
+
+
+def test_one_unit_vector_per_action():
+    """The single-query unit vector is the batch one, bit for bit."""
+    rng = np.random.default_rng(3)
+    actions = rng.normal(size=(200, 4)) * 10.0 ** rng.uniform(-5, 5, size=(200, 1))
+    units, _ = reuse_module._unit_actions(actions)
+    for a, u in zip(actions, units, strict=True):
+        assert reuse_module._unit_action(a) == u.tolist()
+        assert reuse_module._unit_actions(a[None])[0][0].tolist() == u.tolist()
+    assert reuse_module._unit_action(np.zeros(4)) is None
+
+
+# -- retrieve_batch == a loop of retrieve -------------------------------------------------------
+@pytest.mark.parametrize("threshold", [16384, 64])  # 64: the KD-tree serves the batch
+@pytest.mark.parametrize("n_queries", [7, 150])
+def test_retrieve_batch_equals_a_loop_of_retrieve(threshold, n_queries):
+    rng = np.random.default_rng(4)
+    states = np.round(rng.uniform(0, 0.05, size=(1500, 3)), 3)  # a 1 mm grid: many ties
+    cb = make_case_base(states, threshold=threshold)
+    assert cb.index.uses_tree == (threshold < len(states))
+    queries = np.round(rng.uniform(0, 0.05, size=(n_queries, 3)), 3)
+    for strategy in (
+        RadiusRetrieval(radius=0.002),
+        RadiusRetrieval(radius=0.005),
+        KNNRetrieval(k=7),
+    ):
+        qi, ci = strategy.retrieve_batch(cb, queries)
+        assert np.all(np.diff(qi) >= 0)
+        for q in range(n_queries):
+            np.testing.assert_array_equal(ci[qi == q], strategy.retrieve(cb, queries[q]))
+    mask = RadiusRetrieval(radius=0.002).retrieve_mask(cb, queries)
+    for q in range(n_queries):
+        np.testing.assert_array_equal(
+            np.flatnonzero(mask[q]), RadiusRetrieval(radius=0.002).retrieve(cb, queries[q])
+        )
 
 
 # -- retention -----------------------------------------------------------------------

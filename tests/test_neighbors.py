@@ -1,0 +1,201 @@
+"""NeighborIndex: exact ties, exact radii and batch == single, in the scan and KD-tree regimes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from casml.neighbors import NeighborIndex
+
+# 16384: the scan only; 8 and 32: a KD-tree over a prefix plus a scanned tail
+THRESHOLDS = (16384, 8, 32)
+
+
+def build(points, threshold=16384):
+    index = NeighborIndex(np.shape(points)[1], brute_force_threshold=threshold, capacity=1)
+    for p in np.asarray(points, dtype=float):
+        index.add(p)
+    return index
+
+
+def reference_nearest(points, q, k):
+    """The k nearest by exact squared distance (integer data), ties to the lower index."""
+    d2 = ((np.asarray(points, float) - q) ** 2).sum(axis=1)
+    return np.lexsort((np.arange(len(points)), d2))[:k]
+
+
+def reference_within(points, q, radius):
+    return np.flatnonzero(np.sqrt(((np.asarray(points, float) - q) ** 2).sum(axis=1)) <= radius)
+
+
+def batch_rows(qi, pi, n_queries):
+    return [pi[qi == i] for i in range(n_queries)]
+
+
+grid_points = st.integers(2, 3).flatmap(
+    lambda dim: st.tuples(
+        arrays(np.int64, st.tuples(st.integers(1, 120), st.just(dim)), elements=st.integers(-3, 3)),
+        arrays(np.int64, st.tuples(st.integers(1, 80), st.just(dim)), elements=st.integers(-4, 4)),
+    )
+)
+
+
+# -- the tie rule ------------------------------------------------------------------------
+def test_forty_points_at_distance_one_keep_the_lowest_indices():
+    # 40 points at distance exactly 1 of the origin; k = 3 must give [0, 1, 2]
+    ring = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]] * 10)
+    for threshold in THRESHOLDS:
+        index = build(ring, threshold)
+        np.testing.assert_array_equal(index.nearest(np.zeros(2), 3), [0, 1, 2])
+        qi, pi = index.nearest_batch(np.zeros((70, 2)), 3)  # 70: the tail's tree, too
+        np.testing.assert_array_equal(pi, np.tile([0, 1, 2], 70))
+        np.testing.assert_array_equal(qi, np.repeat(np.arange(70), 3))
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=grid_points, k=st.integers(1, 12))
+def test_knn_ties_on_integer_grids_match_brute_force(data, k):
+    """Every path (scan, warm start, tree + tail, batch) breaks ties by the lower index."""
+    points, queries = data
+    queries = queries.astype(float)
+    for threshold in THRESHOLDS:
+        index = build(points, threshold)
+        expected = [reference_nearest(points, q, k) for q in queries]
+        # singles in sequence: consecutive queries exercise the scan's warm start
+        for q, exp in zip(queries, expected, strict=True):
+            np.testing.assert_array_equal(index.nearest(q, k), exp)
+        qi, pi = index.nearest_batch(queries, k)
+        for got, exp in zip(batch_rows(qi, pi, len(queries)), expected, strict=True):
+            np.testing.assert_array_equal(got, exp)
+
+
+def test_knn_ties_with_many_queries_use_the_tail_tree():
+    """A batch of >= 64 queries serves the tail with its own KD-tree: same ties."""
+    rng = np.random.default_rng(0)
+    points = rng.integers(-4, 5, size=(900, 3))
+    queries = rng.integers(-5, 6, size=(200, 3)).astype(float)
+    index = build(points, threshold=256)
+    assert index.uses_tree and len(index) > index._n_tree  # a tree and a tail
+    for k in (1, 3, 7, 40):
+        qi, pi = index.nearest_batch(queries, k)
+        assert index._tail_tree is not None
+        for q, got in zip(queries, batch_rows(qi, pi, len(queries)), strict=True):
+            np.testing.assert_array_equal(got, reference_nearest(points, q, k))
+            np.testing.assert_array_equal(index.nearest(q, k), got)
+
+
+def test_warm_start_does_not_change_ties():
+    """A walk of nearby queries along a grid line of ties."""
+    points = np.array([[x, y] for x in range(-5, 6) for y in (-1, 1)] * 2, dtype=float)
+    index = build(points)
+    for x in np.linspace(-5, 5, 41):
+        q = np.array([x, 0.0])
+        for k in (2, 4):
+            np.testing.assert_array_equal(index.nearest(q, k), reference_nearest(points, q, k))
+
+
+# -- radius queries --------------------------------------------------------------------------
+@settings(max_examples=100, deadline=None)
+@given(data=grid_points, radius=st.sampled_from([1.0, 2.0, 3.0, np.sqrt(2.0), np.sqrt(5.0)]))
+def test_radius_on_integer_grids_finds_points_at_exactly_the_radius(data, radius):
+    points, queries = data
+    queries = queries.astype(float)
+    for threshold in THRESHOLDS:
+        index = build(points, threshold)
+        expected = [reference_within(points, q, radius) for q in queries]
+        for q, exp in zip(queries, expected, strict=True):
+            np.testing.assert_array_equal(index.within(q, radius), exp)
+        qi, pi = index.within_batch(queries, radius)
+        assert np.all(np.diff(qi) >= 0)
+        for got, exp in zip(batch_rows(qi, pi, len(queries)), expected, strict=True):
+            np.testing.assert_array_equal(got, exp)
+        mask = index.within_mask(queries, radius)
+        for row, exp in zip(mask, expected, strict=True):
+            np.testing.assert_array_equal(np.flatnonzero(row), exp)
+
+
+@pytest.mark.parametrize("n_queries", [5, 100])  # 100: the tail's own KD-tree
+def test_exact_radius_points_are_found_in_the_tree_and_in_the_tail(n_queries):
+    """Points at exactly r = 5 mm, in the tree's prefix and in the scanned tail."""
+    rng = np.random.default_rng(1)
+    r = 0.005
+    far = rng.uniform(1.0, 2.0, size=(300, 3))
+    on_sphere = np.array([[r, 0, 0], [0, -r, 0], [0, 0, r], [-r, 0, 0]])
+    just_out = np.array([[np.nextafter(r, 1), 0.0, 0.0], [0.0, 0.0, -np.nextafter(r, 1)]])
+    points = np.vstack([on_sphere, just_out, far, on_sphere, just_out])
+    index = build(points, threshold=64)
+    assert index.uses_tree
+    expected = np.flatnonzero(np.sqrt((points**2).sum(axis=1)) <= r)
+    np.testing.assert_array_equal(expected, [0, 1, 2, 3, 306, 307, 308, 309])
+    assert index._n_tree <= 306  # the second sphere is in the scanned tail
+    np.testing.assert_array_equal(index.within(np.zeros(3), r), expected)
+    qi, pi = index.within_batch(np.zeros((n_queries, 3)), r)
+    np.testing.assert_array_equal(pi, np.tile(expected, n_queries))
+    np.testing.assert_array_equal(qi, np.repeat(np.arange(n_queries), len(expected)))
+
+
+def test_tail_borderline_points_are_checked_at_their_own_index():
+    """The tail scan re-checks a borderline point at its index, not its offset in the tail."""
+    r = 0.5
+    head = np.full((64, 2), 10.0)
+    head[3] = [0.0, 0.0]  # at the query
+    far = [10.0, 10.0]
+    # tail offsets 2 (exactly at r, head[2] is far) and 3 (just beyond r, head[3] is near)
+    tail = np.array([far, far, [r, 0.0], [np.nextafter(r, 1), 0.0]])
+    points = np.vstack([head, tail])
+    index = build(points, threshold=64)
+    assert index._n_tree == 64
+    q = np.zeros(2)
+    np.testing.assert_array_equal(index.within(q, r), [3, 66])
+    np.testing.assert_array_equal(index.within_batch(q[None], r)[1], [3, 66])
+
+
+# -- batch == single, above and below the threshold ---------------------------------------------
+@pytest.mark.parametrize("threshold", [16384, 64])
+@pytest.mark.parametrize("n_queries", [10, 300])
+def test_batch_equals_a_loop_of_single_queries(threshold, n_queries):
+    rng = np.random.default_rng(2)
+    index = NeighborIndex(3, brute_force_threshold=threshold)
+    queries = rng.uniform(0, 0.3, size=(n_queries, 3))
+    for size in (50, 900, 3000):  # grows: the tree is rebuilt, the tail's tree goes stale
+        while len(index) < size:
+            index.add(rng.uniform(0, 0.3, size=3))
+        assert index.uses_tree == (size >= threshold)
+        for radius in (0.01, 0.04):
+            qi, pi = index.within_batch(queries, radius)
+            singles = [index.within(q, radius) for q in queries]
+            for got, exp in zip(batch_rows(qi, pi, n_queries), singles, strict=True):
+                np.testing.assert_array_equal(got, exp)
+        for k in (1, 5, 60):
+            qi, pi = index.nearest_batch(queries, k)
+            np.testing.assert_array_equal(qi, np.repeat(np.arange(n_queries), min(k, size)))
+            for q, got in zip(queries, batch_rows(qi, pi, n_queries), strict=True):
+                np.testing.assert_array_equal(got, index.nearest(q, k))
+
+
+def test_uses_tree_is_a_read_only_flag():
+    index = NeighborIndex(2, brute_force_threshold=4)
+    assert index.uses_tree is False
+    for i in range(3):
+        index.add(np.array([i, 0.0]))
+    assert index.uses_tree is False
+    index.add(np.array([3.0, 0.0]))
+    assert index.uses_tree is True
+    with pytest.raises(AttributeError):
+        index.uses_tree = False  # type: ignore[misc]
+
+
+def test_empty_batches():
+    index = build(np.zeros((3, 2)))
+    for qi, pi in (
+        index.within_batch(np.zeros((0, 2)), 1.0),
+        index.nearest_batch(np.zeros((0, 2)), 2),
+    ):
+        assert len(qi) == len(pi) == 0
+    assert index.within_mask(np.zeros((0, 2)), 1.0).shape == (0, 3)
+    empty = NeighborIndex(2)
+    assert empty.within_mask(np.zeros((2, 2)), 1.0).shape == (2, 0)
+    assert len(empty.nearest_batch(np.zeros((2, 2)), 3)[0]) == 0
