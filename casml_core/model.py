@@ -351,14 +351,17 @@ class CASML(BaseEstimator):
         """C_A of many queries as (query, case) pairs sorted by query.
 
         When both strategies offer dense masks (``retrieve_mask``,
-        ``similar_mask``), they are combined block by block before any pair is
+        ``similar_mask``) and the case base is small enough to be scanned
+        (no KD-tree), they are combined block by block before any pair is
         formed, so pairs rejected by reuse are never materialised; otherwise
-        retrieval's pairs are filtered by reuse.
+        retrieval's pairs (from the tree, for a large case base) are filtered
+        by reuse.
         """
         cb = self.case_base_
         if len(cb) == 0 or len(S) == 0:
             return _EMPTY_INDEX, _EMPTY_INDEX
-        if hasattr(self.retrieval_, "retrieve_mask") and hasattr(self.reuse_, "similar_mask"):
+        dense = hasattr(self.retrieval_, "retrieve_mask") and hasattr(self.reuse_, "similar_mask")
+        if dense and not cb.index.uses_tree:
             rows = cb.index.block_rows
             qi_parts, ci_parts = [], []
             for start in range(0, len(S), rows):

@@ -434,3 +434,18 @@ def test_fit_and_approximate_name_their_arguments():
         casml.approximate_many(casml.CASML(), held.actions, 2, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"states must have a last dimension >= 1"):
         casml.Trajectory(np.zeros((3, 0)), np.zeros((2, 1)))
+
+
+@pytest.mark.parametrize("retrieval", [{"name": "radius", "radius": 0.01}, {"name": "knn", "k": 5}])
+def test_batch_equals_single_queries_when_a_kd_tree_serves_the_case_base(retrieval):
+    train, held = synthetic_benchmark(n_train=4, n_states=40)
+    model = casml.CASML(retrieval=retrieval, retention=KEEP_ALL, brute_force_threshold=32)
+    model.fit(train)
+    assert model.case_base.index.uses_tree
+    S, A = held.states[:-1], held.actions
+    batch = model.successors_batch(S, A)
+    for q in range(len(S)):
+        single = model.successors(S[q], A[q])
+        np.testing.assert_array_equal(batch[q].cases, single.cases)
+        np.testing.assert_allclose(batch[q].probs, single.probs, atol=1e-12)
+    assert sum(len(batch[q]) for q in range(len(S))) > len(S)  # the comparison had candidates
