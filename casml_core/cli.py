@@ -171,20 +171,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from casml.schemas.loading import load_config
+    from casml.schemas.run import output_problem
 
     config = load_config(args.config, args.overrides)
     output_dir = None
     if args.out is not None:
         output_dir = Path(args.out)
-        if output_dir.exists() and not output_dir.is_dir():
+        problem = output_problem(output_dir)
+        if problem is not None:
             raise ConfigError(
-                [
-                    ConfigIssue(
-                        "output",
-                        f"--out expects a folder to write results to, got the existing file "
-                        f"{output_dir}",
-                    )
-                ],
+                [ConfigIssue("output", f"--out {args.out}: {problem[1]}")],
                 source="the command line",
             )
     from casml.runner import run

@@ -615,6 +615,13 @@ def _run(config: Any, output_dir: str | Path | None, quiet: bool, pm: Any) -> Ru
     cfg = _load_config(config, pm)
     resolved = cfg.model_dump(mode="json")
     kind = resolved["experiment"]["kind"]
+    if output_dir is not None:
+        from casml.errors import ConfigError, ConfigIssue
+        from casml.schemas.run import output_problem
+
+        problem = output_problem(output_dir)
+        if problem is not None:
+            raise ConfigError([ConfigIssue("output_dir", problem[1])], source="casml.run")
     out = Path(output_dir if output_dir is not None else resolved["output"])
     policy, train = _policies(resolved)
     units = plan_units(resolved, policy, train)

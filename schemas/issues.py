@@ -16,7 +16,7 @@ from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
 from casml.errors import ConfigIssue
-from casml.schemas.sections import FIELD_ERROR
+from casml.schemas.sections import FIELD_ERROR, SCALAR_ERRORS
 from casml.schemas.unions import UNKNOWN_CHOICE, is_tag
 from casml.validation import dotted_path
 
@@ -24,7 +24,15 @@ __all__ = ["issues_from_error", "line_for"]
 
 Loc = tuple[str | int, ...]
 
-SELF_DESCRIBING = frozenset({"output_is_file", "file_not_found", "unknown_policy"})
+SELF_DESCRIBING = frozenset(
+    {
+        "output_is_file",
+        "output_under_file",
+        "file_not_found",
+        "policy_file_invalid",
+        "unknown_policy",
+    }
+)
 """Error types of casml's own validators, whose messages already name the value."""
 
 
@@ -128,6 +136,10 @@ def _describe(error: Mapping[str, Any], root: type[BaseModel], loc: Loc) -> tupl
         _, info = _resolve(root, loc)
         hint = f" ({info.description})" if info is not None and info.description else ""
         return "", f"required, but missing{hint}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        _, info = _resolve(root, loc)
+        hint = f"; expected: {info.description}" if info is not None and info.description else ""
+        return "", f"expected a mapping of keys (a section), got {_got(value)}{hint}"
     if kind == "extra_forbidden":
         holder, _ = _resolve(root, (*loc[:-1], "__none__"))
         if holder is None:
@@ -138,7 +150,8 @@ def _describe(error: Mapping[str, Any], root: type[BaseModel], loc: Loc) -> tupl
         return "", f"unknown key{hint}; the keys here are: {', '.join(known)}"
     _, info = _resolve(root, loc)
     expected = f"; expected: {info.description}" if info is not None and info.description else ""
-    got = "" if isinstance(value, Mapping | list) else f" (got {_got(value)})"
+    named = isinstance(value, Mapping | list) or kind in SCALAR_ERRORS  # these name the value
+    got = "" if named else f" (got {_got(value)})"
     return "", f"{error['msg']}{got}{expected}"
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,9 +27,13 @@ if TYPE_CHECKING:
     from casml.plugins.manager import PluginManager
 
 __all__ = [
+    "MAX_YAML_DEPTH",
+    "MAX_YAML_VALUES",
+    "ConfigLoader",
     "Overrides",
     "apply_overrides",
     "load_config",
+    "load_yaml_value",
     "parse_overrides",
     "read_yaml",
     "validate_config",
@@ -45,32 +49,168 @@ _INDEX = re.compile(r"\[(\d+)\]")
 # -- YAML with line numbers ----------------------------------------------------------------------
 
 
+class ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading ``1e-3`` and ``2E5`` as floats (YAML 1.2) as well.
+
+    PyYAML follows YAML 1.1, whose floats need a dot and a signed exponent
+    (``1.0e-3``), so ``radius: 1e-3`` was the string ``'1e-3'``; with config
+    numbers strict, that would be an error, and editors (YAML 1.2) see a number.
+    """
+
+
+ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+_KEY_TAGS = {
+    "tag:yaml.org,2002:int": "an integer",
+    "tag:yaml.org,2002:float": "a number",
+    "tag:yaml.org,2002:bool": "a boolean",
+    "tag:yaml.org,2002:null": "null",
+    "tag:yaml.org,2002:timestamp": "a date",
+}
+"""Tags of the YAML scalars that are no names: such a mapping key is not a config key."""
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def load_yaml_value(text: str) -> Any:
+    """One YAML value, as a ``--set`` override or a config file has it (see :class:`ConfigLoader`).
+
+    Parameters
+    ----------
+    text : str
+        The YAML text, e.g. ``"0.002"``, ``"1e-3"``, ``"[1, 2]"`` or ``"{name: knn}"``.
+
+    Returns
+    -------
+    object
+        The value; None for blank text.
+
+    Raises
+    ------
+    yaml.YAMLError
+        If the text is not YAML.
+    """
+    # a SafeLoader subclass: no Python tags
+    return yaml.load(text, Loader=ConfigLoader) if text.strip() else None
+
+
+MAX_YAML_VALUES = 100_000
+"""Most values (mapping keys and list items, aliases expanded) a config document may hold.
+
+A run config has a few hundred; the cap stops a "billion laughs" document,
+whose nested aliases expand exponentially, before it is built.
+"""
+
+MAX_YAML_DEPTH = 100
+"""Deepest nesting of sections and lists a config document may have."""
+
+
+class _TooBig(Exception):
+    """Raised inside :func:`_mark_lines` to stop the walk at the first hard limit."""
+
+    def __init__(self, issue: ConfigIssue) -> None:
+        super().__init__(issue.message)
+        self.issue = issue
+
+
 def _mark_lines(
-    node: yaml.Node, loc: Loc, lines: dict[Loc, int], issues: list[ConfigIssue]
+    node: yaml.Node,
+    loc: Loc,
+    lines: dict[Loc, int],
+    issues: list[ConfigIssue],
+    ancestors: tuple[yaml.Node, ...] = (),
+    count: list[int] | None = None,
+    bad_keys: list[tuple[Loc, yaml.Node]] | None = None,
 ) -> None:
-    """Record the 1-based line of every key path under ``node``; flag duplicate keys."""
+    """Record the 1-based line of every key path under ``node``; flag duplicate keys.
+
+    Aliases are followed (an alias is the anchored node itself), so a node
+    among its own ancestors is a recursive alias, reported as an issue, and
+    ``count`` (values visited so far) stops a document that expands past
+    :data:`MAX_YAML_VALUES`; both raise :class:`_TooBig`.  A key that YAML
+    reads as no string (``1:``, ``~:``, ``true:``) is an issue, and
+    ``(parent path, key node)`` goes to ``bad_keys`` so that the caller can
+    drop it from the data.
+    """
+    count = [0] if count is None else count
+    bad_keys = [] if bad_keys is None else bad_keys
+    if not isinstance(node, yaml.MappingNode | yaml.SequenceNode):
+        return
+    here = lines.get(loc, node.start_mark.line + 1)
+    if any(node is a for a in ancestors):
+        anchor = node.start_mark.line + 1
+        raise _TooBig(
+            ConfigIssue(
+                dotted_path(loc),
+                f"recursive YAML alias: this value contains itself (the anchor is on line "
+                f"{anchor}); a config cannot be infinite",
+                here,
+            )
+        )
+    if len(ancestors) >= MAX_YAML_DEPTH:
+        raise _TooBig(
+            ConfigIssue(
+                dotted_path(loc),
+                f"nested more than {MAX_YAML_DEPTH} levels deep; a run config has a few levels",
+                here,
+            )
+        )
+    inner = (*ancestors, node)
     if isinstance(node, yaml.MappingNode):
+        children: list[tuple[Loc, int, yaml.Node]] = []
         seen: set[Any] = set()
         for key_node, value_node in node.value:
             key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
             if key is None:
                 continue
+            if key_node.tag in _KEY_TAGS:
+                text = key if key else "an empty key"
+                issues.append(
+                    ConfigIssue(
+                        dotted_path((*loc, key)),
+                        f"not a key name: YAML reads {text} as {_KEY_TAGS[key_node.tag]}, and "
+                        "config keys are names (the value is ignored)",
+                        key_node.start_mark.line + 1,
+                    )
+                )
+                bad_keys.append((loc, key_node))
+                continue
+            if key_node.tag == _MERGE_TAG:
+                key = "<<"
             child = (*loc, key)
-            line = key_node.start_mark.line + 1
+            children.append((child, key_node.start_mark.line + 1, value_node))
             if key in seen:
                 issues.append(
                     ConfigIssue(
-                        ".".join(map(str, child)), "duplicate key (the last one would win)", line
+                        ".".join(map(str, child)),
+                        "duplicate key (the last one would win)",
+                        key_node.start_mark.line + 1,
                     )
                 )
             seen.add(key)
-            lines[child] = line
-            _mark_lines(value_node, child, lines, issues)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            child = (*loc, i)
-            lines[child] = item.start_mark.line + 1
-            _mark_lines(item, child, lines, issues)
+    else:
+        children = [
+            ((*loc, i), item.start_mark.line + 1, item) for i, item in enumerate(node.value)
+        ]
+    for child, line, value in children:
+        count[0] += 1
+        if count[0] > MAX_YAML_VALUES:
+            top = loc[:1]  # deep inside the expansion the path and line say little
+            raise _TooBig(
+                ConfigIssue(
+                    dotted_path(top),
+                    f"the document holds more than {MAX_YAML_VALUES:,} values once its YAML "
+                    "aliases are expanded (aliases of aliases repeat exponentially); a run "
+                    "config needs a few hundred",
+                    lines.get(top, here) if top else here,
+                )
+            )
+        lines.setdefault(child, line)
+        _mark_lines(value, child, lines, issues, inner, count, bad_keys)
 
 
 def read_yaml(text: str, source: str | None = None) -> tuple[Any, dict[Loc, int]]:
@@ -96,17 +236,41 @@ def read_yaml(text: str, source: str | None = None) -> tuple[Any, dict[Loc, int]
     casml.ConfigError
         For invalid YAML (with the line and column of the problem) or duplicate keys.
     """
-    loader = yaml.SafeLoader(text)
+    data, lines, issues = _read_yaml(text, source)
+    if issues:
+        raise ConfigError(issues, source=source)
+    return data, lines
+
+
+def _read_yaml(text: str, source: str | None) -> tuple[Any, dict[Loc, int], list[ConfigIssue]]:
+    """:func:`read_yaml`, returning the duplicate keys as issues beside the data.
+
+    A document that cannot be parsed or built (invalid YAML, a recursive
+    alias, too deep or too big) still raises ``ConfigError``: there is no data
+    to validate.
+    """
+    loader = ConfigLoader(text)
     try:
         node = loader.get_single_node()
         lines: dict[Loc, int] = {}
         issues: list[ConfigIssue] = []
         if node is None:
-            return None, lines
-        _mark_lines(node, (), lines, issues)
-        if issues:
-            raise ConfigError(issues, source=source)
-        return loader.construct_document(node), lines
+            return None, lines, issues
+        bad_keys: list[tuple[Loc, yaml.Node]] = []
+        try:
+            _mark_lines(node, (), lines, issues, bad_keys=bad_keys)
+        except _TooBig as exc:
+            raise ConfigError([exc.issue], source=source) from None
+        data = loader.construct_document(node)
+        for parent, key_node in bad_keys:  # reported; validating them would repeat it worse
+            section = _at(data, parent)
+            if isinstance(section, dict):
+                section.pop(loader.construct_object(key_node), None)
+        return data, lines, issues
+    except RecursionError:
+        # PyYAML composes and constructs recursively: thousands of nested brackets
+        message = f"invalid YAML: nested too deeply (more than {MAX_YAML_DEPTH} levels)"
+        raise ConfigError([ConfigIssue("", message, None)], source=source) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
@@ -118,6 +282,18 @@ def read_yaml(text: str, source: str | None = None) -> tuple[Any, dict[Loc, int]
         raise ConfigError([ConfigIssue("", message, line)], source=source) from None
     finally:
         loader.dispose()
+
+
+def _at(data: Any, loc: Loc) -> Any:
+    """The value at ``loc`` in ``data`` (None if the path does not lead anywhere)."""
+    for part in loc:
+        if isinstance(data, dict):
+            data = data.get(part)
+        elif isinstance(data, list) and isinstance(part, int) and part < len(data):
+            data = data[part]
+        else:
+            return None
+    return data
 
 
 # -- overrides -----------------------------------------------------------------------------------
@@ -151,25 +327,50 @@ def parse_overrides(overrides: Overrides) -> list[tuple[Loc, Any, str]]:
     Raises
     ------
     casml.ConfigError
-        Listing every malformed override.
+        Listing every malformed override; also when ``overrides`` is neither
+        a sequence of strings nor a mapping.
     """
+    parsed, issues = _parse_overrides(overrides)
+    if issues:
+        raise ConfigError(issues, source="overrides")
+    return parsed
+
+
+_OVERRIDES_FORM = (
+    "a sequence of 'KEY=VALUE' strings (e.g. ['model.retrieval.radius=0.002']) or a mapping "
+    "of dotted keys to values (e.g. {'model.retrieval.radius': 0.002})"
+)
+
+
+def _parse_overrides(overrides: Any) -> tuple[list[tuple[Loc, Any, str]], list[ConfigIssue]]:
+    """:func:`parse_overrides`, returning the well-formed overrides and the issues of the rest."""
     if overrides is None:
-        return []
+        return [], []
+    items: list[tuple[str, Any, bool | None]] = []
+    issues: list[ConfigIssue] = []
     if isinstance(overrides, Mapping):
-        items: list[tuple[str, Any, bool | None]] = [
-            (str(k), v, False) for k, v in overrides.items()
-        ]
-    elif isinstance(overrides, str):
-        raise ConfigError(
-            [ConfigIssue("", f"overrides must be a list of KEY=VALUE strings, got {overrides!r}")]
+        items = [(str(k), v, False) for k, v in overrides.items()]
+    elif isinstance(overrides, str | bytes) or not isinstance(overrides, Iterable):
+        got = (
+            f"the string {overrides!r}"
+            if isinstance(overrides, str | bytes)
+            else (f"{type(overrides).__name__} {overrides!r}")
         )
+        return [], [ConfigIssue("overrides", f"expected {_OVERRIDES_FORM}, got {got}")]
     else:
-        items = []
         for item in overrides:
-            key, sep, raw = str(item).partition("=")
+            if not isinstance(item, str):
+                issues.append(
+                    ConfigIssue(
+                        "overrides",
+                        f"override {item!r} ({type(item).__name__}) is not a 'KEY=VALUE' "
+                        "string; overrides are " + _OVERRIDES_FORM,
+                    )
+                )
+                continue
+            key, sep, raw = item.partition("=")
             items.append((key.strip(), raw, True) if sep else (key.strip(), None, None))
     parsed: list[tuple[Loc, Any, str]] = []
-    issues: list[ConfigIssue] = []
     for key, value, from_text in items:
         label = key or "<override>"
         if from_text is None:
@@ -194,7 +395,7 @@ def parse_overrides(overrides: Overrides) -> list[tuple[Loc, Any, str]]:
         if from_text:
             text = str(value)
             try:
-                value = yaml.safe_load(text) if text.strip() else None
+                value = load_yaml_value(text)
             except yaml.YAMLError as exc:
                 problem = getattr(exc, "problem", None) or str(exc)
                 issues.append(
@@ -202,9 +403,7 @@ def parse_overrides(overrides: Overrides) -> list[tuple[Loc, Any, str]]:
                 )
                 continue
         parsed.append((loc, value, key))
-    if issues:
-        raise ConfigError(issues, source="overrides")
-    return parsed
+    return parsed, issues
 
 
 def apply_overrides(
@@ -237,10 +436,21 @@ def apply_overrides(
         For malformed overrides, or one that goes through a value that is not
         a section (``seed.x=1``) or past the end of a list.
     """
+    parsed, issues = _parse_overrides(overrides)
+    result, touched, more = _apply_overrides(data, parsed)
+    if issues or more:
+        raise ConfigError([*issues, *more], source="overrides")
+    return result, touched
+
+
+def _apply_overrides(
+    data: Mapping[str, Any], parsed: Sequence[tuple[Loc, Any, str]]
+) -> tuple[dict[str, Any], set[Loc], list[ConfigIssue]]:
+    """:func:`apply_overrides` of parsed overrides; also the issues of those that do not fit."""
     result: dict[str, Any] = copy.deepcopy(dict(data))
     touched: set[Loc] = set()
     issues: list[ConfigIssue] = []
-    for loc, value, key in parse_overrides(overrides):
+    for loc, value, key in parsed:
         node: Any = result
         for depth, part in enumerate(loc[:-1]):
             here = _dotted(loc[: depth + 1])
@@ -281,9 +491,7 @@ def apply_overrides(
                 continue
             node[last] = value
             touched.add(loc)
-    if issues:
-        raise ConfigError(issues, source="overrides")
-    return result, touched
+    return result, touched, issues
 
 
 def _dotted(loc: Loc) -> str:
@@ -348,8 +556,13 @@ def validate_config(
         touched = overridden or set()
 
         def note(loc: Loc) -> str:
-            hit = any(loc[: len(t)] == t or t[: len(loc)] == loc for t in touched)
-            return " (set by an override)" if hit else ""
+            if any(loc[: len(t)] == t or t[: len(loc)] == loc for t in touched):
+                return " (set by an override)"
+            # an override of a section's kind or name changes which keys it has and needs
+            for t in sorted(touched):
+                if t[-1] in ("kind", "name") and loc[: len(t) - 1] == t[:-1]:
+                    return f" (after the override of {_dotted(t)})"
+            return ""
 
         issues = issues_from_error(exc, run_config, lines=lines, note=note)
         raise ConfigError(issues, source=source) from None
@@ -369,7 +582,8 @@ def load_config(
         The YAML file.  Relative policy files in it are read from its folder;
         without an ``output`` key the results go to ``results/<file stem>``.
     overrides : list of str or mapping, optional
-        ``["model.retrieval.radius=0.002", ...]``, applied after reading; see
+        ``["model.retrieval.radius=0.002", ...]`` or
+        ``{"model.retrieval.radius": 0.002}``, applied after reading; see
         :func:`parse_overrides`.
     plugin_manager : PluginManager, optional
         Whose strategies and backends are valid (default: the process-wide one).
@@ -382,7 +596,9 @@ def load_config(
     ------
     casml.ConfigError
         Listing every problem with its dotted path and YAML line: an
-        unreadable file, invalid YAML, a malformed override, an invalid value.
+        unreadable file or invalid YAML (alone: nothing else can be checked),
+        or, all at once, duplicate keys, malformed overrides (or ``overrides``
+        of another type) and invalid values.
 
     Examples
     --------
@@ -399,22 +615,30 @@ def load_config(
         raise ConfigError(
             [ConfigIssue("", f"cannot read the config file {source}: {reason}")], source=source
         ) from None
-    data, lines = read_yaml(text, source=source)
+    # every problem at once: duplicate keys, malformed overrides and invalid values
+    data, lines, issues = _read_yaml(text, source)
+    parsed, override_issues = _parse_overrides(overrides)
+    issues = [*issues, *override_issues]
+    if data is None and parsed:
+        data = {}  # an empty file completed by overrides
     if isinstance(data, Mapping) and "output" not in data:
         data = {**data, "output": str(Path("results") / file.stem)}
     overridden: set[Loc] = set()
-    if overrides:
-        if not isinstance(data, Mapping):
-            data = {}
-        try:
-            data, overridden = apply_overrides(data, overrides)
-        except ConfigError as exc:
-            raise ConfigError(exc.errors, source=f"{source} overrides") from None
-    return validate_config(
-        data,
-        base_dir=file.parent,
-        source=source,
-        lines=lines,
-        overridden=overridden,
-        plugin_manager=plugin_manager,
-    )
+    if parsed and isinstance(data, Mapping):  # else: validation says it must be a mapping
+        data, overridden, misfits = _apply_overrides(data, parsed)
+        issues.extend(misfits)
+    try:
+        config = validate_config(
+            data,
+            base_dir=file.parent,
+            source=source,
+            lines=lines,
+            overridden=overridden,
+            plugin_manager=plugin_manager,
+        )
+    except ConfigError as exc:
+        issues.extend(exc.errors)
+    else:
+        if not issues:
+            return config
+    raise ConfigError(sorted(issues, key=lambda i: (i.line or 0, i.path)), source=source)

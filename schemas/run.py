@@ -10,7 +10,9 @@ them; ``casml.schemas.RunConfig`` is the class of the process-wide manager.
 
 from __future__ import annotations
 
+import copy
 import inspect
+import os
 import re
 import weakref
 from pathlib import Path
@@ -20,12 +22,14 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 from pydantic_core import PydanticCustomError
 
 from casml.schemas.sections import (
+    ConfigInt,
     ExecutorConfig,
     Experiment,
     LoggingConfig,
     PoliciesConfig,
     Section,
     field_error,
+    strict_scalars,
 )
 from casml.schemas.unions import tagged_union
 from casml.strategies import STRATEGY_KINDS, Strategy
@@ -42,6 +46,7 @@ __all__ = [
     "build_run_config",
     "default_strategy_names",
     "generated_class",
+    "output_problem",
     "strategy_section",
 ]
 
@@ -71,6 +76,23 @@ def default_strategy_names() -> dict[str, str]:
     return {kind: parameters[kind].default for kind in STRATEGY_KINDS}
 
 
+def _strict_fields(params: type[BaseModel]) -> dict[str, Any]:
+    """The fields of a ``Params`` model redeclared with strict scalars, for its config section.
+
+    A strategy's or backend's own ``Params`` may coerce (``true`` to 1, ``'5'``
+    to 5); in a config that is a mistake, so the section that subclasses it
+    redeclares each int, float and bool field with
+    :func:`~casml.schemas.sections.strict_scalars`, keeping its default,
+    constraints and description.
+    """
+    fields: dict[str, Any] = {}
+    for field_name, info in params.model_fields.items():
+        strict = strict_scalars(info.annotation)
+        if strict is not info.annotation:
+            fields[field_name] = (strict, copy.copy(info))
+    return fields
+
+
 def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> type[BaseModel]:
     """The config section of one strategy: its ``Params`` model plus ``name``.
 
@@ -94,19 +116,22 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
             f"{kind} strategy {cls.name!r} (plugin {plugin!r}): its Params model may not have a "
             "field called 'name', which selects the strategy in a config"
         )
-    return create_model(
+    name_field: Any = (
+        Literal[cls.name],
+        Field(
+            cls.name,
+            description=f"Selects the {kind} strategy {cls.name!r} (plugin {plugin!r}).",
+        ),
+    )
+    section: type[BaseModel] = create_model(
         f"{_camel(kind)}{_camel(cls.name)}Section",
         __base__=params,
         __doc__=_summary(cls) or f"The {kind} strategy {cls.name!r}.",
         __module__=PUBLIC_MODULE,
-        name=(  # type: ignore[arg-type]
-            Literal[cls.name],
-            Field(
-                cls.name,
-                description=f"Selects the {kind} strategy {cls.name!r} (plugin {plugin!r}).",
-            ),
-        ),
+        **_strict_fields(params),
+        name=name_field,
     )
+    return section
 
 
 def build_model_config(strategies: StrategyRegistry) -> type[BaseModel]:
@@ -209,8 +234,45 @@ def backend_section(name: str, manager: PluginManager) -> type[BaseModel]:
         __base__=params,
         __doc__=_summary(params) or f"The backend {name!r}.",
         __module__=PUBLIC_MODULE,
+        **_strict_fields(params),
         name=name_field,
     )
+
+
+def output_problem(output: str | os.PathLike[str]) -> tuple[str, str] | None:
+    """Why ``output`` cannot be the folder a run writes to, or None if it can.
+
+    It can if it is a folder, or does not exist and its nearest existing
+    ancestor is a folder (the run creates the rest).
+
+    Parameters
+    ----------
+    output : path-like
+        The output folder, ``~`` allowed.
+
+    Returns
+    -------
+    (str, str) or None
+        ``(error type, message)``: ``"output_is_file"`` when ``output`` is an
+        existing file, ``"output_under_file"`` when one of its parents is.
+    """
+    path = Path(output).expanduser()
+    if path.exists() and not path.is_dir():
+        return (
+            "output_is_file",
+            f"expected a folder to write results to (existing or not), got the existing file "
+            f"{path}",
+        )
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return (
+                    "output_under_file",
+                    f"expected a folder to write results to, but {parent} is a file, so "
+                    f"{path} cannot be created",
+                )
+            break
+    return None
 
 
 class RunConfigBase(Section):
@@ -236,7 +298,7 @@ class RunConfigBase(Section):
     executor: ExecutorConfig = Field(
         default_factory=ExecutorConfig, description="How work units are run in parallel."
     )
-    seed: int = Field(
+    seed: ConfigInt = Field(
         0, ge=0, description="Seed of every random choice of the run (>= 0); one seed, one result."
     )
     output: str = Field(
@@ -249,14 +311,9 @@ class RunConfigBase(Section):
     @field_validator("output")
     @classmethod
     def _output_is_folder(cls, output: str) -> str:
-        path = Path(output).expanduser()
-        if path.exists() and not path.is_dir():
-            raise PydanticCustomError(
-                "output_is_file",
-                "expected a folder to write results to (existing or not), got the existing "
-                "file {path}",
-                {"path": str(path)},
-            )
+        problem = output_problem(output)
+        if problem is not None:
+            raise PydanticCustomError(problem[0], "{message}", {"message": problem[1]})
         return output
 
     @model_validator(mode="after")

@@ -8,17 +8,33 @@ descriptions (states and distances in metres, durations in seconds).
 
 from __future__ import annotations
 
+import types
+import typing
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 from casml.schemas.unions import tagged_union
 
 __all__ = [
     "FIELD_ERROR",
+    "SCALAR_ERRORS",
     "ApproximationExperiment",
+    "ConfigBool",
+    "ConfigFloat",
+    "ConfigInt",
+    "ConfigIntOrNone",
     "ExecutorConfig",
     "Experiment",
     "FilePolicy",
@@ -31,6 +47,7 @@ __all__ = [
     "RerunConfig",
     "ScriptedPolicy",
     "Section",
+    "strict_scalars",
 ]
 
 FIELD_ERROR = "casml_field_error"
@@ -46,6 +63,115 @@ class Section(BaseModel):
     """Base of every config section: unknown keys are errors."""
 
     model_config = ConfigDict(extra="forbid")
+
+
+# -- scalars without coercion ----------------------------------------------------------------------
+
+_YAML_BOOLEANS = "YAML reads true/false, yes/no and on/off as booleans"
+
+SCALAR_ERRORS = frozenset({"int_not_bool", "int_not_str", "float_not_bool", "float_not_str"})
+"""Error types of a boolean or string where a number belongs; their messages name the value."""
+
+
+def _not_a_number(value: Any, what: str, kind: str) -> None:
+    if isinstance(value, bool):
+        raise PydanticCustomError(
+            f"{kind}_not_bool",
+            "expected {what}, got {value} (a boolean: {hint})",
+            {"what": what, "value": repr(value), "hint": _YAML_BOOLEANS},
+        )
+    if isinstance(value, str | bytes):
+        text = repr(value)
+        text = text if len(text) <= 60 else text[:57] + "..."
+        try:
+            float(value)
+            hint = ": write the number without quotes"
+        except ValueError:
+            hint = ""
+        raise PydanticCustomError(
+            f"{kind}_not_str",
+            "expected {what}, got {value} (a string{hint})",
+            {"what": what, "value": text, "hint": hint},
+        )
+
+
+def _integer_only(value: Any) -> Any:
+    _not_a_number(value, "an integer", "int")
+    return value
+
+
+def _number_only(value: Any) -> Any:
+    _not_a_number(value, "a number", "float")
+    return value
+
+
+_INTEGER = BeforeValidator(_integer_only)
+_NUMBER = BeforeValidator(_number_only)
+_MARKERS: dict[type, Any] = {int: _INTEGER, float: _NUMBER, bool: Strict()}
+
+ConfigInt = Annotated[int, _INTEGER]
+"""An integer config value: a boolean or a string (``true``, ``'5'``) is an error, not 1 or 5.
+
+A float with no fractional part (``2.0``) is still read as ``2``, as JSON
+Schema's ``integer`` allows.
+"""
+
+ConfigIntOrNone = Annotated[int | None, _INTEGER]
+""":data:`ConfigInt` or null."""
+
+ConfigFloat = Annotated[float, _NUMBER]
+"""A number config value: an int is fine, a boolean or a string (``'0.5'``) is an error."""
+
+ConfigBool = Annotated[bool, Strict()]
+"""A boolean config value: ``1`` or ``'yes'`` (quoted) is an error."""
+
+
+def strict_scalars(annotation: Any) -> Any:
+    """``annotation`` with every ``int``, ``float`` and ``bool`` in it made strict.
+
+    pydantic's lax mode turns ``true`` into 1 and ``'5'`` into 5; a config
+    value of the wrong type should be an error instead (see :data:`ConfigInt`,
+    :data:`ConfigFloat`, :data:`ConfigBool`).  Only the scalars are made
+    strict, so a ``tuple[float, ...]`` field still takes a YAML list; the
+    check goes after a scalar's constraints, so the JSON Schema keeps them.
+
+    Parameters
+    ----------
+    annotation : type or typing form
+        A field's annotation, e.g. ``int``, ``float | None``,
+        ``tuple[float, float]`` or ``list[Annotated[float, Field(gt=0)]]``.
+
+    Returns
+    -------
+    type or typing form
+        The same shape with strict scalars; ``annotation`` itself when it
+        holds none (``str``, a ``Literal``, a model class).
+    """
+    if isinstance(annotation, type) and annotation in _MARKERS:
+        return Annotated[annotation, _MARKERS[annotation]]
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is None or not args or origin is Literal:
+        return annotation
+    if origin is Annotated:
+        inner, metadata = args[0], args[1:]
+        if isinstance(inner, type) and inner in _MARKERS:
+            return Annotated[(inner, *metadata, _MARKERS[inner])]
+        strict = strict_scalars(inner)
+        return annotation if strict is inner else Annotated[(strict, *metadata)]
+    if origin is Union or origin is types.UnionType:
+        members = [a for a in args if a is not type(None)]
+        if len(members) == 1 and isinstance(members[0], type) and members[0] in _MARKERS:
+            # on the whole union: the field's constraints then reach the scalar's schema
+            return Annotated[annotation, _MARKERS[members[0]]]
+    new = tuple(a if a is Ellipsis else strict_scalars(a) for a in args)
+    if all(n is a for n, a in zip(new, args, strict=True)):
+        return annotation
+    if origin is Union or origin is types.UnionType:
+        return Union[new]  # noqa: UP007
+    if origin in (list, tuple, set, frozenset, dict):
+        return origin[new]
+    return annotation
 
 
 # -- experiment ----------------------------------------------------------------------------------
@@ -68,44 +194,44 @@ class ApproximationExperiment(Section):
     """Learn a policy's trajectories, approximate it, measure the error (paper, Figure 4)."""
 
     kind: Literal["approximation"] = Field(description="Experiment type: 'approximation'.")
-    n_instances: int = Field(
+    n_instances: ConfigInt = Field(
         50, ge=1, description="Model instances, each trained on its own simulator samples (>= 1)."
     )
-    n_train: int = Field(
+    n_train: ConfigInt = Field(
         50, ge=1, description="Simulator trajectories of the policy each instance learns (>= 1)."
     )
-    n_reference: int | None = _N_REFERENCE
-    max_attempts: int = _MAX_ATTEMPTS
+    n_reference: ConfigIntOrNone = _N_REFERENCE
+    max_attempts: ConfigInt = _MAX_ATTEMPTS
 
 
 class RadiusSweepExperiment(Section):
     """The approximation experiment once per retrieval radius (paper, Figure 5)."""
 
     kind: Literal["radius_sweep"] = Field(description="Experiment type: 'radius_sweep'.")
-    radii: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
+    radii: list[Annotated[float, Field(gt=0, allow_inf_nan=False), _NUMBER]] = Field(
         min_length=1,
         description="Retrieval radii to sweep, metres (each > 0); each replaces "
         "model.retrieval.radius in turn.",
     )
-    n_instances: int = Field(50, ge=1, description="Model instances per radius (>= 1).")
-    n_train: int = Field(
+    n_instances: ConfigInt = Field(50, ge=1, description="Model instances per radius (>= 1).")
+    n_train: ConfigInt = Field(
         50, ge=1, description="Simulator trajectories of the policy each instance learns (>= 1)."
     )
-    n_reference: int | None = _N_REFERENCE
-    max_attempts: int = _MAX_ATTEMPTS
+    n_reference: ConfigIntOrNone = _N_REFERENCE
+    max_attempts: ConfigInt = _MAX_ATTEMPTS
 
 
 class GeneralizationExperiment(Section):
     """Learn several policies, approximate an unseen one (paper, Figures 6-7)."""
 
     kind: Literal["generalization"] = Field(description="Experiment type: 'generalization'.")
-    n_approximations: int = Field(
+    n_approximations: ConfigInt = Field(
         20, ge=1, description="Approximations of the unseen policy by the one model (>= 1)."
     )
-    n_reference: int = Field(
+    n_reference: ConfigInt = Field(
         20, ge=1, description="Simulator trajectories of the unseen policy, the reference (>= 1)."
     )
-    max_attempts: int = _MAX_ATTEMPTS
+    max_attempts: ConfigInt = _MAX_ATTEMPTS
 
 
 Experiment = tagged_union(
@@ -151,7 +277,7 @@ class FilePolicy(Section):
     path: str = Field(
         min_length=1,
         description="File of actions (metres), relative to the config file; "
-        "read with casml.policies.load_actions.",
+        "read with casml.policies.load_actions (when the config is validated, too).",
     )
 
     @field_validator("path")
@@ -167,6 +293,16 @@ class FilePolicy(Section):
                 "no such file: {path} (relative paths are read from the config file's folder)",
                 {"path": str(resolved)},
             )
+        # read it now, with the loader the run uses: a file the run cannot use is a
+        # config error here rather than a failed run later
+        from casml.policies import load_actions
+
+        try:
+            load_actions(resolved.resolve())
+        except (ValueError, OSError) as exc:
+            raise PydanticCustomError(
+                "policy_file_invalid", "unusable policy file: {problem}", {"problem": str(exc)}
+            ) from None
         return str(resolved.resolve())
 
 
@@ -174,9 +310,11 @@ class RandomPolicy(Section):
     """A smooth random action sequence (``casml.policies.smooth_random``)."""
 
     kind: Literal["random"] = Field(description="Policy source: 'random'.")
-    n_steps: int = Field(ge=1, description="Number of actions (>= 1); each lasts one 20 ms cycle.")
-    seed: int = Field(ge=0, description="Seed of the random sequence (>= 0).")
-    max_step: float = Field(
+    n_steps: ConfigInt = Field(
+        ge=1, description="Number of actions (>= 1); each lasts one 20 ms cycle."
+    )
+    seed: ConfigInt = Field(ge=0, description="Seed of the random sequence (>= 0).")
+    max_step: ConfigFloat = Field(
         0.004, gt=0, allow_inf_nan=False, description="Largest action norm, metres (> 0)."
     )
 
@@ -209,7 +347,7 @@ class PoliciesConfig(Section):
 class RerunConfig(Section):
     """Recording of trajectories, candidates, failures and metrics with the Rerun SDK."""
 
-    enabled: bool = Field(True, description="Write a Rerun recording of the run.")
+    enabled: ConfigBool = Field(True, description="Write a Rerun recording of the run.")
     path: str = Field(
         "recording.rrd",
         min_length=1,
@@ -226,7 +364,7 @@ class LoggingConfig(Section):
     """What a run reports while it works."""
 
     rerun: RerunConfig = Field(default_factory=RerunConfig, description="Rerun recording.")
-    progress: bool = Field(True, description="Show progress bars on standard error.")
+    progress: ConfigBool = Field(True, description="Show progress bars on standard error.")
 
 
 class ExecutorConfig(Section):
@@ -237,7 +375,7 @@ class ExecutorConfig(Section):
         description="joblib backend: 'loky' (local processes), 'dask' (a dask.distributed "
         "cluster) or 'sequential' (this process).",
     )
-    n_jobs: int = Field(2, ge=1, description="Parallel workers (>= 1).")
+    n_jobs: ConfigInt = Field(2, ge=1, description="Parallel workers (>= 1).")
     scheduler_address: str | None = Field(
         None,
         description="Address of the dask scheduler, e.g. tcp://127.0.0.1:8786; required when "

@@ -13,7 +13,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Annotated, Any, Union
 
-from pydantic import BaseModel, Discriminator, Tag
+from pydantic import BaseModel, Discriminator, GetJsonSchemaHandler, Tag
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema
 
 __all__ = ["UNKNOWN_CHOICE", "is_tag", "tagged_union"]
 
@@ -94,4 +96,35 @@ def tagged_union(
                 "choices": choices,
             },
         ),
+        _RequireTag(field, [value != default for value in members]),
     ]
+
+
+class _RequireTag:
+    """JSON Schema of a tagged union: ``field`` required in every member but the default.
+
+    pydantic writes ``oneOf`` of the members, where a mapping without
+    ``field`` matches every member whose ``field`` has a default (all of a
+    strategy kind's sections), so ``{}`` matched none or several; validation
+    instead picks the default member.  Requiring ``field`` in the others makes
+    the schema accept exactly what validation accepts.
+    """
+
+    def __init__(self, field: str, required: list[bool]) -> None:
+        self.field = field
+        self.required = required
+
+    def __get_pydantic_json_schema__(
+        self, core_schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        schema = handler(core_schema)
+        target = handler.resolve_ref_schema(schema)
+        items = target.get("oneOf") or target.get("anyOf")
+        if items is None:  # one member
+            items = [target]
+        if len(items) != len(self.required):
+            return schema
+        for item, required in zip(items, self.required, strict=True):
+            if required:
+                item["required"] = sorted({*item.get("required", ()), self.field})
+        return schema

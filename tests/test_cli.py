@@ -83,6 +83,12 @@ def test_validate_show_prints_a_resolved_config_that_validates(tiny, tmp_path, c
     again = tmp_path / "resolved.yaml"
     again.write_text(yaml.safe_dump(resolved))
     assert main(["validate", str(again), "--quiet"]) == 0
+    # and the JSON Schema that `casml schema` prints accepts it, every default filled in
+    import jsonschema
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    jsonschema.Draft202012Validator(schema).validate(resolved)
 
 
 def test_validate_bad_config_exits_2_naming_every_field(tiny, capsys):
@@ -110,6 +116,42 @@ def test_validate_unreadable_and_invalid_yaml(tmp_path, capsys):
 def test_bad_override_syntax_exits_2(tiny, capsys):
     assert main(["validate", str(tiny), "--set", "model.retrieval.radius"]) == 2
     assert "override 'model.retrieval.radius' has no '='" in capsys.readouterr().err
+
+
+def test_every_problem_of_the_overrides_at_once(tiny, capsys):
+    code = main(["validate", str(tiny), "--set", "nonsense", "--set", "model.retrieval.radius=-1"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "2 problem(s)" in err and "nonsense" in err and "model.retrieval.radius" in err
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("a: &a [*a]\n", "recursive YAML alias"),
+        ("a: " + "[" * 3000 + "]" * 3000 + "\n", "nested too deeply"),
+    ],
+    ids=["recursive-alias", "deep"],
+)
+def test_yaml_that_cannot_be_a_config_exits_2(tmp_path, capsys, text, words):
+    path = tmp_path / "r.yaml"
+    path.write_text(text)
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "RecursionError" not in err
+
+
+def test_validate_reads_the_policy_file(tiny, tmp_path, capsys):
+    (tmp_path / "garbage.csv").write_text("a,b,c\nx,y,z\n")
+    config = tmp_path / "file.yaml"
+    config.write_text(
+        tiny.read_text().replace(
+            "{kind: random, n_steps: 12, seed: 0}", "{kind: file, path: garbage.csv}"
+        )
+    )
+    assert main(["validate", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "policies.policy.path (line 2): unusable policy file" in err and "garbage.csv" in err
 
 
 def test_schema_prints_the_json_schema(capsys):
@@ -159,6 +201,24 @@ def test_run_out_that_is_a_file_exits_2(tiny, tmp_path, capsys):
     assert main(["run", str(tiny), "--out", str(taken)]) == 2
     err = capsys.readouterr().err
     assert "output" in err and "existing file" in err
+
+
+@pytest.mark.parametrize("how", ["--out", "--set"])
+def test_run_out_under_a_file_exits_2(tiny, tmp_path, capsys, how):
+    taken = tmp_path / "taken.txt"
+    taken.write_text("x")
+    target = taken / "sub"
+    args = ["--out", str(target)] if how == "--out" else ["--set", f"output={target}"]
+    assert main(["run", str(tiny), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert "output" in err and f"{taken} is a file" in err and "NotADirectoryError" not in err
+
+
+def test_run_output_dir_under_a_file_is_a_config_error(tiny, tmp_path):
+    taken = tmp_path / "taken.txt"
+    taken.write_text("x")
+    with pytest.raises(casml.ConfigError, match="is a file"):
+        casml.run(str(tiny), output_dir=taken / "sub", quiet=True)
 
 
 def test_run_succeeds_and_writes_results(tiny, tmp_path, capsys):

@@ -117,7 +117,7 @@ BAD = [
         ("n_instances: 3", "n_instances: three"),
         None,
         "experiment.n_instances",
-        ["valid integer", "'three'"],
+        ["expected an integer, got 'three' (a string)", "Model instances"],
         3,
     ),
     (
@@ -411,7 +411,7 @@ def test_parse_overrides_reports_every_malformed_one():
         parse_overrides(["a.b=1", "novalue", "bad..key=2", "x=[1, 2"])
     assert [i.path for i in info.value.errors] == ["novalue", "bad..key", "x"]
     assert parse_overrides(["a.b[1].c= 0.5 "]) == [(("a", "b", 1, "c"), 0.5, "a.b[1].c")]
-    with pytest.raises(ConfigError, match="list of KEY=VALUE"):
+    with pytest.raises(ConfigError, match="sequence of 'KEY=VALUE' strings"):
         parse_overrides("a=1")
 
 
@@ -534,3 +534,328 @@ def test_configs_doc_is_up_to_date(manager):
     assert committed == config_reference(manager), (
         "docs/configs.md is stale: run `python -m casml.schemas.reference docs`"
     )
+
+
+# -- YAML that cannot be a config ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "path"),
+    [
+        ("a: &a [*a]\n", "a[0]"),
+        ("a: &a {b: *a}\n", "a.b"),
+        ("x: 1\ny: &y [1, [2, *y]]\n", "y[1][1]"),
+    ],
+    ids=["list", "mapping", "nested"],
+)
+def test_recursive_alias_is_a_config_error(tmp_path, manager, text, path):
+    (issue,) = errors_of(write(tmp_path, text), manager).errors
+    assert issue.path == path and "recursive YAML alias" in issue.message
+    assert issue.line == text.count("\n")
+
+
+def test_alias_expansion_is_capped(tmp_path, manager):
+    """A 'billion laughs' document stops at MAX_YAML_VALUES instead of expanding 10**10 values."""
+    from casml.schemas.loading import MAX_YAML_VALUES
+
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
+    (issue,) = errors_of(write(tmp_path, "\n".join(lines) + "\n"), manager).errors
+    assert f"more than {MAX_YAML_VALUES:,} values" in issue.message and "aliases" in issue.message
+    assert issue.path.startswith("a") and issue.line is not None
+
+
+def test_aliases_that_repeat_a_value_still_work(tmp_path, manager):
+    text = replace(
+        GOOD, "kind: approximation\n  n_instances: 3\n  n_train: 4", "kind: generalization"
+    )
+    text = replace(
+        text,
+        "  policy: {kind: random, n_steps: 10, seed: 1}\n",
+        "  policy: &p {kind: random, n_steps: 10, seed: 1}\n  train: [*p, *p]\n",
+    )
+    config = casml.load_config(write(tmp_path, text), plugin_manager=manager)
+    assert config.policies.train == [config.policies.policy] * 2
+
+
+@pytest.mark.parametrize(("depth", "words"), [(150, "nested more than 100"), (3000, "too deeply")])
+def test_deep_nesting_is_a_config_error(tmp_path, manager, depth, words):
+    path = write(tmp_path, "a: " + "[" * depth + "]" * depth + "\n")
+    (issue,) = errors_of(path, manager).errors
+    assert words in issue.message
+
+
+@pytest.mark.parametrize(
+    ("text", "path", "words", "line"),
+    [
+        ("1: foo\n", "1", "YAML reads 1 as an integer", 16),
+        ("model2: 1\n~: 3\n", "~", "YAML reads ~ as null", 17),
+        ("true: 1\n", "true", "as a boolean", 16),
+    ],
+    ids=["int", "null", "bool"],
+)
+def test_keys_that_are_no_names(tmp_path, manager, text, path, words, line):
+    issues = {i.path: i for i in errors_of(write(tmp_path, GOOD + text), manager).errors}
+    assert words in issues[path].message and "config keys are names" in issues[path].message
+    assert issues[path].line == line
+
+
+def test_a_key_that_is_no_name_inside_a_section(tmp_path, manager):
+    text = replace(
+        GOOD, "  scoring: {name: hmm, n_states: 2}\n", "  scoring: {name: hmm}\n  ~: 3\n"
+    )
+    (issue,) = errors_of(write(tmp_path, text), manager).errors
+    assert (issue.path, issue.line) == ("model.~", 14)  # the key's line, not model's (9)
+
+
+def test_a_section_that_is_no_mapping_says_so(tmp_path, manager):
+    text = replace(
+        GOOD, "model:\n  retrieval: {name: radius, radius: 0.001}\n", "model: [radius]\n"
+    )
+    text = replace(text, "  reuse: {name: cosine, rho: 0.97}\n", "")
+    text = replace(text, "  retention: {name: casml, tau: 0.005, sigma: 0.001}\n", "")
+    text = replace(text, "  scoring: {name: hmm, n_states: 2}\n", "")
+    (issue,) = errors_of(write(tmp_path, text), manager).errors
+    assert issue.path == "model" and issue.line == 9
+    assert "expected a mapping of keys (a section), got ['radius']" in issue.message
+    assert "ModelConfig" not in issue.message and "dictionary" not in issue.message
+
+
+# -- every problem at once -------------------------------------------------------------------------
+
+
+def test_duplicate_keys_are_listed_with_the_other_problems(tmp_path, manager):
+    text = replace(GOOD, "radius: 0.001", "radius: -1") + "seed: 4\n"
+    error = errors_of(write(tmp_path, text), manager, ["experiment.n_train=0"])
+    assert [(i.path, i.line) for i in error.errors] == [
+        ("experiment.n_train", None),
+        ("model.retrieval.radius", 10),
+        ("seed", 16),
+    ]
+    assert "duplicate key" in error.errors[2].message
+
+
+def test_a_malformed_override_does_not_hide_the_others(tmp_path, manager):
+    error = errors_of(
+        write(tmp_path, GOOD), manager, ["nonsense", "model.retrieval.radius=-1", "seed.x=1"]
+    )
+    issues = {i.path: i.message for i in error.errors}
+    assert set(issues) == {"nonsense", "model.retrieval.radius", "seed"}
+    assert "has no '='" in issues["nonsense"]
+    assert "greater than 0" in issues["model.retrieval.radius"]
+    assert "set by an override" in issues["model.retrieval.radius"]
+    assert "not a section" in issues["seed"]
+
+
+def test_a_problem_that_follows_from_an_override_says_so(tmp_path, manager):
+    error = errors_of(write(tmp_path, GOOD), manager, ["experiment.kind=radius_sweep"])
+    issues = {i.path: i for i in error.errors}
+    radii = issues["experiment.radii"]
+    assert "required" in radii.message and "after the override of experiment.kind" in radii.message
+    assert radii.line is None  # not the file's line of the experiment section
+    # keys of the file that the new kind does not have
+    error = errors_of(write(tmp_path, GOOD), manager, ["model.retrieval.name=knn"])
+    (issue,) = error.errors
+    assert issue.path == "model.retrieval.radius"
+    assert "unknown key" in issue.message and "after the override of model.retrieval.name" in (
+        issue.message
+    )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "words"),
+    [
+        (5, "got int 5"),
+        (1.5, "got float 1.5"),
+        ("seed=1", "got the string 'seed=1'"),
+        (b"seed=1", "got the string b'seed=1'"),
+        ([1, "seed=1"], "override 1 (int) is not a 'KEY=VALUE' string"),
+    ],
+    ids=["int", "float", "str", "bytes", "non-string-item"],
+)
+def test_overrides_of_another_type(tmp_path, manager, overrides, words):
+    (issue,) = errors_of(write(tmp_path, GOOD), manager, overrides).errors
+    assert issue.path == "overrides" and words in issue.message
+    assert "'KEY=VALUE' strings" in issue.message and "mapping" in issue.message
+
+
+def test_overrides_as_any_sequence_or_mapping(tmp_path, manager):
+    path = write(tmp_path, GOOD)
+    for overrides in (("seed=5",), np.array(["seed=5"]), {"seed": 5}, iter(["seed=5"])):
+        assert casml.load_config(path, overrides, plugin_manager=manager).seed == 5
+    for empty in (None, [], {}, ()):
+        assert casml.load_config(path, empty, plugin_manager=manager).seed == 3
+
+
+# -- values of the wrong type ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "path", "words"),
+    [
+        ("seed: 3", "seed: true", "seed", "expected an integer, got True (a boolean"),
+        ("seed: 3", "seed: yes", "seed", "YAML reads true/false, yes/no and on/off as booleans"),
+        ("seed: 3", "seed: '3'", "seed", "got '3' (a string: write the number without quotes)"),
+        ("n_states: 2", "n_states: true", "model.scoring.n_states", "expected an integer"),
+        ("n_states: 2", "n_states: '5'", "model.scoring.n_states", "expected an integer"),
+        ("radius: 0.001", "radius: '0.001'", "model.retrieval.radius", "expected a number"),
+        ("rho: 0.97", "rho: false", "model.reuse.rho", "expected a number, got False"),
+        ("n_jobs: 1", "n_jobs: on", "executor.n_jobs", "expected an integer"),
+        ("seed: 1}", "seed: '1'}", "policies.policy.seed", "expected an integer"),
+        (
+            "name: mujoco",
+            "name: mujoco\n  start_pose: [0.8, 0.3, true, -1.3, 0]",
+            "backend.start_pose[2]",
+            "expected a number, got True",
+        ),
+    ],
+)
+def test_no_coercion_from_booleans_and_strings(tmp_path, manager, old, new, path, words):
+    (issue,) = errors_of(write(tmp_path, replace(GOOD, old, new)), manager).errors
+    assert issue.path == path and words in issue.message
+
+
+def test_numbers_still_read_as_before(tmp_path, manager):
+    text = replace(GOOD, "radius: 0.001", "radius: 1")  # an int for a float
+    text = replace(text, "rho: 0.97", "rho: 1e-1")  # YAML 1.2 float (PyYAML alone: a string)
+    text = replace(text, "tau: 0.005", "tau: 5E-3")
+    text = replace(text, "n_states: 2", "n_states: 2.0")  # integral: JSON Schema's integer
+    config = casml.load_config(
+        write(tmp_path, text),
+        ["model.retention.sigma=2e-3", "seed=7", "logging.progress=false"],
+        plugin_manager=manager,
+    )
+    assert config.model.retrieval.radius == 1.0 and config.model.reuse.rho == 0.1
+    assert config.model.retention.tau == 0.005 and config.model.retention.sigma == 0.002
+    assert config.model.scoring.n_states == 2 and type(config.model.scoring.n_states) is int
+    assert (config.seed, config.logging.progress) == (7, False)
+    assert (
+        validate_config({**yaml.safe_load(GOOD), "seed": np.int64(4)}, plugin_manager=manager).seed
+        == 4
+    )
+
+
+def test_every_scalar_field_is_strict(manager):
+    """Every int, float and bool field of every section rejects booleans and strings."""
+    import typing
+
+    from pydantic import BaseModel, TypeAdapter
+
+    models, stack = {}, [build_run_config(manager)]
+    while stack:  # every section class reachable from the RunConfig
+        item = stack.pop()
+        if isinstance(item, type) and issubclass(item, BaseModel):
+            if item.__name__ not in models:
+                models[item.__name__] = item
+                stack.extend(info.annotation for info in item.model_fields.values())
+            continue
+        stack.extend(typing.get_args(item))
+    checked = []
+    for model in models.values():
+        for name, info in model.model_fields.items():
+            options = typing.get_args(info.annotation) or (info.annotation,)
+            scalars = [a for a in options if a is not type(None)]
+            if len(scalars) != 1 or scalars[0] not in (int, float, bool):
+                continue
+            kind = scalars[0]
+            adapter = TypeAdapter(typing.Annotated[(info.annotation, *info.metadata)])
+            bad = [1, "yes", "true"] if kind is bool else [True, False, "1", "1.0"]
+            for value in bad:
+                with pytest.raises(ValueError):
+                    adapter.validate_python(value)
+            checked.append(f"{model.__name__}.{name}")
+    assert "RunConfig.seed" in checked and "ScoringHmmSection.n_states" in checked
+    assert "BackendMujocoSection.servo_noise" in checked and "LoggingConfig.progress" in checked
+    assert len(checked) >= 30
+
+
+# -- paths -----------------------------------------------------------------------------------------
+
+
+def test_output_under_a_file(tmp_path, manager):
+    (tmp_path / "taken").write_text("x")
+    text = GOOD + f"output: {tmp_path / 'taken' / 'sub' / 'run'}\n"
+    (issue,) = errors_of(write(tmp_path, text), manager).errors
+    assert issue.path == "output" and issue.line == 16
+    assert f"{tmp_path / 'taken'} is a file" in issue.message
+    (issue,) = errors_of(
+        write(tmp_path, GOOD), manager, [f"output={tmp_path / 'taken' / 'x'}"]
+    ).errors
+    assert issue.path == "output" and "is a file" in issue.message and issue.line is None
+    fine = casml.load_config(
+        write(tmp_path, GOOD), [f"output={tmp_path / 'new' / 'deep'}"], plugin_manager=manager
+    )
+    assert fine.output.endswith("deep")
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        ("a,b,c\nx,y,z\n", "not numeric"),
+        ("0.001,0\n", "2 column(s)"),
+        ("", "at least one row"),
+        ("nan,0,0\n", "finite"),
+    ],
+    ids=["garbage", "two-columns", "empty", "nan"],
+)
+def test_policy_file_contents_are_checked(tmp_path, manager, content, words):
+    (tmp_path / "acts.csv").write_text(content)
+    text = replace(GOOD, "{kind: random, n_steps: 10, seed: 1}", "{kind: file, path: acts.csv}")
+    (issue,) = errors_of(write(tmp_path, text), manager).errors
+    assert (issue.path, issue.line) == ("policies.policy.path", 8)
+    assert "unusable policy file" in issue.message and "acts.csv" in issue.message
+    assert words in issue.message
+
+
+# -- the JSON Schema accepts what load_config accepts ----------------------------------------------
+
+
+AGREEMENT = [
+    # id, dotted key, value (None: delete the key), accepted
+    ("backend-empty", "backend", {}, True),
+    ("backend-no-name", "backend", {"servo_noise": 0.0}, True),
+    ("backend-pybullet-no-name", "backend", {"position_gain": 0.5}, False),
+    ("backend-pybullet", "backend", {"name": "pybullet", "position_gain": 0.5}, True),
+    ("retrieval-empty", "model.retrieval", {}, True),
+    ("retrieval-no-name", "model.retrieval", {"radius": 0.01}, True),
+    ("retrieval-knn-key-no-name", "model.retrieval", {"k": 3}, False),
+    ("retrieval-knn", "model.retrieval", {"name": "knn", "k": 3}, True),
+    ("reuse-empty", "model.reuse", {}, True),
+    ("model-empty", "model", {}, True),
+    ("no-model", "model", None, True),
+    ("no-backend", "backend", None, True),
+    ("experiment-no-kind", "experiment", {"n_instances": 3}, False),
+    ("policy-no-kind", "policies.policy", {"n_steps": 3, "seed": 0}, False),
+    ("seed-true", "seed", True, False),
+    ("seed-string", "seed", "5", False),
+    ("seed-integral-float", "seed", 5.0, True),
+    ("n-states-true", "model.scoring.n_states", True, False),
+    ("n-states-string", "model.scoring.n_states", "5", False),
+    ("radius-int", "model.retrieval.radius", 1, True),
+    ("radius-string", "model.retrieval.radius", "0.1", False),
+    ("progress-int", "logging.progress", 1, False),
+    ("start-pose-bool", "backend.start_pose", [0.8, 0.3, True, -1.3, 0.0], False),
+]
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "accepted"), [c[1:] for c in AGREEMENT], ids=[c[0] for c in AGREEMENT]
+)
+def test_schema_and_load_config_agree(tmp_path, manager, schema, key, value, accepted):
+    data = yaml.safe_load(GOOD)
+    *parents, last = key.split(".")
+    node = data
+    for part in parents:
+        node = node.setdefault(part, {})
+    if value is None:
+        node.pop(last, None)
+    else:
+        node[last] = value
+    path = write(tmp_path, yaml.safe_dump(data))
+    try:
+        casml.load_config(path, plugin_manager=manager)
+        loaded = True
+    except ConfigError:
+        loaded = False
+    in_schema = jsonschema.Draft202012Validator(schema).is_valid(data)
+    assert (loaded, in_schema) == (accepted, accepted)
