@@ -63,13 +63,8 @@ class CaseBase:
         self._action_norms = np.empty(capacity)
         self._action_units = np.empty((capacity, action_dim))
         self._n = 0
-        self._views: dict[str, NDArray] = {}
-        d = state_dim
-        self._columns = {
-            "states": slice(0, d),
-            "deltas": slice(d, 2 * d),
-            "actions": slice(2 * d, None),
-        }
+        self._readonly: dict[str, NDArray] = {}
+        self._make_readonly_views()
         self.index = NeighborIndex(state_dim, brute_force_threshold, capacity)
 
     def __len__(self) -> int:
@@ -80,17 +75,27 @@ class CaseBase:
             f"CaseBase(n_cases={self._n}, state_dim={self.state_dim}, action_dim={self.action_dim})"
         )
 
-    def _view(self, name: str) -> NDArray:
-        """A cached read-only view of the first ``n_cases`` rows of a column."""
-        view = self._views.get(name)
-        if view is None:
-            n = self._n
-            columns = self._columns.get(name)
-            # a column block of the rows, or the "action_norms"/"action_units" arrays
-            view = self._rows[:n, columns] if columns else getattr(self, f"_{name}")[:n]
+    def _make_readonly_views(self) -> None:
+        """Read-only views of every column over the whole capacity (remade on growth).
+
+        The public properties slice these to ``n_cases`` rows: a slice of a
+        read-only view is read-only, so no per-insert cache has to be rebuilt.
+        """
+        d = self.state_dim
+        views = {
+            "states": self._rows[:, :d],
+            "deltas": self._rows[:, d : 2 * d],
+            "actions": self._rows[:, 2 * d :],
+            "action_norms": self._action_norms[:],
+            "action_units": self._action_units[:],
+        }
+        for view in views.values():
             view.flags.writeable = False
-            self._views[name] = view
-        return view
+        self._readonly = views
+
+    def _view(self, name: str) -> NDArray:
+        """A read-only view of the first ``n_cases`` rows of a column."""
+        return self._readonly[name][: self._n]
 
     @property
     def states(self) -> NDArray:
@@ -145,6 +150,7 @@ class CaseBase:
                 new = np.empty((2 * i, *old.shape[1:]))
                 new[:i] = old
                 setattr(self, name, new)
+            self._make_readonly_views()
         d = self.state_dim
         row = self._rows[i]
         row[:d] = state
@@ -154,6 +160,5 @@ class CaseBase:
         self._action_norms[i] = norm
         self._action_units[i] = action / norm if norm > 0 else 0.0
         self._n = i + 1
-        self._views.clear()
         self.index.add(state)
         return i
