@@ -2,7 +2,7 @@
 
 50 trajectories of 100 states (4,950 experiences) of one smooth 3-D policy
 with 0.5 mm noise per axis per step; queries along a 51st, held-out
-trajectory.  For each setting and HMM size it reports the cases retained, the
+trajectory.  For each setting and HMM size it reports the cases retained, the best
 time to learn the case base and to fit the HMM (apart), the median and 95th
 percentile of one ``successors`` query, ``successors_batch`` throughput, and
 the peak memory (tracemalloc) of learning plus querying.
@@ -43,7 +43,13 @@ SETTINGS = {
 
 
 def measure(section: dict, n_states: int, repeats: int) -> dict[str, float]:
-    """Time and measure one setting; every number is a median over ``repeats``."""
+    """Time and measure one setting.
+
+    Learn, fit and batch times are the best of ``repeats`` (as ``timeit``
+    advises: on a shared machine noise only ever adds time); the query
+    median and 95th percentile are taken over every single query of every
+    pass.
+    """
     train, held = synthetic_benchmark()
     config = {**section, "scoring": {"name": "hmm", "n_states": n_states}}
     learn, fit = [], []
@@ -84,11 +90,11 @@ def measure(section: dict, n_states: int, repeats: int) -> dict[str, float]:
     return {
         "cases": len(model.case_base),
         "candidates": float(np.mean(n_candidates)),
-        "learn_case_base_s": float(np.median(learn)),
-        "fit_hmm_s": float(np.median(fit)),
+        "learn_case_base_s": float(np.min(learn)),
+        "fit_hmm_s": float(np.min(fit)),
         "query_median_us": float(np.median(per_query) * 1e6),
         "query_p95_us": float(np.percentile(per_query, 95) * 1e6),
-        "batch_queries_per_s": float(len(SS) / np.median(batch)),
+        "batch_queries_per_s": float(len(SS) / np.min(batch)),
         "peak_memory_mb": peak / 2**20,
     }
 
