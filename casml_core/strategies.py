@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkab
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from casml.errors import ConfigError
-from casml.validation import issues_from_validation_error
+from casml.validation import issues_from_validation_error, reject_non_number
 
 if TYPE_CHECKING:
     from casml.case_base import CaseBase
@@ -35,9 +35,22 @@ STRATEGY_KINDS = ("retrieval", "reuse", "retention", "scoring")
 
 
 class Params(BaseModel):
-    """Base of every strategy's parameter model: frozen, unknown keys forbidden."""
+    """Base of every strategy's parameter model: frozen, unknown keys forbidden.
+
+    Numeric fields take numbers only: pydantic would read ``True`` as 1 and
+    ``"0.1"`` as 0.1, so ``radius=True`` would silently mean one metre.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_only(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        if field is not None and field.annotation in (int, float):
+            kind = "int" if field.annotation is int else "float"
+            reject_non_number(value, "an integer" if kind == "int" else "a number", kind)
+        return value
 
 
 class Strategy:

@@ -6,11 +6,22 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
-from pydantic_core import ErrorDetails
+from pydantic_core import ErrorDetails, PydanticCustomError
 
 from casml.errors import ConfigIssue
 
-__all__ = ["check_generator", "dotted_path", "issues_from_validation_error"]
+__all__ = [
+    "SCALAR_ERRORS",
+    "check_generator",
+    "dotted_path",
+    "issues_from_validation_error",
+    "reject_non_number",
+]
+
+SCALAR_ERRORS = frozenset({"int_not_bool", "int_not_str", "float_not_bool", "float_not_str"})
+"""Error types of a boolean or string where a number belongs; their messages name the value."""
+
+_YAML_BOOLEANS = "YAML reads true/false, yes/no and on/off as booleans"
 
 
 def check_generator(rng: object, name: str = "rng") -> np.random.Generator:
@@ -71,12 +82,14 @@ def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
 
 def _describe(error: ErrorDetails) -> str:
     message = error["msg"]
+    if error["type"] == "value_error":  # a validator's own ValueError: its text says it all
+        message = message.removeprefix("Value error, ")
     if error["type"] == "extra_forbidden":
         return "unknown key (not a parameter here)"
     if error["type"] == "missing":
         return "required, but missing"
     value = error.get("input")
-    if isinstance(value, dict | list) or value is None:
+    if isinstance(value, dict | list) or value is None or error["type"] in SCALAR_ERRORS:
         return message
     return f"{message} (got {value!r})"
 
@@ -98,3 +111,46 @@ def issues_from_validation_error(exc: ValidationError, prefix: str = "") -> list
         (e.g. "unknown key" rather than pydantic's ``extra_forbidden``).
     """
     return [ConfigIssue(dotted_path(tuple(e["loc"]), prefix), _describe(e)) for e in exc.errors()]
+
+
+def reject_non_number(value: Any, what: str, kind: str) -> None:
+    """Raise a pydantic error for a boolean or a string where a number belongs.
+
+    pydantic's lax mode reads ``True`` as 1 and ``"0.5"`` as 0.5; a config
+    or a strategy parameter must not (``radius: true`` is not one metre).
+    Config sections and strategy parameters share this check, so both say
+    the same thing.
+
+    Parameters
+    ----------
+    value : object
+        The raw input.
+    what : str
+        The expected form, e.g. ``"an integer"``.
+    kind : {"int", "float"}
+        Prefix of the error type (``int_not_bool``, ``float_not_str``, ...).
+
+    Raises
+    ------
+    pydantic_core.PydanticCustomError
+        For a boolean (numpy's too) or a string.
+    """
+    if isinstance(value, bool | np.bool_):
+        raise PydanticCustomError(
+            f"{kind}_not_bool",
+            "expected {what}, got {value} (a boolean: {hint})",
+            {"what": what, "value": repr(value), "hint": _YAML_BOOLEANS},
+        )
+    if isinstance(value, str | bytes):
+        text = repr(value)
+        text = text if len(text) <= 60 else text[:57] + "..."
+        try:
+            float(value)
+            hint = ": write the number without quotes"
+        except ValueError:
+            hint = ""
+        raise PydanticCustomError(
+            f"{kind}_not_str",
+            "expected {what}, got {value} (a string{hint})",
+            {"what": what, "value": text, "hint": hint},
+        )

@@ -26,6 +26,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from casml.schemas.unions import tagged_union
+from casml.validation import SCALAR_ERRORS, reject_non_number
 
 __all__ = [
     "FIELD_ERROR",
@@ -67,41 +68,14 @@ class Section(BaseModel):
 
 # -- scalars without coercion ----------------------------------------------------------------------
 
-_YAML_BOOLEANS = "YAML reads true/false, yes/no and on/off as booleans"
-
-SCALAR_ERRORS = frozenset({"int_not_bool", "int_not_str", "float_not_bool", "float_not_str"})
-"""Error types of a boolean or string where a number belongs; their messages name the value."""
-
-
-def _not_a_number(value: Any, what: str, kind: str) -> None:
-    if isinstance(value, bool):
-        raise PydanticCustomError(
-            f"{kind}_not_bool",
-            "expected {what}, got {value} (a boolean: {hint})",
-            {"what": what, "value": repr(value), "hint": _YAML_BOOLEANS},
-        )
-    if isinstance(value, str | bytes):
-        text = repr(value)
-        text = text if len(text) <= 60 else text[:57] + "..."
-        try:
-            float(value)
-            hint = ": write the number without quotes"
-        except ValueError:
-            hint = ""
-        raise PydanticCustomError(
-            f"{kind}_not_str",
-            "expected {what}, got {value} (a string{hint})",
-            {"what": what, "value": text, "hint": hint},
-        )
-
 
 def _integer_only(value: Any) -> Any:
-    _not_a_number(value, "an integer", "int")
+    reject_non_number(value, "an integer", "int")
     return value
 
 
 def _number_only(value: Any) -> Any:
-    _not_a_number(value, "a number", "float")
+    reject_non_number(value, "a number", "float")
     return value
 
 

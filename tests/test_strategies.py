@@ -11,7 +11,7 @@ from hypothesis.extra.numpy import arrays
 from casml.case_base import CaseBase
 from casml.errors import ConfigError
 from casml.neighbors import NeighborIndex
-from casml.plugins import CASMLRetention, CosineReuse, KNNRetrieval, RadiusRetrieval
+from casml.plugins import CASMLRetention, CosineReuse, HMMScorer, KNNRetrieval, RadiusRetrieval
 from casml.plugins import reuse as reuse_module
 
 
@@ -308,6 +308,10 @@ def test_retention_ties_at_exactly_tau_and_sigma_are_not_retained():
         (CASMLRetention, {"tau": -1e-9}, "retention.tau"),
         (CASMLRetention, {"sigma": -0.1}, "retention.sigma"),
         (RadiusRetrieval, {"radius": 0.001, "radias": 1}, "retrieval.radias"),
+        (RadiusRetrieval, {"radius": True}, "retrieval.radius"),  # not one metre
+        (RadiusRetrieval, {"radius": "0.01"}, "retrieval.radius"),
+        (KNNRetrieval, {"k": np.True_}, "retrieval.k"),
+        (HMMScorer, {"n_states": True}, "scoring.n_states"),
     ],
 )
 def test_bad_parameters_name_the_parameter(cls, params, path):
@@ -315,6 +319,15 @@ def test_bad_parameters_name_the_parameter(cls, params, path):
         cls(**params)
     assert isinstance(info.value, ValueError)
     assert [issue.path for issue in info.value.errors] == [path]
+
+
+def test_numeric_parameters_take_numpy_and_python_numbers():
+    assert RadiusRetrieval(radius=1).params.radius == 1.0
+    assert KNNRetrieval(k=np.int64(3)).params.k == 3
+    assert RadiusRetrieval(radius=np.float64(0.01)).params.radius == 0.01
+    message = r"retrieval\.radius: expected a number, got False \(a boolean"
+    with pytest.raises(ConfigError, match=message):
+        RadiusRetrieval(radius=False)
 
 
 def test_strategies_are_value_objects():
