@@ -137,8 +137,12 @@ def resolve_policy(spec: Mapping[str, Any], base_dir: Path | None = None) -> NDA
         actions = policies.load_actions(path)
     elif kind == "random":
         rng = np.random.default_rng(int(spec["seed"]))
+        workspace = spec.get("workspace", 0.04)
         actions = policies.smooth_random(
-            int(spec["n_steps"]), rng, max_step=float(spec.get("max_step", 0.004))
+            int(spec["n_steps"]),
+            rng,
+            max_step=float(spec.get("max_step", 0.004)),
+            workspace=None if workspace is None else float(workspace),
         )
     else:
         raise ConfigError([ConfigIssue("policies", f"unknown policy kind {kind!r}")])

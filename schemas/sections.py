@@ -291,6 +291,16 @@ class RandomPolicy(Section):
     max_step: ConfigFloat = Field(
         0.004, gt=0, allow_inf_nan=False, description="Largest action norm, metres (> 0)."
     )
+    workspace: Annotated[float | None, _NUMBER] = Field(
+        0.04,
+        gt=0,
+        allow_inf_nan=False,
+        description=(
+            "Commanded displacement from the start, metres (> 0), at which the simulated "
+            "operator steers back with a full stick deflection; null: no pull (a random walk "
+            "that soon meets the arm's joint limits)."
+        ),
+    )
 
 
 PolicySpec = tagged_union(

@@ -859,3 +859,14 @@ def test_schema_and_load_config_agree(tmp_path, manager, schema, key, value, acc
         loaded = False
     in_schema = jsonschema.Draft202012Validator(schema).is_valid(data)
     assert (loaded, in_schema) == (accepted, accepted)
+
+
+def test_random_policies_take_a_workspace_or_null():
+    override = "policies.policy={kind: random, n_steps: 30, seed: 1, workspace: %s}"
+    config = casml.load_config(ROOT / "configs/smoke.yaml", overrides=[override % "null"])
+    assert config.policies.policy.workspace is None
+    default = casml.load_config(ROOT / "configs/smoke.yaml", overrides=[override % "0.04"])
+    assert default.policies.policy.workspace == 0.04
+    with pytest.raises(ConfigError) as info:
+        casml.load_config(ROOT / "configs/smoke.yaml", overrides=[override % "-1"])
+    assert [issue.path for issue in info.value.errors] == ["policies.policy.workspace"]

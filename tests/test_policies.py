@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import casml
 from casml.policies import (
     SCRIPTED_POLICIES,
     load_actions,
@@ -246,6 +247,44 @@ def test_smooth_random_is_seeded_capped_and_smooth() -> None:
     assert np.linalg.norm(a, axis=1).mean() > 0.0015  # the sticks are pushed, not idle
 
 
+def test_smooth_random_stays_near_its_start_unless_told_not_to() -> None:
+    """The operator's pull bounds the commanded excursion; without it the drift wanders."""
+
+    def excursion(workspace):
+        return [
+            np.abs(
+                np.cumsum(smooth_random(200, np.random.default_rng(i), workspace=workspace), 0)
+            ).max()
+            for i in range(30)
+        ]
+
+    pulled, free = excursion(0.04), excursion(None)
+    assert max(pulled) < 0.12  # 3 x workspace: the pull wins once |p| / workspace > |m + x| + 1
+    assert np.median(free) > 2 * max(pulled)
+    # the free form is the intention-plus-drift signal alone, mapped stick by stick
+    rng = np.random.default_rng(3)
+    mean = 0.3 * rng.standard_normal(3)
+    shocks = 0.7 * np.sqrt(1 - 0.92**2) * rng.standard_normal((50, 3))
+    x = [0.7 * rng.standard_normal(3)]
+    for t in range(1, 50):
+        x.append(0.92 * x[-1] + shocks[t])
+    expected = sticks_to_actions(np.clip(mean + np.array(x), -1, 1))
+    free = smooth_random(50, np.random.default_rng(3), workspace=None)
+    np.testing.assert_allclose(free, expected)
+
+
+def test_smooth_random_policies_rarely_meet_the_arms_limits() -> None:
+    """On the real MuJoCo arm: few steps are blocked by a joint limit or the arm's reach."""
+    with casml.make_backend("mujoco") as arm:
+        blocked = []
+        for seed in range(6):
+            actions = smooth_random(100, np.random.default_rng(seed))
+            states = casml.rollout(arm, actions, seed).states
+            moved = np.linalg.norm(np.diff(states, axis=0), axis=1)
+            blocked.append(np.mean(moved < 0.5 * np.linalg.norm(actions, axis=1)))
+    assert np.mean(blocked) < 0.05
+
+
 def test_smooth_random_validates() -> None:
     with pytest.raises(ValueError, match="n_steps"):
         smooth_random(0, np.random.default_rng(0))
@@ -253,3 +292,6 @@ def test_smooth_random_validates() -> None:
         smooth_random(10, 0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="smoothness"):
         smooth_random(10, np.random.default_rng(0), smoothness=1.0)
+    for workspace in (0.0, -0.1, float("inf"), "4 cm"):
+        with pytest.raises(ValueError, match="workspace must be a positive number of metres"):
+            smooth_random(10, np.random.default_rng(0), workspace=workspace)  # type: ignore[arg-type]
