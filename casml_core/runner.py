@@ -695,6 +695,7 @@ def _run(config: Any, output_dir: str | Path | None, quiet: bool, pm: Any) -> Ru
         pm.run_end(result=result)
     finally:
         if registered is not None:
+            sink.close(publish=False)  # a no-op after run_end; else drops the unfinished file
             pm.unregister(registered)
     return result
 

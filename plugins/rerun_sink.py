@@ -26,6 +26,9 @@ Timeline ``unit`` is the unit's index in the run's plan (not the order units
 happen to finish in), so one seed gives one recording whatever the executor.
 Positions are metres in the Nao's torso frame.
 
+The file is written to a hidden temporary name and moved into place when
+the run ends (:meth:`RerunSink.close`), so it is always a whole recording.
+
 Replay with ``rerun recording.rrd``.  Setting ``logging.rerun.connect``
 (e.g. ``rerun+http://127.0.0.1:9876/proxy``) also streams the run to a
 running viewer; the ``.rrd`` file is written all the same.  A missing or
@@ -41,6 +44,7 @@ start.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import warnings
 from pathlib import Path
@@ -51,6 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.plugins.hookspecs import hookimpl
+from casml.storage import TMP_MARKER
 
 __all__ = ["RerunSink", "RerunStreamWarning"]
 
@@ -159,13 +164,22 @@ class RerunSink:
     def _warn_stream(self, message: str) -> None:
         warnings.warn(f"logging.rerun.connect: {message}", RerunStreamWarning, stacklevel=2)
 
-    def close(self) -> None:
-        """Flush and close the recording; idempotent.
+    def close(self, *, publish: bool = True) -> None:
+        """Flush and close the recording, then move the file into place; idempotent.
+
+        ``publish=False`` (a run that did not end) discards the temporary
+        file instead, leaving any earlier recording at ``path`` as it was.
 
         While streaming, the flush waits at most ``flush_timeout`` seconds
         for the viewer, and a viewer that fails is reported with a
         :class:`RerunStreamWarning`, not an exception: the file gets all the
         data either way (closing the stream flushes it).
+
+        Parameters
+        ----------
+        publish : bool, default=True
+            Move the recording to ``path`` (a finished run), or discard it
+            (a run that failed or was interrupted).
         """
         rec, streaming = self.recording, self.streaming
         self.recording, self.streaming = None, False
@@ -174,6 +188,7 @@ class RerunSink:
         if not streaming:
             rec.flush()
             rec.disconnect()
+            self._publish(publish)
             return
         problems = []
         for step in (lambda: rec.flush(timeout_sec=self.flush_timeout), rec.disconnect):
@@ -181,12 +196,30 @@ class RerunSink:
                 step()
             except Exception as exc:  # rerun raises RuntimeError; any is the viewer's fault
                 problems.append(str(exc) or type(exc).__name__)
+        self._publish(publish)
         if problems:
             self._warn_stream(
                 f"streaming to the Rerun viewer at {self.connect} failed "
                 f"({'; '.join(problems)}); the recording {self.path} is complete and "
                 "the run's results are unaffected"
             )
+
+    def _partial_path(self) -> Path:
+        """Where the recording is written until it is complete (a hidden temporary file)."""
+        return self.path.with_name(f".{self.path.name}{TMP_MARKER}{os.getpid()}")
+
+    def _publish(self, keep: bool) -> None:
+        """Move the closed recording into place (or discard it), so ``path`` is always whole.
+
+        A run killed before this leaves the previous recording (if any) and a
+        temporary file that the next run in the folder removes; resuming
+        replays every finished unit, so its recording is whole again.
+        """
+        partial = self._partial_path()
+        if not keep:
+            partial.unlink(missing_ok=True)
+        elif partial.exists():
+            os.replace(partial, self.path)
 
     # ------------------------------------------------------------------ hooks
     @hookimpl
@@ -224,9 +257,11 @@ class RerunSink:
         self._index = {u: i for i, u in enumerate(units)}
         self._pending = {}
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        for stale in self.path.parent.glob(f".{self.path.name}{TMP_MARKER}*"):
+            stale.unlink(missing_ok=True)  # left by a killed run
         rec = rr.RecordingStream(self.application_id)
         rec.set_log_time_enabled(False)
-        sinks: list[Any] = [rr.FileSink(str(self.path))]
+        sinks: list[Any] = [rr.FileSink(str(self._partial_path()))]
         if self.connect:
             try:
                 grpc = rr.GrpcSink(self.connect)

@@ -291,6 +291,44 @@ def assert_complete(path: Path) -> None:
     assert "/summary" in entities and "/stats/n_cases" in entities
 
 
+def test_the_recording_appears_whole_or_not_at_all(tmp_path: Path) -> None:
+    """Until the run ends, the recording is a hidden temporary file; an older one stays."""
+    path = tmp_path / "r.rrd"
+    path.write_bytes(b"the previous run's recording")
+    sink = RerunSink(path)
+    sink.casml_run_start(config={"seed": 0}, output_dir=tmp_path, units=["u0"])
+    (partial,) = tmp_path.glob(".r.rrd.casml-tmp-*")
+    assert path.read_bytes() == b"the previous run's recording"  # a kill here loses nothing
+    sink.casml_unit_finished(unit="u0", record={"n_cases": 4, "failures": 0, "metrics": {}})
+    sink.casml_run_end(result=fake_result())
+    assert not partial.exists()
+    assert "/summary" in read_rrd(path)
+
+
+def test_a_failed_run_keeps_the_last_whole_recording(tmp_path: Path) -> None:
+    import casml
+    from casml.errors import PluginLoadError
+
+    result, entities, _ = record_run(config(0), tmp_path)
+    stale = result.recording.with_name(".run.rrd.casml-tmp-999999")  # a killed run's leftover
+    stale.write_bytes(b"partial")
+
+    class Boom:
+        @casml.hookimpl
+        def casml_unit_finished(self, unit, record):
+            raise RuntimeError("observer down")
+
+    manager = PluginManager(load_entrypoints=False)
+    manager.register(Boom(), "boom")
+    with pytest.raises(PluginLoadError, match="boom"):
+        run(config(0), output_dir=tmp_path / "again", plugin_manager=manager)
+    assert not list((tmp_path / "again" / "rec").glob(".run.rrd.casml-tmp-*"))
+    assert not (tmp_path / "again" / "rec" / "run.rrd").exists()
+    run(config(0), output_dir=tmp_path, plugin_manager=PluginManager(load_entrypoints=False))
+    assert not stale.exists()
+    assert read_rrd(result.recording).keys() == entities.keys()  # resumed: every unit again
+
+
 def test_unreachable_viewer_warns_and_the_run_stands(tmp_path: Path) -> None:
     url = f"rerun+http://127.0.0.1:{closed_port()}/proxy"
     cfg = config(0)
