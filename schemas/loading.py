@@ -606,6 +606,10 @@ def load_config(
     >>> config = casml.load_config("configs/paper/fig4.yaml",
     ...                            ["model.scoring.n_states=5"])  # doctest: +SKIP
     """
+    if not isinstance(path, str | os.PathLike):
+        raise ConfigError(
+            [ConfigIssue("path", f"expected the path of a YAML file, got {type(path).__name__}")]
+        )
     file = Path(path)
     source = str(file)
     try:

@@ -870,3 +870,10 @@ def test_random_policies_take_a_workspace_or_null():
     with pytest.raises(ConfigError) as info:
         casml.load_config(ROOT / "configs/smoke.yaml", overrides=[override % "-1"])
     assert [issue.path for issue in info.value.errors] == ["policies.policy.workspace"]
+
+
+@pytest.mark.parametrize("path", [None, b"configs/smoke.yaml", 3])
+def test_load_config_names_a_path_that_is_not_one(path):
+    with pytest.raises(ConfigError) as info:
+        casml.load_config(path)
+    assert [issue.path for issue in info.value.errors] == ["path"]
