@@ -21,7 +21,9 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+
+from casml.validation import SCALAR_ERRORS, reject_non_number
 
 __all__ = ["Backend", "BaseBackend", "BaseParams", "clip_norm", "validate_params"]
 
@@ -105,6 +107,16 @@ class BaseParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_only(cls, value: Any, info: ValidationInfo) -> Any:
+        """A boolean or a string is no number: ``settle_cycles=True`` is not 1."""
+        field = cls.model_fields.get(info.field_name or "")
+        if field is not None and field.annotation in (int, float):
+            kind = "int" if field.annotation is int else "float"
+            reject_non_number(value, "an integer" if kind == "int" else "a number", kind)
+        return value
+
 
 def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) -> BaseModel:
     """Validate keyword parameters against a pydantic model.
@@ -134,8 +146,12 @@ def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) 
         problems = []
         for err in exc.errors():
             where = ".".join(str(p) for p in err["loc"]) or "<params>"
-            got = f" (got {err['input']!r})" if err["type"] != "missing" else ""
-            problems.append(f"{owner}.{where}: {err['msg']}{got}")
+            named = err["type"] == "missing" or err["type"] in SCALAR_ERRORS  # no value, or said
+            got = "" if named else f" (got {err['input']!r})"
+            message = err["msg"]
+            if err["type"] == "value_error":
+                message = message.removeprefix("Value error, ")
+            problems.append(f"{owner}.{where}: {message}{got}")
         raise ValueError("invalid backend parameters:\n  " + "\n  ".join(problems)) from None
 
 

@@ -1,4 +1,4 @@
-"""Benchmark of the CASML learner on the synthetic data of ARCHITECTURE.md.
+"""Benchmark of the CASML learner on the synthetic benchmark data (``casml.datasets``).
 
 50 trajectories of 100 states (4,950 experiences) of one smooth 3-D policy
 with 0.5 mm noise per axis per step; queries along a 51st, held-out

@@ -65,7 +65,7 @@ def synthetic_benchmark(
     start: tuple[float, float, float] = (0.2, 0.1, 0.4),
     seed: int = 0,
 ) -> tuple[list[Trajectory], Trajectory]:
-    """The benchmark of ``ARCHITECTURE.md``: noisy integration of one smooth policy.
+    """The synthetic benchmark of docs/performance.md: noisy integration of one smooth policy.
 
     Every trajectory starts at ``start`` plus ``N(0, noise)`` per axis and
     follows ``s_{t+1} = s_t + a_t + N(0, noise)`` (metres).  The draws come

@@ -137,11 +137,11 @@ def resolve_policy(spec: Mapping[str, Any], base_dir: Path | None = None) -> NDA
         actions = policies.load_actions(path)
     elif kind == "random":
         rng = np.random.default_rng(int(spec["seed"]))
-        workspace = spec.get("workspace", 0.04)
+        workspace = spec["workspace"]  # the resolved config always holds it
         actions = policies.smooth_random(
             int(spec["n_steps"]),
             rng,
-            max_step=float(spec.get("max_step", 0.004)),
+            max_step=float(spec["max_step"]),
             workspace=None if workspace is None else float(workspace),
         )
     else:

@@ -42,7 +42,11 @@ def logsumexp(a: NDArray, axis: int) -> NDArray:
     """Compute ``log Σ exp(a)`` along ``axis`` stably; rows of all ``-inf`` give ``-inf``.
 
     A lean replacement for :func:`scipy.special.logsumexp`, whose per-call
-    overhead dominates the tiny arrays of a successor query.
+    overhead dominates the tiny arrays of a successor query.  One ``exp``
+    per entry and one ``log`` per result: about three times faster than
+    ``np.logaddexp.reduce`` (a ``log1p(exp)`` per pair) on the
+    (n_candidates, n_states) emissions of a batch, though slower on one
+    query's few candidates, where its extra numpy calls dominate.
 
     Parameters
     ----------
@@ -464,7 +468,7 @@ class TwoStepForward:
             ``t_j(s_q)`` in row q, column j.
         """
         alpha = self.log_startprob + self.log_emission(states)
-        return _logsumexp(alpha[:, :, None] + self.log_transmat, axis=1)
+        return logsumexp(alpha[:, :, None] + self.log_transmat, axis=1)
 
     def log_likelihood(
         self, states: NDArray, candidates: NDArray, query_index: NDArray | None = None
@@ -501,37 +505,9 @@ class TwoStepForward:
             block = slice(start, start + _SCORING_BLOCK)
             emission = self.log_emission(candidates[block])
             emission += first[query_index[block]]
-            out[block] = _logsumexp(emission, axis=1)
+            out[block] = logsumexp(emission, axis=1)
         return out
 
 
 _SCORING_BLOCK = 16384
 """Candidates scored per block by :meth:`TwoStepForward.log_likelihood` in a batch."""
-
-
-def _logsumexp(a: NDArray, axis: int) -> NDArray:
-    """``log Σ exp(a)`` along ``axis``, shifted by the maximum so nothing overflows.
-
-    One ``exp`` per entry and one ``log`` per result, about three times faster
-    than ``np.logaddexp.reduce`` (a ``log1p(exp)`` per pair) on the
-    (n_candidates, n_states) emissions of a batch; slower on one query's few
-    candidates, where its extra numpy calls dominate.  A slice that is
-    ``-inf`` throughout gives ``-inf``.
-
-    Parameters
-    ----------
-    a : ndarray
-        Log-values; ``-inf`` entries (impossible states or transitions) allowed.
-    axis : int
-        The axis to reduce.
-
-    Returns
-    -------
-    ndarray
-        ``a``'s shape without ``axis``.
-    """
-    peak = a.max(axis=axis, keepdims=True)
-    peak[~np.isfinite(peak)] = 0.0
-    total = np.exp(a - peak).sum(axis=axis)
-    with np.errstate(divide="ignore"):
-        return np.log(total) + np.squeeze(peak, axis=axis)

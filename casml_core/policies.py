@@ -240,7 +240,10 @@ def smooth_random(
         raise ValueError(f"intensity and bias must be >= 0, got {intensity!r}, {bias!r}")
     _check_max_step(max_step)
     if workspace is not None and not (
-        isinstance(workspace, int | float) and math.isfinite(workspace) and workspace > 0
+        isinstance(workspace, int | float)
+        and not isinstance(workspace, bool)
+        and math.isfinite(workspace)
+        and workspace > 0
     ):
         raise ValueError(f"workspace must be a positive number of metres or None: {workspace!r}")
     mean = bias * rng.standard_normal(ACTION_DIM)

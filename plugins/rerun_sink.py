@@ -226,8 +226,9 @@ class RerunSink:
     def casml_run_start(self, config: Any, output_dir: Path, units: list[str]) -> None:
         """Open the recording (the file, and the viewer of ``connect``) and log the config.
 
-        Any recording still open is closed first, so a sink reused for a
-        second run starts a fresh stream.  A viewer that does not accept a
+        Any recording still open (of a run that never ended) is closed and
+        discarded first, so a sink reused for a second run starts a fresh
+        stream.  A viewer that does not accept a
         TCP connection within ``connect_timeout`` seconds is skipped with a
         :class:`RerunStreamWarning`; the file is written regardless.  See
         :func:`casml.plugins.hookspecs.casml_run_start`.
@@ -253,7 +254,7 @@ class RerunSink:
         import yaml
 
         rr = self._rr()
-        self.close()
+        self.close(publish=False)  # a run that never ended must not become the recording
         self._index = {u: i for i, u in enumerate(units)}
         self._pending = {}
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -152,7 +152,10 @@ def _describe(error: Mapping[str, Any], root: type[BaseModel], loc: Loc) -> tupl
     expected = f"; expected: {info.description}" if info is not None and info.description else ""
     named = isinstance(value, Mapping | list) or kind in SCALAR_ERRORS  # these name the value
     got = "" if named else f" (got {_got(value)})"
-    return "", f"{error['msg']}{got}{expected}"
+    message = error["msg"]
+    if kind == "value_error":  # a validator's own ValueError: drop pydantic's prefix
+        message = message.removeprefix("Value error, ")
+    return "", f"{message}{got}{expected}"
 
 
 def issues_from_error(

@@ -12,6 +12,7 @@ import types
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
+from urllib.parse import urlsplit
 
 from pydantic import (
     BaseModel,
@@ -342,6 +343,24 @@ class RerunConfig(Section):
         description="gRPC URL of a running Rerun viewer to stream to as well, e.g. "
         "rerun+http://127.0.0.1:9876/proxy; null: file only.",
     )
+
+    @field_validator("connect")
+    @classmethod
+    def _rerun_url(cls, url: str | None) -> str | None:
+        """Refuse a URL the Rerun SDK cannot stream to, at validation, before any work."""
+        if url is None:
+            return url
+        parts = urlsplit(url)
+        if parts.scheme not in _RERUN_SCHEMES or not parts.hostname:
+            schemes = ", ".join(f"{s}://" for s in _RERUN_SCHEMES)
+            raise ValueError(
+                "expected a Rerun gRPC URL such as rerun+http://127.0.0.1:9876/proxy "
+                f"(scheme {schemes})"
+            )
+        return url
+
+
+_RERUN_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 
 
 class LoggingConfig(Section):

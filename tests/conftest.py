@@ -15,8 +15,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 SEED = int(os.environ.get("CASML_TEST_SEED", "0"))
+
+# One suite, one set of examples: hypothesis derives them from each test's name
+# instead of drawing new ones per run, so CI is as deterministic as the code.
+settings.register_profile("casml", derandomize=True, database=None)
+settings.load_profile("casml")
 
 DISABLE_ENV = "CASML_DISABLE_PLUGINS"
 _saved: list[tuple[str | None, Any]] = []

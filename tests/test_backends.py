@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -653,3 +654,15 @@ def test_noise_free_backend_is_deterministic_across_seeds(quiet) -> None:
     a = rollout(quiet, actions, 1).states
     b = rollout(quiet, actions, 2).states
     assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("params", "path"),
+    [
+        ({"max_step": "0.004"}, "backend.max_step: expected a number, got '0.004'"),
+        ({"settle_cycles": True}, "backend.settle_cycles: expected an integer, got True"),
+    ],
+)
+def test_parameters_take_numbers_not_booleans_or_strings(params, path) -> None:
+    with pytest.raises(ValueError, match=re.escape(path)):
+        make_backend("mujoco", **params)

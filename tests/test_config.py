@@ -877,3 +877,15 @@ def test_load_config_names_a_path_that_is_not_one(path):
     with pytest.raises(ConfigError) as info:
         casml.load_config(path)
     assert [issue.path for issue in info.value.errors] == ["path"]
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:9876/proxy", "rerun+http:///proxy", "viewer"])
+def test_a_rerun_url_is_checked_with_the_config(url):
+    with pytest.raises(ConfigError) as info:
+        casml.load_config(ROOT / "configs/smoke.yaml", overrides=[f"logging.rerun.connect={url}"])
+    assert [issue.path for issue in info.value.errors] == ["logging.rerun.connect"]
+    assert "expected a Rerun gRPC URL" in str(info.value)
+    good = "rerun+http://127.0.0.1:9876/proxy"
+    override = f"logging.rerun.connect={good}"
+    config = casml.load_config(ROOT / "configs/smoke.yaml", overrides=[override])
+    assert config.logging.rerun.connect == good

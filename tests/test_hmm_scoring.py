@@ -80,15 +80,16 @@ def test_forward_handles_zero_start_probability():
 def test_logsumexp_against_scipy_and_at_the_edges():
     from scipy.special import logsumexp
 
-    from casml.hmm import _logsumexp
+    from casml.hmm import logsumexp as casml_logsumexp
 
     rng = np.random.default_rng(0)
     a = rng.normal(scale=400.0, size=(50, 10))  # exp() of these alone overflows or underflows
     a[3, :4] = -np.inf
-    np.testing.assert_allclose(_logsumexp(a, axis=1), logsumexp(a, axis=1), rtol=1e-14)
-    np.testing.assert_allclose(_logsumexp(a, axis=0), logsumexp(a, axis=0), rtol=1e-14)
+    np.testing.assert_allclose(casml_logsumexp(a, axis=1), logsumexp(a, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(casml_logsumexp(a, axis=0), logsumexp(a, axis=0), rtol=1e-14)
     edges = np.array([[-np.inf, -np.inf], [0.0, -np.inf], [-1e300, -1e300]])
-    np.testing.assert_array_equal(_logsumexp(edges, axis=1), [-np.inf, 0.0, -1e300 + np.log(2.0)])
+    expected = [-np.inf, 0.0, -1e300 + np.log(2.0)]
+    np.testing.assert_array_equal(casml_logsumexp(edges, axis=1), expected)
 
 
 def test_batch_scoring_in_blocks_equals_one_block(data, monkeypatch):

@@ -292,6 +292,6 @@ def test_smooth_random_validates() -> None:
         smooth_random(10, 0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="smoothness"):
         smooth_random(10, np.random.default_rng(0), smoothness=1.0)
-    for workspace in (0.0, -0.1, float("inf"), "4 cm"):
+    for workspace in (0.0, -0.1, float("inf"), "4 cm", True):
         with pytest.raises(ValueError, match="workspace must be a positive number of metres"):
             smooth_random(10, np.random.default_rng(0), workspace=workspace)  # type: ignore[arg-type]
