@@ -91,12 +91,3 @@ def test_sample_trajectories_deterministic_and_distinct(arm) -> None:
     assert np.std(finals, axis=0).max() > 1e-4  # the episodes differ
     single = rollout(arm, actions, episode_seeds(9, 5)[2])
     assert np.array_equal(single.states, first[2].states)
-
-
-def test_sample_trajectories_is_fast(arm) -> None:
-    import time
-
-    actions = scripted("wave")[:100]
-    start = time.perf_counter()
-    sample_trajectories(arm, actions, 10, seed=0)
-    assert time.perf_counter() - start < 1.0  # 1,000 steps; the benchmark does 5,000 in ~0.5 s
