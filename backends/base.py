@@ -21,9 +21,9 @@ from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from casml.validation import SCALAR_ERRORS, reject_non_number
+from casml.validation import SCALAR_ERRORS, numbers_only
 
 __all__ = ["Backend", "BaseBackend", "BaseParams", "clip_norm", "validate_params"]
 
@@ -107,15 +107,7 @@ class BaseParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    @field_validator("*", mode="before")
-    @classmethod
-    def _numbers_only(cls, value: Any, info: ValidationInfo) -> Any:
-        """A boolean or a string is no number: ``settle_cycles=True`` is not 1."""
-        field = cls.model_fields.get(info.field_name or "")
-        if field is not None and field.annotation in (int, float):
-            kind = "int" if field.annotation is int else "float"
-            reject_non_number(value, "an integer" if kind == "int" else "a number", kind)
-        return value
+    _numbers_only = field_validator("*", mode="before")(numbers_only)
 
 
 def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) -> BaseModel:

@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkab
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from casml.errors import ConfigError
-from casml.validation import issues_from_validation_error, reject_non_number
+from casml.validation import issues_from_validation_error, numbers_only
 
 if TYPE_CHECKING:
     from casml.case_base import CaseBase
@@ -43,14 +43,7 @@ class Params(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    @field_validator("*", mode="before")
-    @classmethod
-    def _numbers_only(cls, value: Any, info: ValidationInfo) -> Any:
-        field = cls.model_fields.get(info.field_name or "")
-        if field is not None and field.annotation in (int, float):
-            kind = "int" if field.annotation is int else "float"
-            reject_non_number(value, "an integer" if kind == "int" else "a number", kind)
-        return value
+    _numbers_only = field_validator("*", mode="before")(numbers_only)
 
 
 class Strategy:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError, ValidationInfo
 from pydantic_core import ErrorDetails, PydanticCustomError
 
 from casml.errors import ConfigIssue
@@ -15,6 +15,7 @@ __all__ = [
     "check_generator",
     "dotted_path",
     "issues_from_validation_error",
+    "numbers_only",
     "reject_non_number",
 ]
 
@@ -154,3 +155,32 @@ def reject_non_number(value: Any, what: str, kind: str) -> None:
             "expected {what}, got {value} (a string{hint})",
             {"what": what, "value": text, "hint": hint},
         )
+
+
+def numbers_only(cls: type[BaseModel], value: Any, info: ValidationInfo) -> Any:
+    """A ``mode="before"`` field validator: ``int``/``float`` fields take numbers only.
+
+    Shared by the strategies' and the backends' parameter models
+    (``field_validator("*", mode="before")(numbers_only)``), so that
+    ``radius=True`` or ``settle_cycles="3"`` is an error naming the field in
+    both, with the message of :func:`reject_non_number`.
+
+    ``cls``, the model being validated, comes first, as in a classmethod.
+
+    Parameters
+    ----------
+    value : object
+        The raw input of one field.
+    info : pydantic.ValidationInfo
+        Which field it is.
+
+    Returns
+    -------
+    object
+        ``value``, unchanged, for pydantic's own validation to follow.
+    """
+    field = cls.model_fields.get(info.field_name or "")
+    if field is not None and field.annotation in (int, float):
+        kind = "int" if field.annotation is int else "float"
+        reject_non_number(value, "an integer" if kind == "int" else "a number", kind)
+    return value
