@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -199,9 +200,7 @@ class NeighborIndex:
         """Positions in ``d2`` (expanded, len >= k) not beyond the k-th smallest, to rounding."""
         part = d2.copy()
         part.partition(k - 1)
-        kth = float(part[k - 1])
-        bound = kth + _SLACK * (qq + max(kth + qq, 0.0)) + _TINY
-        return (d2 <= bound).nonzero()[0]
+        return (d2 <= _kth_bound(float(part[k - 1]), qq)).nonzero()[0]
 
     def _scan_knn(self, q: NDArray, k: int, lo: int, qq: float) -> NDArray:
         """Points in ``[lo, n)`` that may be among their k nearest to ``q`` (a superset)."""
@@ -426,9 +425,7 @@ class NeighborIndex:
         for start in range(0, n_queries, rows):
             qb = queries[start : start + rows]
             d2 = self._expanded_block(qb, lo)
-            kth = np.partition(d2, k - 1, axis=1)[:, k - 1]
-            qq = _sq_norms(qb)
-            bound = kth + _SLACK * (qq + np.maximum(kth + qq, 0.0)) + _TINY
+            bound = _kth_bound(np.partition(d2, k - 1, axis=1)[:, k - 1], _sq_norms(qb))
             qi, pi = np.divmod(np.flatnonzero(d2 <= bound[:, None]), m)
             qi_parts.append(qi + start)
             pi_parts.append(pi + lo)
@@ -511,6 +508,16 @@ class NeighborIndex:
                     )
                 qi, pi = np.concatenate([qi, tail_qi]), np.concatenate([pi, tail_pi])
         return self._rank_pairs(queries, qi, pi, min(k, n))
+
+
+def _kth_bound(kth: Any, qq: Any) -> Any:
+    """Largest expanded squared distance ``|p|² - 2 p·q`` still tied with the k-th one.
+
+    ``kth`` is the k-th smallest expanded value and ``qq`` is ``|q|²`` (floats,
+    or arrays for a block of queries); the slack covers the rounding of the
+    expanded form, so every point at the k-th distance is within the bound.
+    """
+    return kth + _SLACK * (qq + np.maximum(kth + qq, 0.0)) + _TINY
 
 
 def _sq_norms(diff: NDArray) -> NDArray:
