@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from casml.validation import SCALAR_ERRORS, numbers_only
+from casml.validation import SCALAR_ERRORS, error_message, numbers_only
 
 __all__ = ["Backend", "BaseBackend", "BaseParams", "clip_norm", "validate_params"]
 
@@ -140,10 +140,7 @@ def validate_params(model: type[BaseModel], params: dict[str, Any], owner: str) 
             where = ".".join(str(p) for p in err["loc"]) or "<params>"
             named = err["type"] == "missing" or err["type"] in SCALAR_ERRORS  # no value, or said
             got = "" if named else f" (got {err['input']!r})"
-            message = err["msg"]
-            if err["type"] == "value_error":
-                message = message.removeprefix("Value error, ")
-            problems.append(f"{owner}.{where}: {message}{got}")
+            problems.append(f"{owner}.{where}: {error_message(err)}{got}")
         raise ValueError("invalid backend parameters:\n  " + "\n  ".join(problems)) from None
 
 

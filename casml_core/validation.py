@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,7 @@ __all__ = [
     "SCALAR_ERRORS",
     "check_generator",
     "dotted_path",
+    "error_message",
     "issues_from_validation_error",
     "numbers_only",
     "reject_non_number",
@@ -81,10 +83,32 @@ def dotted_path(loc: tuple[Any, ...], prefix: str = "") -> str:
     return path
 
 
-def _describe(error: ErrorDetails) -> str:
+def error_message(error: Mapping[str, Any]) -> str:
+    """The text of one pydantic error, without pydantic's ``"Value error, "`` prefix.
+
+    A validator's own ``ValueError`` already says what is wrong and what is
+    expected; pydantic prepends the exception's class to it.  Every place
+    that reports a pydantic error (strategy parameters, backend parameters,
+    config files) words it through this function.
+
+    Parameters
+    ----------
+    error : pydantic_core.ErrorDetails or mapping
+        One entry of :meth:`pydantic.ValidationError.errors`.
+
+    Returns
+    -------
+    str
+        The message, e.g. ``"Input should be greater than 0"``.
+    """
     message = error["msg"]
-    if error["type"] == "value_error":  # a validator's own ValueError: its text says it all
+    if error["type"] == "value_error":
         message = message.removeprefix("Value error, ")
+    return message
+
+
+def _describe(error: ErrorDetails) -> str:
+    message = error_message(error)
     if error["type"] == "extra_forbidden":
         return "unknown key (not a parameter here)"
     if error["type"] == "missing":

@@ -18,7 +18,7 @@ from pydantic.fields import FieldInfo
 from casml.errors import ConfigIssue
 from casml.schemas.sections import FIELD_ERROR, SCALAR_ERRORS
 from casml.schemas.unions import UNKNOWN_CHOICE, is_tag
-from casml.validation import dotted_path
+from casml.validation import dotted_path, error_message
 
 __all__ = ["issues_from_error", "line_for"]
 
@@ -152,10 +152,7 @@ def _describe(error: Mapping[str, Any], root: type[BaseModel], loc: Loc) -> tupl
     expected = f"; expected: {info.description}" if info is not None and info.description else ""
     named = isinstance(value, Mapping | list) or kind in SCALAR_ERRORS  # these name the value
     got = "" if named else f" (got {_got(value)})"
-    message = error["msg"]
-    if kind == "value_error":  # a validator's own ValueError: drop pydantic's prefix
-        message = message.removeprefix("Value error, ")
-    return "", f"{message}{got}{expected}"
+    return "", f"{error_message(error)}{got}{expected}"
 
 
 def issues_from_error(
