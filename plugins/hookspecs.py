@@ -131,6 +131,40 @@ def casml_trajectory(
 
 
 @hookspec
+def casml_plans(
+    unit: str,
+    episode: int,
+    states: np.ndarray,
+    candidates: np.ndarray,
+    returns: np.ndarray,
+    best: np.ndarray,
+) -> None:
+    """Called for each planned episode whose plans were kept, after its trajectory.
+
+    The ``planning`` experiment keeps, for its last ``record_plans``
+    episodes, what the planner saw at every control step: the candidate
+    rollouts of its last iteration (sampling MPC).
+
+    Parameters
+    ----------
+    unit : str
+        The work unit the episode belongs to.
+    episode : int
+        The episode's index in its unit (exploration episodes counted).
+    states : ndarray of shape (n_steps + 1, state_dim)
+        The executed states (the simulator's), in the state's units.
+    candidates : ndarray of shape (n_steps, n_shown, horizon + 1, state_dim)
+        At control step ``t``, the ``n_shown`` candidate rollouts from
+        ``states[t]`` with the highest predicted returns (NaN rows pad a step
+        that showed fewer), as the planner's dynamics predicted them.
+    returns : ndarray of shape (n_steps, n_shown)
+        Their predicted returns, in the task's reward units (NaN for padding).
+    best : ndarray of int, shape (n_steps,)
+        The index in ``candidates[t]`` of step ``t``'s best rollout.
+    """
+
+
+@hookspec
 def casml_prediction_failure(unit: str, attempt: int, step: int, state: np.ndarray) -> None:
     """Called when an approximation meets a state and action with no candidate successor.
 

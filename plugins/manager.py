@@ -394,6 +394,27 @@ class PluginManager:
             candidates=candidates,
         )
 
+    def plans(
+        self,
+        *,
+        unit: str,
+        episode: int,
+        states: Any,
+        candidates: Any,
+        returns: Any,
+        best: Any,
+    ) -> None:
+        """Call :func:`~casml.plugins.hookspecs.casml_plans` on every plugin."""
+        self._call(
+            "casml_plans",
+            unit=unit,
+            episode=episode,
+            states=states,
+            candidates=candidates,
+            returns=returns,
+            best=best,
+        )
+
     def prediction_failure(self, *, unit: str, attempt: int, step: int, state: Any) -> None:
         """Call :func:`~casml.plugins.hookspecs.casml_prediction_failure` on every plugin."""
         self._call("casml_prediction_failure", unit=unit, attempt=attempt, step=step, state=state)
@@ -413,6 +434,7 @@ class PluginManager:
 _FACADE = {
     "run_start": "casml_run_start",
     "trajectory": "casml_trajectory",
+    "plans": "casml_plans",
     "prediction_failure": "casml_prediction_failure",
     "unit_finished": "casml_unit_finished",
     "run_end": "casml_run_end",

@@ -24,6 +24,14 @@ entity path                                       content
                                                   points whose radius grows with
                                                   probability (3-D)
 ``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points)
+``units/<unit>/plans/3d/e<k>/candidates``         planning: at each control step of a kept
+                                                  episode ``k``, the planner's candidate
+                                                  rollouts (3-D line strips; the best one
+                                                  green and wider)
+``units/<unit>/plans/3d/e<k>/executed``           the executed states up to that step (3-D)
+``units/<unit>/plans/series/<dim>/e<k>/...``      the same per dimension, 2-D line strips
+                                                  of (control step, value): ``candidates``
+                                                  start at the step they were planned at
 ``units/<unit>/failures``                         states where an attempt found no
                                                   candidate, labelled points (3-D)
 ``units/<unit>/failures/series/<dim>``            the same states, per dimension (points)
@@ -99,12 +107,16 @@ _COLORS = {
     "approximated": (214, 39, 40, 255),
     "candidates": (255, 127, 14, 200),
     "failures": (0, 0, 0, 255),
+    "plan": (255, 127, 14, 90),
+    "best": (44, 160, 44, 255),
+    "executed": (31, 119, 180, 255),
 }
 _ARM_COLORS = {
     "sampled": (31, 119, 180, 60),
     "reference": (148, 103, 189, 60),
     "approximated": (214, 39, 40, 255),
 }
+_PLAN_RADII = {"plan": -0.75, "best": -2.5, "executed": -2.0}  # UI points (rr.Radius.ui_points)
 _MIN_RADIUS = 0.0002  # m, a candidate of probability 0
 _RADIUS_PER_PROB = 0.0018  # m added per unit of probability
 _DEFAULT_GRPC_PORT = 9876  # what rerun uses for a rerun+http:// URL without a port
@@ -339,6 +351,7 @@ class RerunSink:
         self._action: tuple[tuple[str, ...], tuple[str | None, ...]] | None = None
         self._position: tuple[int, int, int] | None = None
         self._roles: set[str] = set()
+        self._plans = False
         self._blueprint_sent = False
 
     # ------------------------------------------------------------------ helpers
@@ -537,6 +550,8 @@ class RerunSink:
                 views.append(rrb.Grid(*series, name=f"{role}: per dimension"))
             if views:
                 tabs.append(rrb.Horizontal(*views, name=role))
+        if self._plans:
+            tabs.append(self._plans_tab(units, state))
         if self._action is not None:
             actions = []
             for name, unit, part in zip(*self._action, self._parts(self._action[0]), strict=True):
@@ -559,6 +574,23 @@ class RerunSink:
             name="run",
         )
         return rrb.Blueprint(rrb.Tabs(*tabs, run), rrb.TimePanel(timeline="step"))
+
+    def _plans_tab(self, units: Sequence[str], state: tuple[tuple[str, ...], tuple]) -> Any:
+        """The planning tab: the candidates and the executed path, 3-D and per dimension."""
+        import rerun.blueprint as rrb
+
+        views: list[Any] = []
+        if self._position is not None:
+            contents = [f"+ {u}/plans/3d/**" for u in units]
+            views.append(rrb.Spatial3DView(name="plans: 3-D", contents=contents))
+        series = []
+        for name, unit, part in zip(*state, self._parts(state[0]), strict=True):
+            title = name if unit is None else f"{name} ({unit})"
+            contents = [f"+ {u}/plans/series/{part}/**" for u in units]
+            series.append(rrb.Spatial2DView(name=f"plans: {title}", contents=contents))
+        if series:
+            views.append(rrb.Grid(*series, name="plans: per dimension"))
+        return rrb.Horizontal(*views, name="plans")
 
     def close(self, *, publish: bool = True) -> None:
         """Flush and close the recording, then move the file into place; idempotent.
@@ -656,6 +688,9 @@ class RerunSink:
         self._state = self._action = self._position = None
         self._roles = set()
         self._blueprint_sent = False
+        dumped = config.model_dump(mode="json") if hasattr(config, "model_dump") else config
+        experiment = (dumped or {}).get("experiment") or {}
+        self._plans = int(experiment.get("record_plans") or 0) > 0  # a planning run keeps plans
         self.path.parent.mkdir(parents=True, exist_ok=True)
         for stale in self.path.parent.glob(f".{self.path.name}{TMP_MARKER}*"):
             stale.unlink(missing_ok=True)  # left by a killed run
@@ -679,7 +714,6 @@ class RerunSink:
         self.recording = rec
         self.streaming = len(sinks) > 1
         self._dims()  # from the metadata, if it names the dimensions
-        dumped = config.model_dump(mode="json") if hasattr(config, "model_dump") else config
         text = yaml.safe_dump(dumped, sort_keys=False)
         rec.log("config", rr.TextDocument(text, media_type="text/plain"), static=True)
         plan = [
@@ -783,6 +817,127 @@ class RerunSink:
                     indexes=self._times(unit, t),
                     columns=columns,
                 )
+
+    @hookimpl
+    def casml_plans(
+        self,
+        unit: str,
+        episode: int,
+        states: NDArray,
+        candidates: NDArray,
+        returns: NDArray,
+        best: NDArray,
+    ) -> None:
+        """Log a planned episode's candidate rollouts and executed path, per control step.
+
+        On the ``step`` timeline, at control step ``t``: the candidate
+        rollouts planned from ``states[t]`` (one line strip each, orange; the
+        best one, ``best[t]``, green and wider) and the executed path
+        ``states[: t + 1]`` (blue), under ``units/<unit>/plans/3d/e<episode>``
+        with three position dimensions, and for every state dimension under
+        ``units/<unit>/plans/series/<dim>/e<episode>`` as 2-D strips of
+        (control step, value), a candidate's ``h``-th state at ``t + h``.
+        At step ``n_steps`` the whole executed path is logged (no candidates).
+        NaN-padded candidates are left out.  Does nothing outside a run.  See
+        :func:`casml.plugins.hookspecs.casml_plans`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit.
+        episode : int
+            The episode's index in its unit: the entity part ``e<episode>``.
+        states : ndarray of shape (n_steps + 1, state_dim)
+            The executed states.
+        candidates : ndarray of shape (n_steps, n_shown, horizon + 1, state_dim)
+            The candidate rollouts of each control step.
+        returns : ndarray of shape (n_steps, n_shown)
+            Their predicted returns: each strip's label.
+        best : ndarray of int, shape (n_steps,)
+            The highlighted candidate of each step.
+
+        Raises
+        ------
+        ValueError
+            If the shapes do not agree with each other or with the state's dimension.
+        """
+        if self.recording is None:
+            return
+        rr = self._rr()
+        states = np.asarray(states, dtype=float)
+        cand = np.asarray(candidates, dtype=float)
+        returns = np.asarray(returns, dtype=float)
+        best = np.asarray(best, dtype=np.int64)
+        n_steps = len(states) - 1
+        if (
+            cand.ndim != 4
+            or cand.shape[0] != n_steps
+            or cand.shape[3] != states.shape[1]
+            or returns.shape != cand.shape[:2]
+            or best.shape != (n_steps,)
+        ):
+            raise ValueError(
+                f"RerunSink.casml_plans: states {states.shape}, candidates {cand.shape}, "
+                f"returns {returns.shape} and best {best.shape} do not match (expected "
+                "(n_steps + 1, d), (n_steps, n_shown, horizon + 1, d), (n_steps, n_shown), "
+                "(n_steps,))"
+            )
+        self._dims(state_dim=states.shape[1])
+        self._plans = True
+        valid = ~np.isnan(cand).any(axis=(2, 3))  # (n_steps, n_shown)
+        highlighted = np.zeros_like(valid)
+        highlighted[np.arange(n_steps), best] = True
+        counts = valid.sum(axis=1)
+        kinds = np.where(highlighted, "best", "plan")[valid]  # step-major, like the strips
+        colors = [_COLORS[k] for k in kinds]
+        radii = np.array([_PLAN_RADII[k] for k in kinds], dtype=np.float32)
+        labels = [f"return {r:.4g}" for r in returns[valid]]
+        shown = cand[valid]  # (sum counts, horizon + 1, d)
+        times = self._times(unit, np.arange(n_steps))
+        path_times = self._times(unit, np.arange(n_steps + 1))
+        executed_style = {"colors": _COLORS["executed"], "radii": _PLAN_RADII["executed"]}
+        rec = self.recording
+        if self._position is not None:
+            base = self._entity(unit, "plans", "3d", f"e{episode}")
+            pos = list(self._position)
+            rec.send_columns(
+                f"{base}/candidates",
+                indexes=times,
+                columns=rr.LineStrips3D.columns(
+                    strips=list(shown[:, :, pos]), colors=colors, radii=radii, labels=labels
+                ).partition(counts),
+            )
+            rec.send_columns(
+                f"{base}/executed",
+                indexes=path_times,
+                columns=rr.LineStrips3D.columns(
+                    strips=[states[: t + 1, pos] for t in range(n_steps + 1)]
+                ),
+            )
+            rec.log(f"{base}/executed", rr.LineStrips3D.from_fields(**executed_style), static=True)
+        horizon = cand.shape[2]
+        starts = np.repeat(np.arange(n_steps), counts)  # the step each shown candidate began at
+        x = (starts[:, None] + np.arange(horizon)[None, :]).astype(float)
+        for k, part in enumerate(self._parts(self._state_names())):
+            base = self._entity(unit, "plans", "series", part, f"e{episode}")
+            strips = list(np.stack([x, shown[:, :, k]], axis=-1))
+            rec.send_columns(
+                f"{base}/candidates",
+                indexes=times,
+                columns=rr.LineStrips2D.columns(
+                    strips=strips, colors=colors, radii=radii, labels=labels
+                ).partition(counts),
+            )
+            path = [
+                np.stack([np.arange(t + 1.0), states[: t + 1, k]], axis=1)
+                for t in range(n_steps + 1)
+            ]
+            rec.send_columns(
+                f"{base}/executed",
+                indexes=path_times,
+                columns=rr.LineStrips2D.columns(strips=path),
+            )
+            rec.log(f"{base}/executed", rr.LineStrips2D.from_fields(**executed_style), static=True)
 
     @hookimpl
     def casml_prediction_failure(self, unit: str, attempt: int, step: int, state: NDArray) -> None:

@@ -731,3 +731,142 @@ def test_malformed_connect_url_is_refused_before_any_work(tmp_path: Path) -> Non
     with pytest.raises(ValueError, match=r"logging\.rerun\.connect.*scheme"):
         sink.casml_run_start(config={"seed": 0}, output_dir=tmp_path, units=["u0"])
     assert sink.recording is None
+
+
+# ----------------------------------------------------------------- planning: candidates per step
+def planning_config(out: Path, backend: dict[str, Any], task: dict[str, Any]) -> dict[str, Any]:
+    """A small planning run: CEM (12 candidates, horizon 4) on the model, random beside it."""
+    return {
+        "experiment": {
+            "kind": "planning",
+            "task": task,
+            "explore_episodes": 1,
+            "episodes": 2,
+            "planners": [
+                {
+                    "planner": {
+                        "name": "cem",
+                        "n_candidates": 20,
+                        "horizon": 4,
+                        "iterations": 2,
+                        "n_elites": 4,
+                    }
+                },
+                {"planner": {"name": "random"}},
+            ],
+        },
+        "backend": backend,
+        "model": {
+            "retrieval": {"name": "knn", "k": 3},
+            "reuse": {"name": "local_linear"},
+            "retention": {"name": "casml", "tau": 1e-9, "sigma": 1e-9},
+        },
+        "executor": {"backend": "sequential"},
+        "logging": {"rerun": {"enabled": True}, "progress": False},
+        "seed": 0,
+        "output": str(out),
+    }
+
+
+def strips_per_step(entities: dict, path: str) -> list[list[np.ndarray]]:
+    """A line-strip entity's strips, one list per logged step (in step order)."""
+    name = next(k for c in entities[path] for k in c if k.endswith(":strips"))
+    steps = column(entities, path, "step")
+    per_step = column(entities, path, name)
+    ordered = [per_step[i] for i in np.argsort(steps, kind="stable")]
+    return [[np.array(strip) for strip in strips] for strips in ordered]
+
+
+@pytest.fixture(scope="module")
+def pendulum_plans(tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    out = tmp_path_factory.mktemp("plans") / "pendulum"
+    cfg = planning_config(
+        out,
+        {"name": "gymnasium", "id": "Pendulum-v1", "max_episode_steps": 10},
+        {"name": "gym"},
+    )
+    result = casml_run(cfg)
+    return result, read_rrd(result.recording), unit_arrays(result, "cem/model/s00")
+
+
+def casml_run(cfg: dict[str, Any]) -> Any:
+    manager = PluginManager(load_entrypoints=False)
+    return run(cfg, output_dir=Path(cfg["output"]), plugin_manager=manager)
+
+
+def test_planning_keeps_the_last_episodes_candidates(pendulum_plans: tuple) -> None:
+    _, _, arrays = pendulum_plans
+    # record_plans = 1: the last planned episode (episode 2; 0 is exploration), 10 steps
+    assert arrays["plan_episodes"].tolist() == [2] and arrays["plan_steps"].tolist() == [10]
+    assert arrays["plan_candidates"].shape == (10, 16, 5, 3)  # 16 of 20 shown, horizon 4
+    assert arrays["plan_returns"].shape == (10, 16) and arrays["plan_best"].tolist() == [0] * 10
+    assert np.all(np.diff(arrays["plan_returns"], axis=1) <= 0)  # best first
+    # every candidate starts at the state it was planned from: the executed one
+    lengths = arrays["lengths"]
+    start = int(lengths[:2].sum() + 2)  # episodes 0 and 1 before: 11 states each
+    executed = arrays["states"][start : start + 11]
+    for t in range(10):
+        np.testing.assert_array_equal(
+            arrays["plan_candidates"][t, :, 0], np.tile(executed[t], (16, 1))
+        )
+
+
+def test_candidates_and_executed_path_per_control_step_in_2d(pendulum_plans: tuple) -> None:
+    result, entities, arrays = pendulum_plans
+    base = "/units/cem/model/s00/plans/series"
+    lengths = arrays["lengths"]
+    start = int(lengths[:2].sum() + 2)
+    executed = arrays["states"][start : start + 11]
+    for k, name in enumerate(["cos_theta", "sin_theta", "theta_dot"]):
+        per_step = strips_per_step(entities, f"{base}/{name}/e2/candidates")
+        assert len(per_step) == 10 and all(len(strips) == 16 for strips in per_step)
+        for t, strips in enumerate(per_step):
+            for j, strip in enumerate(strips):
+                assert strip.shape == (5, 2)
+                np.testing.assert_array_equal(strip[:, 0], t + np.arange(5))  # x: control step
+                np.testing.assert_allclose(
+                    strip[:, 1], arrays["plan_candidates"][t, j, :, k], rtol=1e-6
+                )
+        paths = strips_per_step(entities, f"{base}/{name}/e2/executed")
+        assert [len(p[0]) for p in paths] == list(range(1, 12))  # the path so far, per step
+        np.testing.assert_allclose(paths[-1][0][:, 1], executed[:, k], rtol=1e-6)
+    colors = column(entities, f"{base}/theta_dot/e2/candidates", "LineStrips2D:colors")
+    radii = column(entities, f"{base}/theta_dot/e2/candidates", "LineStrips2D:radii")
+    best = rerun_sink._COLORS["best"]
+    packed = (best[0] << 24) | (best[1] << 16) | (best[2] << 8) | best[3]
+    for step_colors, step_radii in zip(colors, radii, strict=True):
+        assert [c == packed for c in step_colors] == [True] + [False] * 15  # the best, highlighted
+        assert step_radii[0] < step_radii[1] < 0  # UI points: the best wider
+    assert not any("/random/s00/plans" in path for path in entities)  # a baseline has no plans
+    views = blueprint_views(result.recording)
+    kind, queries = views["plans: theta_dot (rad/s)"]
+    assert kind == "2D" and "+ /units/cem/model/s00/plans/series/theta_dot/**" in queries
+    assert "plans: 3-D" not in views  # no position dimensions
+
+
+def test_nao_plans_are_3d_line_strips(tmp_path: Path) -> None:
+    cfg = planning_config(
+        tmp_path / "nao",
+        {"name": "mujoco", "control": "cartesian"},
+        {"name": "reach", "max_steps": 5, "min_distance": 0.02, "max_distance": 0.04},
+    )
+    cfg["experiment"]["record_plans"] = 2
+    cfg["model"]["reuse"] = {"name": "cosine", "rho": 0.0, "adaptation": "action_offset"}
+    result = casml_run(cfg)
+    entities, arrays = read_rrd(result.recording), unit_arrays(result, "cem/model/s00")
+    assert arrays["plan_episodes"].tolist() == [1, 2]
+    cuts = np.cumsum(arrays["plan_steps"])[:-1]
+    for e, candidates in zip((1, 2), np.split(arrays["plan_candidates"], cuts), strict=True):
+        base = f"/units/cem/model/s00/plans/3d/e{e}"
+        per_step = strips_per_step(entities, f"{base}/candidates")
+        assert len(per_step) == len(candidates)
+        for t, strips in enumerate(per_step):
+            assert len(strips) == 16
+            np.testing.assert_allclose(np.stack(strips), candidates[t], rtol=1e-6)
+        paths = strips_per_step(entities, f"{base}/executed")
+        assert [len(p[0]) for p in paths] == list(range(1, len(candidates) + 2))
+    views = blueprint_views(result.recording)
+    assert views["plans: 3-D"] == (
+        "3D",
+        [f"+ /units/{u}/plans/3d/**" for u in ("cem/model/s00", "random/s00")],
+    )

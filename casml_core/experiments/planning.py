@@ -152,6 +152,14 @@ class PlanningSection(Section):
         description="When the model learns them: after each episode, or after each step "
         "(a CASML model then refits its HMM scorer at every step).",
     )
+    record_plans: ConfigInt = Field(
+        1,
+        ge=0,
+        le=10_000,
+        description="Planned episodes per unit (the last ones) whose plans are kept: at every "
+        "control step the planner's best candidate rollouts of its last iteration (up to 16; "
+        "sampling MPC only), stored with the unit and shown in the Rerun recording; 0: none.",
+    )
     kd_tree_from: ConfigIntOrNone = Field(
         256,
         ge=0,
@@ -217,6 +225,31 @@ def _stats(values: Sequence[float]) -> float | None:
     return float(np.mean(finite)) if finite else None
 
 
+def _plan_arrays(plans: Sequence[tuple[int, Sequence[Any]]]) -> dict[str, NDArray]:
+    """The kept plans as arrays: every recorded step's candidates, returns and best index.
+
+    Steps that show fewer candidates than the most shown are NaN-padded (their
+    returns too), so one array holds them all.
+    """
+    results = [r for _, episode in plans for r in episode]
+    n_shown = max(len(r.candidates) for r in results)
+    horizon, state_dim = results[0].candidates.shape[1:]
+    candidates = np.full((len(results), n_shown, horizon, state_dim), np.nan)
+    returns = np.full((len(results), n_shown), np.nan)
+    for i, r in enumerate(results):
+        candidates[i, : len(r.candidates)] = r.candidates
+        if r.candidate_returns is not None:
+            returns[i, : len(r.candidates)] = r.candidate_returns
+    best = [0 if r.best is None else int(r.best) for r in results]
+    return {
+        "plan_episodes": np.array([e for e, _ in plans], dtype=np.int64),
+        "plan_steps": np.array([len(episode) for _, episode in plans], dtype=np.int64),
+        "plan_candidates": candidates,
+        "plan_returns": returns,
+        "plan_best": np.array(best, dtype=np.int64),
+    }
+
+
 def load_planning_unit(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
     """Unpack a ``planning`` unit's stored arrays.
 
@@ -233,7 +266,12 @@ def load_planning_unit(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
         arrays of shape (n_episodes,); ``states`` and ``actions``: lists of
         each episode's executed states (steps + 1, state_dim) and actions
         (steps, action_dim); ``plan_ms``: the planning time of every planned
-        step, ms.
+        step, ms; ``plans``: one dict per episode whose plans were kept
+        (``experiment.record_plans``), with ``episode`` (int), ``candidates``
+        of shape (steps, n_shown, horizon + 1, state_dim) (the best rollouts
+        of each control step's last iteration, NaN-padded), ``returns`` of
+        shape (steps, n_shown) and ``best`` of shape (steps,) (the index of
+        each step's best candidate).
     """
     lengths = arrays["lengths"].astype(np.intp)
     states = np.split(arrays["states"], np.cumsum(lengths + 1)[:-1])
@@ -248,7 +286,24 @@ def load_planning_unit(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
         "states": states,
         "actions": actions,
         "plan_ms": arrays["plan_ms"],
+        "plans": _unpack_plans(arrays),
     }
+
+
+def _unpack_plans(arrays: Mapping[str, NDArray]) -> list[dict[str, Any]]:
+    if "plan_episodes" not in arrays:
+        return []
+    cuts = np.cumsum(arrays["plan_steps"])[:-1]
+    return [
+        {"episode": int(e), "candidates": c, "returns": r, "best": b}
+        for e, c, r, b in zip(
+            arrays["plan_episodes"],
+            np.split(arrays["plan_candidates"], cuts),
+            np.split(arrays["plan_returns"], cuts),
+            np.split(arrays["plan_best"], cuts),
+            strict=True,
+        )
+    ]
 
 
 # --------------------------------------------------------------------------- the kind
@@ -407,7 +462,11 @@ class Planning(ExperimentKind):
     def replay(
         self, unit: str, record: Mapping[str, Any], arrays: Mapping[str, NDArray], observers: Any
     ) -> None:
-        """Send every executed episode (role ``sampled``: the simulator's) and the record.
+        """Send the executed episodes (role ``sampled``), the kept plans and the record.
+
+        Each episode whose plans were kept (``experiment.record_plans``) is
+        also sent to :func:`~casml.plugins.hookspecs.casml_plans`: its
+        executed states and, per control step, the candidate rollouts.
 
         Parameters
         ----------
@@ -424,6 +483,16 @@ class Planning(ExperimentKind):
         for e, (states, actions) in enumerate(zip(data["states"], data["actions"], strict=True)):
             observers.trajectory(
                 unit=unit, role="sampled", index=e, states=states, actions=actions, candidates=None
+            )
+        position = {int(e): i for i, e in enumerate(data["episode"])}
+        for kept in data["plans"]:
+            observers.plans(
+                unit=unit,
+                episode=kept["episode"],
+                states=data["states"][position[kept["episode"]]],
+                candidates=kept["candidates"],
+                returns=kept["returns"],
+                best=kept["best"],
             )
         observers.unit_finished(unit=unit, record=dict(record))
 
@@ -487,6 +556,8 @@ class _UnitRun:
         self.trajectories: list[tuple[NDArray, NDArray]] = []
         self.plan_ms: list[float] = []
         self.targets: list[NDArray] = []
+        self.plans: list[tuple[int, list[Any]]] = []
+        self.n_planned_end = int(self.exp["explore_episodes"]) + int(self.exp["episodes"])
 
     def _rng(self, stream: int, e: int) -> np.random.Generator:
         return np.random.default_rng(unit_seed(self.unit.seed, stream, self.k, e))
@@ -621,6 +692,8 @@ class _UnitRun:
         failed: list[float] = []
         learn_steps = self.exp.get("learn", True) and model is not None
         step_wise = learn_steps and self.exp.get("observe", "episode") == "step"
+        first_recorded = self.n_planned_end - int(self.exp.get("record_plans", 1))
+        plans: list[Any] | None = [] if e >= first_recorded else None
         for t in range(task.max_steps):
             action = policy.act(state, t, rng)
             nxt = backend.step(action)
@@ -628,6 +701,8 @@ class _UnitRun:
             total += task.step_reward(backend, state, a, nxt)
             if policy.last is not None and "failed_fraction" in policy.last.extras:
                 failed.append(float(policy.last.extras["failed_fraction"]))
+            if plans is not None and policy.last is not None:
+                plans.append(policy.last)
             if step_wise:
                 model.observe(state, a, nxt, new_episode=t == 0)
             states.append(nxt)
@@ -641,6 +716,8 @@ class _UnitRun:
                 model.observe(S[t], A[t], S[t + 1], new_episode=t == 0)
         extras = dict(getattr(planner, "stats_", {}) or {})
         self._record(e, "plan", S, A, total, task, model, policy.plan_seconds, failed, extras)
+        if plans and all(p.candidates is not None for p in plans):
+            self.plans.append((e, plans))
 
     def _record(
         self,
@@ -718,6 +795,8 @@ class _UnitRun:
         }
         if self.targets:
             arrays["targets"] = np.array(self.targets)
+        if self.plans:
+            arrays.update(_plan_arrays(self.plans))
         case_base = getattr(model, "case_base_", None)
         record = {
             "unit": unit.id,

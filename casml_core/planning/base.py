@@ -457,7 +457,15 @@ class PlanResult:
     n_calls : int
         Batch queries of the dynamics made by this plan.
     candidates : ndarray of shape (n_shown, horizon + 1, state_dim) or None
-        Some candidate rollouts of the last iteration (for the recording).
+        Some candidate rollouts of the last iteration (for the recording):
+        the ``n_shown`` with the highest predicted returns, best first
+        (sampling MPC: ``min(16, n_candidates)``); None for a planner without
+        rollouts.
+    candidate_returns : ndarray of shape (n_shown,) or None
+        Their predicted returns, in the task's reward units.
+    best : int or None
+        The index in ``candidates`` of the best rollout of the last iteration
+        (0: they are sorted); None without candidates.
     extras : dict
         Planner-specific numbers (failed rollouts, iterations...).
     """
@@ -468,6 +476,8 @@ class PlanResult:
     value: float = math.nan
     n_calls: int = 0
     candidates: NDArray | None = None
+    candidate_returns: NDArray | None = None
+    best: int | None = None
     extras: dict[str, Any] = field(default_factory=dict)
 
 

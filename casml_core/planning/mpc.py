@@ -146,7 +146,10 @@ class _SamplingMPC(_Planner):
             mean, std = self._update(mean, std, candidates, returns, half)
         chosen = self._chosen(mean, best_plan)
         self._mean = chosen.copy()
-        shown = None if states is None else states[np.argsort(-returns)[:_SHOWN]]
+        shown = shown_returns = None
+        if states is not None:
+            top = np.argsort(-returns, kind="stable")[:_SHOWN]
+            shown, shown_returns = states[top], returns[top]
         return PlanResult(
             action=chosen[0].copy(),
             plan=chosen.copy(),
@@ -154,6 +157,8 @@ class _SamplingMPC(_Planner):
             value=best_return,
             n_calls=dynamics.n_calls - calls0,
             candidates=shown,
+            candidate_returns=shown_returns,
+            best=None if shown is None else 0,
             extras={"failed_fraction": failed_fraction, "iterations": p.iterations},
         )
 
