@@ -294,6 +294,25 @@ class PybulletNaoBackend(NaoArmBackend):
         )  # fmt: skip
         return np.array(linear)
 
+    def _sim_snapshot(self) -> Any:
+        """The arm joints' positions and velocities (rad, rad/s), for :meth:`snapshot`.
+
+        They are the whole dynamic state of the fixed-base arm: the motors'
+        targets are set again before every cycle (:meth:`_sim_cycle`), and
+        with no contacts nothing warm-starts the solver, so a backend restored
+        from them steps bit for bit as the original would (tested).  Plain
+        floats rather than ``saveState``, whose states live in one physics
+        client, so another backend (the oracle's clone) can restore them.
+        """
+        states = self._p.getJointStates(self.body, self._joints, physicsClientId=self.client)
+        return tuple((float(s[0]), float(s[1])) for s in states)
+
+    def _sim_restore(self, state: Any) -> None:
+        """Set every arm joint's position and velocity (``resetJointState``) from a snapshot."""
+        p, cid = self._p, self.client
+        for joint, (angle, velocity) in zip(self._joints, state, strict=True):
+            p.resetJointState(self.body, joint, angle, velocity, physicsClientId=cid)
+
     def _close_sim(self) -> None:
         # getattr: also called (from __del__) on a backend whose __init__ failed
         p = getattr(self, "_p", None)

@@ -313,40 +313,55 @@ def test_reach_task_on_the_nao(control):
         assert task.outcome(state)["success"] == bool(np.linalg.norm(hand - task.target) <= 0.01)
 
 
-def test_nao_snapshot_restores_the_episode_bit_for_bit():
-    kwargs = {"control": "joint"}
-    with casml.make_backend("mujoco", **kwargs) as a, casml.make_backend("mujoco", **kwargs) as b:
+NAO_CONTROLS = [("joint", 5, 0.03), ("cartesian", 3, 0.004)]  # control, action_dim, a step
+
+
+@pytest.mark.parametrize("simulator", ["mujoco", "pybullet"])
+@pytest.mark.parametrize(("control", "action_dim", "step"), NAO_CONTROLS)
+def test_nao_snapshot_restores_the_episode_bit_for_bit(simulator, control, action_dim, step):
+    # noisy servos and sensors: the restored generator and noise state must continue too
+    kwargs = {"control": control, "servo_noise": 0.002, "sensor_noise": 0.0005}
+    with (
+        casml.make_backend(simulator, **kwargs) as a,
+        casml.make_backend(simulator, **kwargs) as b,
+    ):
         a.reset(seed=SEED)
         b.reset(seed=SEED + 1)
         rng = np.random.default_rng(SEED)
-        for _ in range(3):
-            a.step(rng.uniform(-0.03, 0.03, 5))
+        for _ in range(20):
+            a.step(rng.uniform(-step, step, action_dim))
         snapshot = a.snapshot()
-        actions = rng.uniform(-0.03, 0.03, (6, 5))
+        actions = rng.uniform(-step, step, (15, action_dim))
         first = np.array([a.step(x) for x in actions])
-        b.restore(snapshot)
-        again = np.array([b.step(x) for x in actions])
-        np.testing.assert_array_equal(first, again)
-        with casml.make_backend("mujoco") as other:
+        for backend in (b, b, a):  # into another backend, twice, and back into the first
+            backend.restore(snapshot)
+            again = np.array([backend.step(x) for x in actions])
+            np.testing.assert_array_equal(first, again)
+        assert not np.array_equal(first[0], first[1])  # the arm moved
+        with casml.make_backend(simulator) as other:
             other.reset(seed=0)
             with pytest.raises(ValueError, match="other parameters"):
                 other.restore(snapshot)
 
 
-def test_nao_oracle_plans_on_the_simulator():
+@pytest.mark.parametrize("simulator", ["mujoco", "pybullet"])
+@pytest.mark.parametrize("control", ["joint", "cartesian"])
+def test_nao_oracle_plans_on_the_simulator(simulator, control):
     from casml.planning.oracle import NaoSnapshotOracle, make_oracle
 
+    action_dim, step = {"joint": (5, 0.03), "cartesian": (3, 0.004)}[control]
+
     def factory():
-        return casml.make_backend("mujoco", control="joint")
+        return casml.make_backend(simulator, control=control)
 
     with factory() as backend:
         state = backend.reset(seed=SEED)
         oracle = make_oracle(backend, factory)
         assert isinstance(oracle, NaoSnapshotOracle)
         oracle.sync(backend)
-        actions = np.random.default_rng(SEED).uniform(-0.03, 0.03, (3, 4, 5))
+        actions = np.random.default_rng(SEED).uniform(-step, step, (3, 4, action_dim))
         states, ok = oracle.rollout(state, actions, np.random.default_rng(0), "mean")
-        assert ok.all() and states.shape == (3, 5, 8)
+        assert ok.all() and states.shape == (3, 5, len(state))
         snapshot = backend.snapshot()
         truth = np.array([backend.step(a) for a in actions[1]])
         np.testing.assert_array_equal(states[1, 1:], truth)  # the oracle is the simulator

@@ -15,12 +15,13 @@ a backend:
     A second copy of the environment whose ``unwrapped.state`` is set to the
     episode's before each rollout, stepped one candidate after another (no
     vectorised equations): general and slow.
-``NaoSnapshotOracle`` (the MuJoCo Nao arm)
-    A second backend with the same parameters, its simulation (``MjData``
-    copied by ``mujoco.mj_copyData``), joint command, servo noise state and
-    random generator set to the episode's before each candidate sequence,
-    which it then steps; sequential too.  It needs the backend's
-    ``snapshot()`` / ``restore()``; see :func:`make_oracle`.
+``NaoSnapshotOracle`` (the MuJoCo or PyBullet Nao arm, Cartesian or joint control)
+    A second backend with the same parameters, its simulation (MuJoCo:
+    ``MjData`` copied by ``mujoco.mj_copyData``; PyBullet: every arm joint's
+    position and velocity, set with ``resetJointState``), joint command,
+    servo noise state and random generator set to the episode's before each
+    candidate sequence, which it then steps; sequential too.  It needs the
+    backend's ``snapshot()`` / ``restore()``; see :func:`make_oracle`.
 """
 
 from __future__ import annotations
@@ -238,12 +239,13 @@ class GymStateOracle:
 
 
 class NaoSnapshotOracle:
-    """The MuJoCo Nao arm cloned by snapshots: a second backend, restored per sequence.
+    """The Nao arm cloned by snapshots: a second backend, restored per sequence.
 
     Parameters
     ----------
-    backend : casml.backends.mujoco_nao.MujocoNaoBackend
-        The episode's backend; it must offer ``snapshot()`` and ``restore()``.
+    backend : casml.backends.nao_arm.NaoArmBackend
+        The episode's backend (MuJoCo or PyBullet); it must offer
+        ``snapshot()`` and ``restore()``.
     factory : callable
         Builds the second backend (same parameters).
 
@@ -266,7 +268,7 @@ class NaoSnapshotOracle:
 
         Parameters
         ----------
-        backend : casml.backends.mujoco_nao.MujocoNaoBackend
+        backend : casml.backends.nao_arm.NaoArmBackend
         """
         self._snapshot = backend.snapshot()
 
