@@ -19,8 +19,10 @@ with the number of rows), so ``successors_batch(S, A)[q]`` equals
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Any, ClassVar, Self
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,6 +34,10 @@ from casml.errors import ConfigError, ConfigIssue, NoPrediction
 from casml.successors import Successors, SuccessorsBatch
 from casml.trajectory import Trajectory, as_finite_array
 from casml.validation import check_generator
+
+if TYPE_CHECKING:
+    from casml.persistence import SavedState
+    from casml.protocols import SpaceInfo
 
 __all__ = ["DeltaModel", "gaussian_offsets"]
 
@@ -94,6 +100,13 @@ class DeltaModel(BaseEstimator):
     candidate state changes of standardised queries, shape (n_queries,
     n_candidates, state_dim)) and ``_sizes()`` (``(n_cases,
     n_parameters)``).
+
+    A fitted model is saved (:meth:`save`, :func:`casml.load_model`) as
+    its parameters, its random streams' entropy, the experiences it learned
+    and what ``_fitted_state()`` returns (the arrays it predicts from: a
+    subclass that keeps scikit-learn estimators extracts them there and
+    rebuilds them in ``_restore_fitted``); the default refits from the saved
+    experiences, which is exact for a deterministic refit.
 
     Attributes
     ----------
@@ -192,14 +205,18 @@ class DeltaModel(BaseEstimator):
         if self._stale:
             self._refit_all()
 
-    def _refit_all(self) -> None:
-        n = self.n_observations_
-        x, y = self._x[:n], self._y[:n]
+    def _standardise(self) -> NDArray:
+        """Set the inputs' standardisation from the experiences; return them standardised."""
+        x = self._x[: self.n_observations_]
         self.x_mean_ = x.mean(axis=0)
         std = x.std(axis=0)
         self.x_scale_ = np.where(std > 0, std, 1.0)
         self.initial_states_ = np.array(self._initial).reshape(-1, self.state_dim_)
-        self._refit((x - self.x_mean_) / self.x_scale_, y)
+        standardised: NDArray = (x - self.x_mean_) / self.x_scale_
+        return standardised
+
+    def _refit_all(self) -> None:
+        self._refit(self._standardise(), self._y[: self.n_observations_])
         self._stale = False
 
     def fit(self, trajectories: Iterable[Trajectory]) -> Self:
@@ -413,3 +430,149 @@ class DeltaModel(BaseEstimator):
 
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "n_observations_")
+
+    # ------------------------------------------------------------------ saving
+    def _fitted_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """What the fitted regression predicts from, beyond the experiences (default: nothing)."""
+        return {}, {}
+
+    def _restore_fitted(
+        self, x: NDArray, meta: Mapping[str, Any], arrays: Mapping[str, NDArray]
+    ) -> None:
+        """Rebuild the fitted regression from :meth:`_fitted_state`'s output (default: refit).
+
+        ``x`` holds the standardised inputs of every experience.
+        """
+        self._refit(x, self._y[: self.n_observations_])
+
+    def save(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        metadata: SpaceInfo | None = None,
+        info: Mapping[str, Any] | None = None,
+    ) -> Path:
+        """Write the fitted model to one ``.npz`` file, atomically (no pickle).
+
+        :func:`casml.load_model` reads it back into a model whose
+        :meth:`successors` and :meth:`successors_batch` answer bit for bit
+        as this one's, and that learns on (:meth:`observe`) alike.
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file (``.npz``); its folder is created if missing.
+        metadata : casml.SpaceInfo, optional
+            Names, units and bounds of the states and actions, kept in the header.
+        info : mapping, optional
+            JSON-able provenance kept in the header.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
+        from casml.persistence import save_model
+
+        return save_model(self, path, name=self.name, metadata=metadata, info=info)
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """The fitted model as plain data: a JSON-able dict and named arrays.
+
+        A model that learned since its last fit (:meth:`observe`) is refitted
+        first, as the next query would.
+
+        Returns
+        -------
+        meta : dict
+            ``params`` (the config section without the name),
+            ``random_state``, ``entropy`` (the seed of the model's random
+            streams, a decimal string: refits draw the same offsets and
+            subsets), ``n_observations``, ``has_last`` and ``fitted`` (the
+            subclass's own JSON state).
+        arrays : dict of str to ndarray
+            ``inputs`` (n_observations, state_dim + action_dim), ``deltas``
+            (n_observations, state_dim), ``initial_states`` (n_episodes,
+            state_dim), ``last_state`` (state_dim,) or (0,), and the
+            subclass's arrays as ``fitted.<name>``.
+        """
+        self._ensure_fitted()
+        n = self.n_observations_
+        fitted_meta, fitted_arrays = self._fitted_state()
+        config = self.get_config()
+        config.pop("name")
+        meta = {
+            "params": config,
+            "random_state": None if self.random_state is None else int(self.random_state),  # type: ignore[attr-defined]
+            "entropy": str(self._entropy),
+            "n_observations": int(n),
+            "has_last": self._last is not None,
+            "fitted": fitted_meta,
+        }
+        arrays = {
+            "inputs": self._x[:n].copy(),
+            "deltas": self._y[:n].copy(),
+            "initial_states": np.array(self._initial).reshape(-1, self.state_dim_),
+            "last_state": self._last.copy() if self._last is not None else np.empty(0),
+            **{"fitted." + k: np.asarray(v) for k, v in fitted_arrays.items()},
+        }
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, state: SavedState) -> Self:
+        """Rebuild a fitted model from a saved one (the hook of :func:`casml.load_model`).
+
+        Parameters
+        ----------
+        state : casml.persistence.SavedState
+            The file's header and arrays, checked against each other.
+
+        Returns
+        -------
+        DeltaModel
+            The fitted model.
+
+        Raises
+        ------
+        casml.ModelFileError
+            For a state whose parameters or arrays disagree with the header.
+        """
+        meta = state.meta
+        ds, da = int(state.header["state_dim"]), int(state.header["action_dim"])
+        for key in ("params", "entropy", "n_observations", "has_last", "fitted"):
+            if key not in meta:
+                raise state.error(f"state.{key}", "missing from the saved model's state")
+        try:
+            params = cls.Params(**meta["params"]).model_dump()  # JSON lists back to tuples
+            model = cls(**params, random_state=meta["random_state"])
+            model._start(ds, da)
+            model._entropy = int(meta["entropy"])
+        except ValidationError as exc:
+            raise state.error("state.params", str(_issues(exc))) from None
+        except (TypeError, ValueError) as exc:
+            raise state.error("state.params", str(exc)) from None
+        arrays = state.arrays
+        n = meta["n_observations"]
+        expected = {
+            "inputs": (n, ds + da),
+            "deltas": (n, ds),
+            "last_state": (ds,) if meta["has_last"] else (0,),
+        }
+        for name, shape in expected.items():
+            if name not in arrays or arrays[name].shape != shape:
+                got = arrays[name].shape if name in arrays else "nothing"
+                raise state.error(name, f"expected an array of shape {shape}, got {got}")
+        initial = arrays.get("initial_states")
+        if initial is None or initial.ndim != 2 or initial.shape[1] != ds:
+            raise state.error("initial_states", f"expected an array of shape (n_episodes, {ds})")
+        model._append(arrays["inputs"], arrays["deltas"])
+        model._initial = [row.copy() for row in initial]
+        model._last = arrays["last_state"].copy() if meta["has_last"] else None
+        x = model._standardise()
+        fitted = {k[len("fitted.") :]: v for k, v in arrays.items() if k.startswith("fitted.")}
+        try:
+            model._restore_fitted(x, meta["fitted"], fitted)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise state.error("fitted", f"cannot rebuild the fitted {cls.name}: {exc}") from None
+        model._stale = False
+        return model

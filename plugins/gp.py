@@ -40,6 +40,8 @@ Use it in a run config::
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,12 +49,18 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg import solve_triangular
 from sklearn.exceptions import ConvergenceWarning as SklearnConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, WhiteKernel
 
 from casml.errors import ConvergenceWarning
 from casml.plugins._baseline import DeltaModel, gaussian_offsets
 
 __all__ = ["GaussianProcess", "GaussianProcessParams"]
+
+
+def _json_value(value: Any) -> Any:
+    """A hyperparameter's value as JSON: a float, or a list of floats (an ARD length scale)."""
+    array = np.asarray(value, dtype=float)
+    return array.tolist() if array.ndim else float(array)
 
 
 class GaussianProcessParams(BaseModel):
@@ -108,7 +116,11 @@ class GaussianProcess(DeltaModel):
     Attributes
     ----------
     regressors_ : list of sklearn.gaussian_process.GaussianProcessRegressor
-        The fitted GPs: one per state dimension, or one (``shared_kernel``).
+        The fitted GPs: one per state dimension, or one (``shared_kernel``);
+        only after a fit in this process (a loaded model predicts from
+        ``kernels_`` and the saved weights).
+    kernels_ : list of sklearn.gaussian_process.kernels.Kernel
+        Their kernels with the fitted hyperparameters.
     train_index_ : ndarray of intp
         Which experiences the GPs were trained on.
     y_mean_, y_scale_ : ndarray of shape (state_dim,)
@@ -163,7 +175,7 @@ class GaussianProcess(DeltaModel):
         self.n_restarts = n_restarts
         self.random_state = random_state
 
-    def _kernel(self, n_inputs: int) -> object:
+    def _kernel(self, n_inputs: int) -> Kernel:
         scale = np.ones(n_inputs) if self.params_.ard else 1.0
         return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(scale, (1e-2, 1e3)) + WhiteKernel(
             1e-2, (1e-10, 1e1)
@@ -205,7 +217,10 @@ class GaussianProcess(DeltaModel):
                 and "close to the specified" not in str(w.message)
             ]
             regressors.append(gp)
-            inverse_factors.append(solve_triangular(gp.L_, np.eye(len(x)), lower=True))
+            # C order, as a loaded model holds it: einsum sums in an order that follows the layout
+            inverse_factors.append(
+                np.ascontiguousarray(solve_triangular(gp.L_, np.eye(len(x)), lower=True))
+            )
         if caught:
             warnings.warn(
                 f"gp: the hyperparameter fit of {len(caught)} GP(s) reported: {caught[0]}",
@@ -214,18 +229,63 @@ class GaussianProcess(DeltaModel):
             )
         self.regressors_ = regressors
         self.train_index_ = index
+        self.kernels_ = [gp.kernel_ for gp in regressors]
+        self._train_x = x
+        self._alphas = [np.ascontiguousarray(gp.alpha_.reshape(len(x), -1)) for gp in regressors]
         self._inverse_factors = inverse_factors
         self.offsets_ = gaussian_offsets(params.n_candidates, self.state_dim_, self._rng(0))
+
+    def _fitted_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """The fitted GPs as data: hyperparameters, weights, inverse factors, offsets.
+
+        The kernels' hyperparameters are kept as their values (not as
+        ``theta``, their logarithms, whose round trip could change a bit).
+        """
+        meta = {
+            "hyperparameters": [
+                {h.name: _json_value(kernel.get_params()[h.name]) for h in kernel.hyperparameters}
+                for kernel in self.kernels_
+            ]
+        }
+        arrays: dict[str, NDArray] = {
+            "train_index": self.train_index_,
+            "y_mean": self.y_mean_,
+            "y_scale": self.y_scale_,
+            "offsets": self.offsets_,
+        }
+        for k, (alpha, inverse) in enumerate(zip(self._alphas, self._inverse_factors, strict=True)):
+            arrays[f"alpha{k}"] = alpha
+            arrays[f"inverse_factor{k}"] = inverse
+        return meta, arrays
+
+    def _restore_fitted(
+        self, x: NDArray, meta: Mapping[str, Any], arrays: Mapping[str, NDArray]
+    ) -> None:
+        """Rebuild the predictor from :meth:`_fitted_state` (no hyperparameter fit)."""
+        self.train_index_ = arrays["train_index"].astype(np.intp)
+        self.y_mean_, self.y_scale_ = arrays["y_mean"], arrays["y_scale"]
+        self.offsets_ = arrays["offsets"]
+        self._train_x = x[self.train_index_]
+        self.kernels_, self._alphas, self._inverse_factors = [], [], []
+        for k, values in enumerate(meta["hyperparameters"]):
+            kernel = self._kernel(x.shape[1])
+            kernel.set_params(
+                **{name: v if isinstance(v, float) else np.asarray(v) for name, v in values.items()}
+            )
+            self.kernels_.append(kernel)
+            self._alphas.append(arrays[f"alpha{k}"])
+            self._inverse_factors.append(arrays[f"inverse_factor{k}"])
 
     def _moments(self, x: NDArray) -> tuple[NDArray, NDArray]:
         """Predictive mean and variance of ``Δs`` (state units), per standardised query."""
         means, variances = [], []
-        for gp, inverse in zip(self.regressors_, self._inverse_factors, strict=True):
-            k_x = gp.kernel_(x, gp.X_train_)  # (n_queries, n_train); the white term is 0 here
-            alpha = gp.alpha_.reshape(len(gp.X_train_), -1)
+        for kernel, alpha, inverse in zip(
+            self.kernels_, self._alphas, self._inverse_factors, strict=True
+        ):
+            k_x = kernel(x, self._train_x)  # (n_queries, n_train); the white term is 0 here
             means.append(np.einsum("qn,nk->qk", k_x, alpha))
             v = np.einsum("qn,mn->qm", k_x, inverse)
-            variance = gp.kernel_.diag(x) - np.einsum("qm,qm->q", v, v)
+            variance = kernel.diag(x) - np.einsum("qm,qm->q", v, v)
             variances.append(np.clip(variance, 0.0, None)[:, None])
         mean = np.hstack(means) if len(means) > 1 else means[0]
         var = np.hstack(variances) if len(variances) > 1 else variances[0]
@@ -239,7 +299,10 @@ class GaussianProcess(DeltaModel):
     def _sizes(self) -> tuple[int, int]:
         n = len(self.train_index_)
         p = self.state_dim_ + self.action_dim_
-        per_gp = [n * n + gp.alpha_.size + len(gp.kernel_.theta) for gp in self.regressors_]
+        per_gp = [
+            n * n + alpha.size + len(kernel.theta)
+            for kernel, alpha in zip(self.kernels_, self._alphas, strict=True)
+        ]
         return n, n * p + sum(per_gp)
 
     def predict_gaussian(self, states: ArrayLike, actions: ArrayLike) -> tuple[NDArray, NDArray]:

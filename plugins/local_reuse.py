@@ -322,7 +322,14 @@ class LocalLinearReuse(Strategy):
     def _jacobians(self, case_base: CaseBase, cases: NDArray) -> NDArray:
         cache = self._cache
         n = len(case_base)
-        if cache is None or cache.case_base() is not case_base or n < cache.n_done:
+        if cache is not None and cache.case_base is None and n >= cache.n_done:
+            cache.case_base = weakref.ref(case_base)  # restored by set_state: bind it
+        if (
+            cache is None
+            or cache.case_base is None
+            or cache.case_base() is not case_base
+            or n < cache.n_done
+        ):
             cache = self._cache = self._full_fit(case_base)
         elif n > cache.n_done:
             if n >= cache.n_full * (1.0 + self.params.refresh):
@@ -330,6 +337,64 @@ class LocalLinearReuse(Strategy):
             else:
                 cache.extend(case_base, self)
         return cache.values[cases]
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """The Jacobians fitted so far, for a saved model.
+
+        They depend on when each case was fitted (a case fitted before a
+        later full refit keeps the standardisation of its time), so they are
+        saved rather than refitted: a loaded model adapts bit for bit as
+        the saved one would.
+
+        Returns
+        -------
+        meta : dict
+            ``n_refits``, and ``n_full`` / ``n_done`` (cases at the last full
+            fit, cases fitted) when Jacobians have been fitted.
+        arrays : dict of str to ndarray
+            ``jacobians`` (n_done, state_dim, action_dim), ``prior``
+            (1 + n_regressors, state_dim) and the standardisation
+            ``s_mean``, ``s_std`` (state_dim,), ``a_mean``, ``a_std``
+            (action_dim,); empty before the first adapted query.
+        """
+        cache = self._cache
+        meta: dict[str, Any] = {"n_refits": int(self.n_refits_)}
+        if cache is None:
+            return meta, {}
+        meta.update(n_full=int(cache.n_full), n_done=int(cache.n_done))
+        arrays = {
+            "jacobians": cache.values[: cache.n_done],
+            "prior": cache.prior,
+            "s_mean": cache.s_mean,
+            "s_std": cache.s_std,
+            "a_mean": cache.a_mean,
+            "a_std": cache.a_std,
+        }
+        return meta, arrays
+
+    def set_state(self, meta: dict[str, Any], arrays: dict[str, NDArray]) -> None:
+        """Restore what :meth:`get_state` returned.
+
+        The Jacobians are bound to the first case base they are used with
+        (the loaded model's), provided it has at least ``n_done`` cases.
+
+        Parameters
+        ----------
+        meta : dict
+            As :meth:`get_state` returns it.
+        arrays : dict of str to ndarray
+            As :meth:`get_state` returns them.
+        """
+        self.n_refits_ = int(meta["n_refits"])
+        if "n_done" not in meta:
+            self._cache = None
+            return
+        cache = _JacobianCache(
+            None, arrays["s_mean"], arrays["s_std"], arrays["a_mean"], arrays["a_std"]
+        )
+        cache.n_full, cache.n_done = int(meta["n_full"]), int(meta["n_done"])
+        cache.values, cache.prior = arrays["jacobians"].copy(), arrays["prior"].copy()
+        self._cache = cache
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -390,18 +455,20 @@ class _JacobianCache:
 
     def __init__(
         self,
-        case_base: CaseBase,
+        case_base: CaseBase | None,
         s_mean: NDArray,
         s_std: NDArray,
         a_mean: NDArray,
         a_std: NDArray,
     ) -> None:
-        self.case_base = weakref.ref(case_base)
+        # None: restored from a saved model, bound to the first case base it serves
+        self.case_base = None if case_base is None else weakref.ref(case_base)
         self.s_mean, self.s_std, self.a_mean, self.a_std = s_mean, s_std, a_mean, a_std
-        self.n_full = len(case_base)
+        ds, da = len(s_mean), len(a_mean)
+        self.n_full = 0 if case_base is None else len(case_base)
         self.n_done = 0
-        self.values = np.zeros((0, case_base.state_dim, case_base.action_dim))
-        self.prior = np.zeros((0, case_base.state_dim))
+        self.values = np.zeros((0, ds, da))
+        self.prior = np.zeros((0, ds))
 
     def regressors(self, states: NDArray, actions: NDArray, which: str) -> NDArray:
         """Standardised (s, a) ("state_action"), a ("action") or s ("state")."""

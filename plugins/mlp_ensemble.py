@@ -36,7 +36,8 @@ Use it in a run config::
 from __future__ import annotations
 
 import warnings
-from typing import Annotated, Literal
+from collections.abc import Mapping
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -115,7 +116,11 @@ class MLPEnsemble(DeltaModel):
     Attributes
     ----------
     members_ : list of sklearn.neural_network.MLPRegressor
-        The fitted networks.
+        The fitted networks; only after a fit in this process (a loaded
+        model predicts from ``layers_``).
+    layers_ : list of list of (ndarray, ndarray)
+        Per member, each layer's weights (n_in, n_out) and biases (n_out,):
+        what the model predicts from.
     residual_std_ : ndarray of shape (n_members, state_dim)
         Each member's residual standard deviation ``σ_m``, state units.
     y_mean_, y_scale_ : ndarray of shape (state_dim,)
@@ -200,9 +205,13 @@ class MLPEnsemble(DeltaModel):
             members.append(net)
             left_out = np.setdiff1d(np.arange(n), sample)
             rows = left_out if len(left_out) >= 2 else np.arange(n)
-            error = self._forward(net, x[rows]) - targets[rows]
+            layers = list(zip(net.coefs_, net.intercepts_, strict=True))
+            error = self._forward(layers, x[rows]) - targets[rows]
             residual.append(np.sqrt((error * error).mean(axis=0)) * self.y_scale_)
         self.members_ = members
+        self.layers_ = [
+            [(w, b) for w, b in zip(net.coefs_, net.intercepts_, strict=True)] for net in members
+        ]
         self.residual_std_ = np.array(residual)
         r = params.residual_samples
         self.offsets_ = (
@@ -211,20 +220,46 @@ class MLPEnsemble(DeltaModel):
             else np.zeros((1, self.state_dim_))
         )
 
-    def _forward(self, net: MLPRegressor, x: NDArray) -> NDArray:
+    def _forward(self, layers: list[tuple[NDArray, NDArray]], x: NDArray) -> NDArray:
         """A member's standardised prediction, row by row independent (no BLAS product)."""
         h = x
-        last = len(net.coefs_) - 1
-        for i, (w, b) in enumerate(zip(net.coefs_, net.intercepts_, strict=True)):
+        last = len(layers) - 1
+        relu = self.params_.activation == "relu"
+        for i, (w, b) in enumerate(layers):
             h = np.einsum("qi,ij->qj", h, w) + b
             if i < last:
-                h = np.maximum(h, 0.0) if net.activation == "relu" else np.tanh(h)
+                h = np.maximum(h, 0.0) if relu else np.tanh(h)
         return h.reshape(len(x), -1)
 
     def _member_means(self, x: NDArray) -> NDArray:
         """Each member's ``Δs`` in state units, shape (n_queries, n_members, state_dim)."""
-        out = np.stack([self._forward(net, x) for net in self.members_], axis=1)
+        out = np.stack([self._forward(layers, x) for layers in self.layers_], axis=1)
         return self.y_mean_ + out * self.y_scale_
+
+    def _fitted_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """The fitted members as data: every layer's weights and biases, the residuals."""
+        arrays: dict[str, NDArray] = {
+            "y_mean": self.y_mean_,
+            "y_scale": self.y_scale_,
+            "residual_std": self.residual_std_,
+            "offsets": self.offsets_,
+        }
+        for m, layers in enumerate(self.layers_):
+            for i, (w, b) in enumerate(layers):
+                arrays[f"member{m}.weights{i}"] = w
+                arrays[f"member{m}.biases{i}"] = b
+        return {"n_layers": [len(layers) for layers in self.layers_]}, arrays
+
+    def _restore_fitted(
+        self, x: NDArray, meta: Mapping[str, Any], arrays: Mapping[str, NDArray]
+    ) -> None:
+        """Rebuild the members from :meth:`_fitted_state` (no training)."""
+        self.y_mean_, self.y_scale_ = arrays["y_mean"], arrays["y_scale"]
+        self.residual_std_, self.offsets_ = arrays["residual_std"], arrays["offsets"]
+        self.layers_ = [
+            [(arrays[f"member{m}.weights{i}"], arrays[f"member{m}.biases{i}"]) for i in range(n)]
+            for m, n in enumerate(meta["n_layers"])
+        ]
 
     def _deltas(self, x: NDArray) -> NDArray:
         means = self._member_means(x)
@@ -235,11 +270,7 @@ class MLPEnsemble(DeltaModel):
         return out
 
     def _sizes(self) -> tuple[int, int]:
-        weights = sum(
-            w.size + b.size
-            for net in self.members_
-            for w, b in zip(net.coefs_, net.intercepts_, strict=True)
-        )
+        weights = sum(w.size + b.size for layers in self.layers_ for w, b in layers)
         return 0, int(weights + self.residual_std_.size)
 
     def predict_members(self, states: ArrayLike, actions: ArrayLike) -> NDArray:

@@ -235,9 +235,12 @@ def test_fit_refusals(tmp_path, capsys, data_file):
     config = model_yaml(tmp_path, "modle: {}\n")
     code, _, err = cli(capsys, "fit", str(data_file), "--config", str(config), "--out", str(out))
     assert code == 2 and "did you mean 'model'" in err
-    config = model_yaml(tmp_path, "model: {name: gp}\n")
-    code, _, err = cli(capsys, "fit", str(data_file), "--config", str(config), "--out", str(out))
-    assert code == 2 and "model 'gp' cannot be saved" in err
+    config = model_yaml(tmp_path, "model: {name: knn_gaussian, k: 3}\n")  # a baseline saves too
+    baseline = tmp_path / "knn.npz"
+    code, _, err = cli(
+        capsys, "fit", str(data_file), "--config", str(config), "--out", str(baseline)
+    )
+    assert code == 0 and casml.load_model(baseline).get_params()["k"] == 3
     code, _, err = cli(capsys, "fit", str(data_file), "--set", "model.x=1", "--out", str(out))
     assert code == 2 and "--set: needs --config" in err
     code, _, err = cli(capsys, "fit", "minari:none/none-v0", "--out", str(out))

@@ -366,9 +366,9 @@ def test_an_unknown_model_name(saved):
     refused(path, "model", r"unknown transition model 'casmll'.*did you mean 'casml'")
 
 
-def test_a_model_class_without_from_state(saved):
+def test_a_file_relabelled_as_another_model(saved):
     path = rewrite(saved, lambda h, a: h.update(model="knn_gaussian"))
-    refused(path, "model", "no from_state classmethod")
+    refused(path, "state.entropy", "missing from the saved model.s state")
 
 
 def test_arrays_that_disagree_with_the_header(saved):
@@ -620,11 +620,26 @@ def test_another_registered_model_saves_and_loads_through_the_registry(tmp_path)
     refused(bad, "state.step", "expected float", registry=registry)
 
 
+class WriteOnlyModel(ConstantModel):
+    """A plugin's model that saves itself but cannot be loaded: no from_state."""
+
+    from_state = None  # type: ignore[assignment]
+
+
+def test_a_model_class_without_from_state(tmp_path):
+    registry = registry_with(models=(("write_only", WriteOnlyModel),))
+    path = save_model(WriteOnlyModel().fit(synthetic()), tmp_path / "w.npz", name="write_only")
+    refused(path, "model", "no from_state classmethod", registry=registry)
+
+
 def test_a_model_without_the_hooks_is_not_saved(tmp_path):
     from casml.plugins.knn_gaussian import KNNGaussian
 
-    model = KNNGaussian().fit(synthetic())
-    with pytest.raises(ModelFileError, match=r"KNNGaussian cannot be saved.*get_state"):
+    class Unsaveable(KNNGaussian):
+        get_state = None  # type: ignore[assignment]
+
+    model = Unsaveable().fit(synthetic())
+    with pytest.raises(ModelFileError, match=r"Unsaveable cannot be saved.*get_state"):
         save_model(model, tmp_path / "k.npz")
 
 
