@@ -32,7 +32,7 @@ ENFORCED_ON_FUNCTIONS = {"PR01"}
 
 def _modules() -> list[str]:
     names = [f"casml.{m.name}" for m in pkgutil.iter_modules(casml.__path__)]
-    for sub in ("backends", "experiments", "plugins", "schemas"):
+    for sub in ("backends", "datasets", "experiments", "planning", "plugins", "schemas"):
         package = importlib.import_module(f"casml.{sub}")
         names += [f"casml.{sub}.{m.name}" for m in pkgutil.iter_modules(package.__path__)]
     return sorted(n for n in names if not n.rsplit(".", 1)[1].startswith("_"))
