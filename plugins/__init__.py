@@ -6,16 +6,20 @@ from casml.plugins.local_reuse import LocalLinearReuse
 from casml.plugins.retention import CASMLRetention
 from casml.plugins.retrieval import KNNRetrieval, RadiusRetrieval
 from casml.plugins.reuse import CosineReuse
+from casml.plugins.scorers import DeltaKDEScorer, JointHMMScorer, UniformScorer
 from casml.plugins.scoring import HMMScorer
 
 __all__ = [
     "BUILTIN_STRATEGIES",
     "CASMLRetention",
     "CosineReuse",
+    "DeltaKDEScorer",
     "HMMScorer",
+    "JointHMMScorer",
     "KNNRetrieval",
     "LocalLinearReuse",
     "RadiusRetrieval",
+    "UniformScorer",
 ]
 
 BUILTIN_STRATEGIES = (
@@ -25,4 +29,7 @@ BUILTIN_STRATEGIES = (
     LocalLinearReuse,
     CASMLRetention,
     HMMScorer,
+    UniformScorer,
+    DeltaKDEScorer,
+    JointHMMScorer,
 )

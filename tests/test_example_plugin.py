@@ -101,7 +101,7 @@ def test_the_example_is_discovered_through_its_entry_point(manager):
         "experiment": ["one_step"],
     }
     registry = manager.registry
-    assert registry.names("scoring") == ["hmm", "kde"]
+    assert registry.names("scoring") == ["delta_kde", "hmm", "hmm_joint", "kde", "uniform"]
     assert "two_link_arm" in registry.names("backend")
     assert {"casml", "linear_gaussian"} <= set(registry.names("model"))
     assert registry.owner("model", "linear_gaussian") == "example"
