@@ -1,0 +1,59 @@
+# Scorers compared (issue 11, part 2) on the paper's Nao arm: the Figure-4
+# model of configs/paper/fig4.yaml (radius 1 mm, rho 0.97, tau 5 mm, sigma 1 mm,
+# policy 'lift', 50 training trajectories, MuJoCo), five times, differing only
+# in how the candidates of a query are weighed.
+#
+#   casml run configs/compare/scorers_nao.yaml     (2 min 19 s wall on 2 cores, 1,000 units)
+#
+# 50 instances, as Figure 4 has.  Every model of an instance learns from the
+# same 50 simulator trajectories (budget b: the first b of them) and is scored
+# on the same 10 held-out ones: energy score and 90 % coverage of the one-step
+# successor distributions at the 740 held-out transitions, the paper's four
+# metrics of an approximation of the policy, fit and query time.  The table
+# and what it says: docs/comparison.md, "Scorers compared".
+experiment:
+  kind: compare
+  budgets: [5, 10, 25, 50]
+  n_instances: 50
+  n_test: 10
+  level: 0.9
+  max_attempts: 10
+  models:
+    # the paper's scorer: a Gaussian HMM over states, 2 hidden states (the default)
+    - name: casml
+      retrieval: {name: radius, radius: 0.001}
+      reuse: {name: cosine, rho: 0.97}
+      retention: {name: casml, tau: 0.005, sigma: 0.001}
+      scoring: {name: hmm, n_states: 2}
+    # the same HMM with 10 hidden states (the authors' code's default)
+    - name: casml
+      retrieval: {name: radius, radius: 0.001}
+      reuse: {name: cosine, rho: 0.97}
+      retention: {name: casml, tau: 0.005, sigma: 0.001}
+      scoring: {name: hmm, n_states: 10}
+    # the control: every candidate of a query equally probable
+    - name: casml
+      retrieval: {name: radius, radius: 0.001}
+      reuse: {name: cosine, rho: 0.97}
+      retention: {name: casml, tau: 0.005, sigma: 0.001}
+      scoring: {name: uniform}
+    # a Gaussian kernel density over the query's own candidates' state changes
+    - name: casml
+      retrieval: {name: radius, radius: 0.001}
+      reuse: {name: cosine, rho: 0.97}
+      retention: {name: casml, tau: 0.005, sigma: 0.001}
+      scoring: {name: delta_kde, bandwidth_factor: 1.0}
+    # a Gaussian HMM over (state, state change), 10 hidden states
+    - name: casml
+      retrieval: {name: radius, radius: 0.001}
+      reuse: {name: cosine, rho: 0.97}
+      retention: {name: casml, tau: 0.005, sigma: 0.001}
+      scoring: {name: hmm_joint, n_states: 10}
+  labels: [hmm2, hmm10, uniform, delta_kde, hmm_joint10]
+backend:
+  name: mujoco
+policies:
+  policy: {kind: scripted, name: lift}
+executor: {backend: loky, n_jobs: 2}
+seed: 0
+output: results/compare/scorers_nao
