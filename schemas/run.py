@@ -487,7 +487,8 @@ def _build(registry: Registry) -> type[RunConfigBase]:
     kinds = {e.name: e.load()() for e in registry.entries("experiment")}
     if not kinds:
         raise ValueError("no experiment kind is registered")
-    experiment = tagged_union("kind", "experiment kind", {n: k.Section for n, k in kinds.items()})
+    sections = {n: k.section(registry) for n, k in kinds.items()}
+    experiment = tagged_union("kind", "experiment kind", sections)
     models = {e.name: model_section(e.name, registry) for e in registry.entries("model")}
     model_default = DEFAULT_MODEL if DEFAULT_MODEL in models else next(iter(models))
     backends = {name: backend_section(name, registry) for name in registry.names("backend")}

@@ -446,24 +446,112 @@ def test_planning_episodes_are_shared_and_reproducible(tmp_path):
     assert isinstance(units["random/s00"], WorkUnit)
 
 
-def test_planning_config_errors_name_the_planner_field(tmp_path):
+def _config_errors(tmp_path, change):
+    """The (path, message) of every problem of the Pendulum config after ``change(config)``."""
     from casml.schemas.loading import validate_config
 
-    bad = _pendulum_config(tmp_path)
-    bad["experiment"]["planners"][0]["planner"]["horizon"] = 0
-    with pytest.raises(casml.ConfigError, match=r"experiment\.planners\.0\.planner\.horizon"):
-        validate_config(bad)
-    bad = _pendulum_config(tmp_path)
-    bad["experiment"]["planners"][0]["planner"]["name"] = "cme"
-    with pytest.raises(casml.ConfigError, match="did you mean 'cem'"):
-        validate_config(bad)
-    bad = _pendulum_config(tmp_path, explore_episodes=0)
-    with pytest.raises(casml.ConfigError, match="explore_episodes"):
-        validate_config(bad)
-    bad = _pendulum_config(tmp_path)
-    bad["experiment"]["task"] = {"name": "reach", "tolerance": -1}
-    with pytest.raises(casml.ConfigError, match=r"experiment\.task\.tolerance"):
-        validate_config(bad)
+    config = _pendulum_config(tmp_path)
+    change(config)
+    with pytest.raises(casml.ConfigError) as info:
+        validate_config(config)
+    return [(issue.path, issue.message) for issue in info.value.errors]
+
+
+def _planner(config):
+    return config["experiment"]["planners"][0]["planner"]
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "message"),
+    [
+        (
+            lambda c: _planner(c).update(horizon=0),
+            "experiment.planners[0].planner.horizon",
+            "greater than or equal to 1 (got 0); expected: Steps each sequence looks ahead.",
+        ),
+        (
+            lambda c: _planner(c).update(horizon=True),
+            "experiment.planners[0].planner.horizon",
+            "expected an integer, got True",
+        ),
+        (
+            lambda c: _planner(c).update(horizn=3),
+            "experiment.planners[0].planner.horizn",
+            "unknown key (did you mean 'horizon'?)",
+        ),
+        (
+            lambda c: _planner(c).update(name="cme"),
+            "experiment.planners[0].planner.name",
+            "unknown planner 'cme' (did you mean 'cem'?); expected one of 'cem', 'mppi', "
+            "'random', 'straight_line', 'value_iteration'",
+        ),
+        (
+            lambda c: _planner(c).pop("name"),
+            "experiment.planners[0].planner.name",
+            "required: the planner, one of 'cem', 'mppi'",
+        ),
+        (
+            lambda c: _planner(c).update(n_elites=40),
+            "experiment.planners[0].planner",
+            "n_elites (40) must not exceed n_candidates (16)",
+        ),
+        (
+            lambda c: c["experiment"]["planners"][1]["planner"].update(gain=0.5),
+            "experiment.planners[1].planner.gain",
+            "unknown key: 'gain' belongs to the planner 'straight_line'",
+        ),
+        (
+            lambda c: c["experiment"].update(task={"name": "reach", "tolerance": -1}),
+            "experiment.task.tolerance",
+            "greater than 0 (got -1); expected: Success radius around the target, m.",
+        ),
+        (
+            lambda c: c["experiment"].update(task={"name": "reach", "tolerence": 0.01}),
+            "experiment.task.tolerence",
+            "unknown key (did you mean 'tolerance'?)",
+        ),
+        (
+            lambda c: c["experiment"].update(task={"tolerance": 0.01}),  # the default: gym
+            "experiment.task.tolerance",
+            "unknown key: 'tolerance' belongs to the task 'reach' (select it with name: reach)",
+        ),
+        (
+            lambda c: c["experiment"].update(task={"name": "rech"}),
+            "experiment.task.name",
+            "unknown task 'rech' (did you mean 'reach'?)",
+        ),
+        (
+            lambda c: c["experiment"].update(explore_episodes=0),
+            "experiment.explore_episodes",
+            "needs exploration episodes to learn from; set explore_episodes >= 1",
+        ),
+    ],
+)
+def test_planning_config_errors_name_the_field(tmp_path, change, path, message):
+    problems = _config_errors(tmp_path, change)
+    assert len(problems) == 1, problems
+    assert problems[0][0] == path and message in problems[0][1], problems
+
+
+def test_planning_sections_are_typed_and_documented(tmp_path):
+    from casml.schemas.loading import validate_config
+    from casml.schemas.reference import config_reference
+
+    config = validate_config(_pendulum_config(tmp_path))
+    planner = config.experiment.planners[0].planner
+    assert type(planner).__name__ == "PlannerCemSection" and planner.horizon == 4
+    assert planner.momentum == 0.1  # a default filled in
+    default = _pendulum_config(tmp_path)
+    del default["experiment"]["task"]
+    task = validate_config(default).experiment.task
+    assert type(task).__name__ == "TaskGymSection" and task.name == "gym"
+    dumped = config.model_dump(mode="json")["experiment"]
+    assert dumped["planners"][0]["planner"]["n_elites"] == 4
+    assert dumped["task"] == {"name": "gym", "max_steps": None}
+    reference = config_reference()
+    for heading in ("PlannerCemSection", "PlannerValueIterationSection", "TaskReachSection"):
+        assert f"## {heading}" in reference
+    assert "| `tolerance` | number (> 0) | `0.01` |" in reference
 
 
 @pytest.mark.slow

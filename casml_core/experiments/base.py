@@ -189,6 +189,26 @@ class ExperimentKind:
     sections: ClassVar[tuple[str, ...]] = ("backend", "policies", "model")
 
     # -- configuration ---------------------------------------------------------------
+    def section(self, registry: Registry) -> type[BaseModel]:
+        """The ``experiment`` section to validate with, for the contributions of ``registry``.
+
+        The default is :attr:`Section`; a kind whose section holds
+        registry-named parts (the planning kind's task and planners) builds
+        them here, typed, so that validation and ``docs/configs.md`` know
+        their fields.
+
+        Parameters
+        ----------
+        registry : casml.registry.Registry
+            The registry the run config is built for.
+
+        Returns
+        -------
+        type of pydantic.BaseModel
+            A subclass of :attr:`Section` (or it).
+        """
+        return self.Section
+
     def check_config(self, config: Any, registry: Registry) -> list[tuple[str, str]]:
         """Problems across sections of a validated config, as ``(path, message)``.
 

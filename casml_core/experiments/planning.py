@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from casml.experiments.base import (
     ExperimentKind,
@@ -76,7 +76,13 @@ from casml.schemas.sections import (
 if TYPE_CHECKING:
     from casml.registry import Registry
 
-__all__ = ["PlannerEntry", "Planning", "PlanningSection", "load_planning_unit"]
+__all__ = [
+    "PlannerEntry",
+    "Planning",
+    "PlanningSection",
+    "load_planning_unit",
+    "planning_section",
+]
 
 STREAM_RESET, STREAM_TASK, STREAM_EXPLORE, STREAM_PLAN, STREAM_MODEL = 0, 1, 2, 3, 4
 
@@ -172,7 +178,7 @@ class PlanningSection(Section):
     def _labels_unique(self) -> PlanningSection:
         seen: set[str] = set()
         for entry in self.planners:
-            base = entry.label or str(entry.planner.get("name"))
+            base = entry.label or str(_as_dict(entry.planner).get("name"))
             for on in dict.fromkeys(entry.dynamics):
                 label = f"{base}/{on}"
                 if label in seen:
@@ -183,13 +189,128 @@ class PlanningSection(Section):
         return self
 
 
+def planning_section(registry: Registry) -> type[PlanningSection]:
+    """The ``planning`` experiment section with typed ``task`` and ``planners[].planner``.
+
+    Each is a union of the registered tasks' (planners') sections, chosen by
+    ``name``: the class's ``Params`` plus ``name``, with strict scalars, as a
+    strategy's section is built (:func:`casml.schemas.run.strategy_section`),
+    so a bad key is reported with its whole path
+    (``experiment.task.tolerance``, ``experiment.planners.0.planner.horizon``)
+    and ``docs/configs.md`` lists every field.  A task section may be left
+    out: the default is ``gym`` with its defaults; a planner needs its name.
+
+    Parameters
+    ----------
+    registry : casml.registry.Registry
+        The registered tasks and planners (with their plugins).
+
+    Returns
+    -------
+    type of PlanningSection
+        A generated subclass (``PlanningSection`` of ``casml.schemas``), or
+        :class:`PlanningSection` itself when no task or no planner is registered.
+    """
+    from pydantic import create_model
+
+    from casml.schemas.run import PUBLIC_MODULE
+    from casml.schemas.unions import tagged_union
+
+    members: dict[str, dict[str, Any]] = {}
+    for kind in ("task", "planner"):
+        members[kind] = {e.name: _named_section(kind, e) for e in registry.entries(kind)}
+    tasks, planners = members["task"], members["planner"]
+    if not tasks or not planners:
+        return PlanningSection
+    task_default = "gym" if "gym" in tasks else next(iter(tasks))
+    entry: Any = create_model(
+        "PlannerEntry",
+        __base__=PlannerEntry,
+        __doc__=PlannerEntry.__doc__,
+        __module__=PUBLIC_MODULE,
+        planner=(
+            tagged_union("name", "planner", planners),
+            Field(
+                description="The planner: {name: ..., ...parameters}, one of "
+                + ", ".join(repr(n) for n in planners)
+                + "; the name is required."
+            ),
+        ),
+    )
+    section: type[PlanningSection] = create_model(
+        "PlanningSection",
+        __base__=PlanningSection,
+        __doc__=PlanningSection.__doc__,
+        __module__=PUBLIC_MODULE,
+        task=(
+            tagged_union("name", "task", tasks, default=task_default),
+            Field(
+                default_factory=tasks[task_default],
+                description="The task: {name: ..., ...parameters}, one of "
+                + ", ".join(repr(n) for n in tasks)
+                + f" ('reach' for the Nao arm, 'gym' for a Gymnasium environment's own "
+                f"reward); default {task_default!r} with its default parameters.",
+            ),
+        ),
+        planners=(
+            list[entry],  # type: ignore[valid-type]
+            Field(
+                min_length=1,
+                description="The planners and what each plans on (see PlannerEntry).",
+            ),
+        ),
+    )
+    return section
+
+
+def _named_section(kind: str, entry: Any) -> type[BaseModel]:
+    """The section of one registered task or planner: its ``Params`` plus ``name``.
+
+    Scalars are strict (``true`` is no 1), as in a strategy's section; the
+    description is the class's summary line.
+    """
+    from pydantic import create_model
+
+    from casml.schemas.run import PUBLIC_MODULE, _camel, _strict_fields, _summary
+
+    cls = entry.load()
+    params = cls.Params
+    if "name" in params.model_fields:
+        raise ValueError(
+            f"{kind} {entry.name!r} (plugin {entry.plugin!r}): its Params model may not have a "
+            "field called 'name', which selects it in a config"
+        )
+    name_field: Any = (
+        Literal[entry.name],
+        Field(
+            entry.name, description=f"Selects the {kind} {entry.name!r} (plugin {entry.plugin!r})."
+        ),
+    )
+    section: type[BaseModel] = create_model(
+        f"{_camel(kind)}{_camel(entry.name)}Section",
+        __base__=params,
+        __doc__=_summary(cls) or f"The {kind} {entry.name!r}.",
+        __module__=PUBLIC_MODULE,
+        **_strict_fields(params),
+        name=name_field,
+    )
+    return section
+
+
 # --------------------------------------------------------------------------- helpers
+def _as_dict(section: Any) -> dict[str, Any]:
+    """A task or planner section as a plain mapping (a validated model is dumped)."""
+    if hasattr(section, "model_dump"):
+        return dict(section.model_dump(mode="json"))
+    return dict(section)
+
+
 def _variants(exp: Mapping[str, Any], registry: Registry) -> list[dict[str, Any]]:
     """The variants of the planners section: one per (entry, on), one per baseline."""
     variants = []
     for i, entry in enumerate(exp["planners"]):
         section = dict(entry["planner"])
-        path = f"experiment.planners.{i}.planner"
+        path = f"experiment.planners[{i}].planner"
         cls = registry.load("planner", str(section.get("name")), path)
         base = entry.get("label") or section["name"]
         if not getattr(cls, "uses_dynamics", True):
@@ -315,6 +436,20 @@ class Planning(ExperimentKind):
     sections = ("backend", "model")
 
     # -- configuration ---------------------------------------------------------------
+    def section(self, registry: Registry) -> type[PlanningSection]:
+        """The section with typed tasks and planners (:func:`planning_section`).
+
+        Parameters
+        ----------
+        registry : casml.registry.Registry
+            The registered tasks and planners.
+
+        Returns
+        -------
+        type of PlanningSection
+        """
+        return planning_section(registry)
+
     def check_config(self, config: Any, registry: Registry) -> list[tuple[str, str]]:
         """The task's and the planners' parameters, checked by their own ``Params``.
 
@@ -334,14 +469,14 @@ class Planning(ExperimentKind):
         exp = config.experiment
         problems: list[tuple[str, str]] = []
         try:
-            _build(registry, "task", exp.task, "experiment.task")
+            _build(registry, "task", _as_dict(exp.task), "experiment.task")
         except ConfigError as exc:
             problems.extend((i.path, i.message) for i in exc.errors)
         needs_data = False
         for i, entry in enumerate(exp.planners):
-            path = f"experiment.planners.{i}.planner"
+            path = f"experiment.planners[{i}].planner"
             try:
-                planner = _build(registry, "planner", entry.planner, path)
+                planner = _build(registry, "planner", _as_dict(entry.planner), path)
             except ConfigError as exc:
                 problems.extend((issue.path, issue.message) for issue in exc.errors)
                 continue
@@ -407,7 +542,7 @@ class Planning(ExperimentKind):
         if units:
             _build(registry, "task", units[0].sections["experiment"]["task"], "experiment.task")
         for unit in units:
-            path = f"experiment.planners.{unit.data['entry']}.planner"
+            path = f"experiment.planners[{unit.data['entry']}].planner"
             _build(registry, "planner", unit.data["planner"], path)
 
     def space(self, config: Mapping[str, Any], registry: Registry) -> dict[str, Any] | None:
@@ -577,7 +712,7 @@ class _UnitRun:
                 registry,
                 "planner",
                 unit.data["planner"],
-                f"experiment.planners.{unit.data['entry']}.planner",
+                f"experiment.planners[{unit.data['entry']}].planner",
             )
             space = backend.metadata
             n_explore = int(exp["explore_episodes"])

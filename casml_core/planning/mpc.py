@@ -175,7 +175,7 @@ class _SamplingMPC(_Planner):
 
 
 class CEMPlanner(_SamplingMPC):
-    """Cross-entropy-method MPC (see the module docstring).
+    """Cross-entropy-method MPC: Gaussian sampling refitted to the best sequences each iteration.
 
     Parameters
     ----------
@@ -258,7 +258,7 @@ class CEMPlanner(_SamplingMPC):
 
 
 class MPPIPlanner(_SamplingMPC):
-    """Model-predictive path integral control (see the module docstring).
+    """Model-predictive path integral control: the plan moves to the return-weighted mean.
 
     Parameters
     ----------

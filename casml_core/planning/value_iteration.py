@@ -331,7 +331,7 @@ def solve(
 
 
 class ValueIterationPlanner(_Planner):
-    """Value iteration on the case base as a kernel-based MDP (see the module docstring).
+    """Value iteration on the case base as a kernel-based MDP; acts greedily on its values.
 
     Parameters
     ----------
