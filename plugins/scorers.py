@@ -180,7 +180,9 @@ class DeltaKDEScorer(Strategy):
     the sum including ``j = i`` (so a candidate alone in its set still
     scores ``log Π_k 1 / (√(2π) h_k)``, never ``-inf``).  A change that many
     of the retrieved cases agree on gets a higher probability than an
-    outlier, e.g. a case recorded while the arm hit a joint limit.  Because
+    outlier, e.g. a case recorded while the arm hit a joint limit.  Two
+    candidates always score alike (the kernel is symmetric): the weights
+    differ from ``uniform`` only from three candidates on.  Because
     the query state cancels in ``Δ_i − Δ_j``, this is also the density of
     the candidate states themselves; the difference from the paper's HMM is
     that the evidence comes from the query's own neighbourhood, not from a
@@ -289,8 +291,9 @@ class DeltaKDEScorer(Strategy):
         """Kernel density of each candidate's ``Δs`` among its query's candidates.
 
         Vectorised over all (candidate, candidate of the same query) pairs,
-        in blocks of at most ``2**18`` pairs (plus one candidate's row);
-        each candidate's sum runs over its query's candidates in their
+        in blocks of at most ``2**18`` pairs (plus one candidate's row); a
+        single query (``query_index`` None) takes its pairs as one matrix.
+        Each candidate's sum runs over its query's candidates in their
         order, so a batch gives the bits of its queries scored one by one.
 
         Parameters
@@ -329,6 +332,18 @@ class DeltaKDEScorer(Strategy):
         out = np.empty(n)
         if n == 0:
             return out
+        constant = -np.log(h).sum() - 0.5 * len(h) * _LOG_2PI
+        if query_index is None and n * n <= self._PAIRS_PER_BLOCK:
+            # One query: its (n, n) pairs as a matrix, with the batch form's operations
+            # in the batch form's order (so the same bits), in fewer numpy calls.
+            scaled = (candidates - states[0]) / h
+            sq = np.zeros((n, n))
+            for k in range(scaled.shape[1]):
+                diff = scaled[:, None, k] - scaled[None, :, k]
+                sq += diff * diff
+            rows = np.repeat(np.arange(n), n)
+            kernel_sum = np.bincount(rows, weights=np.exp(-0.5 * sq).ravel(), minlength=n)
+            return np.log(kernel_sum / n) + constant
         # group the candidates by query (stable: each group keeps its order)
         order = np.argsort(qi, kind="stable")
         scaled = (candidates[order] - states[qi[order]]) / h  # Δs in bandwidths
@@ -337,7 +352,6 @@ class DeltaKDEScorer(Strategy):
         group = qi[order]
         size = counts[group]  # per sorted candidate: its query's number of candidates
         first = starts[group]  # and the row of that query's first candidate
-        constant = -np.log(h).sum() - 0.5 * len(h) * _LOG_2PI
         pair_ends = np.cumsum(size)
         begin = 0
         while begin < n:

@@ -116,8 +116,14 @@ def test_delta_kde_batch_in_any_order_and_any_block_size_equals_single_queries(m
         rows = np.flatnonzero(query_index == q)
         single = scorer.log_likelihood(states[q : q + 1], candidates[rows])
         assert np.array_equal(batch[rows], single)
-    monkeypatch.setattr(DeltaKDEScorer, "_PAIRS_PER_BLOCK", 5)  # smaller than one query's row
+    # blocks smaller than one query's row; single queries then take the general path too
+    monkeypatch.setattr(DeltaKDEScorer, "_PAIRS_PER_BLOCK", 5)
     assert np.array_equal(scorer.log_likelihood(states, candidates, query_index), batch)
+    for q in (0, 3):
+        rows = np.flatnonzero(query_index == q)
+        assert np.array_equal(
+            scorer.log_likelihood(states[q : q + 1], candidates[rows]), batch[rows]
+        )
 
 
 # hmm_joint
