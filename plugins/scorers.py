@@ -337,12 +337,12 @@ class DeltaKDEScorer(Strategy):
             # One query: its (n, n) pairs as a matrix, with the batch form's operations
             # in the batch form's order (so the same bits), in fewer numpy calls.
             scaled = (candidates - states[0]) / h
-            sq = np.zeros((n, n))
+            square = np.zeros((n, n))
             for k in range(scaled.shape[1]):
                 diff = scaled[:, None, k] - scaled[None, :, k]
-                sq += diff * diff
+                square += diff * diff
             rows = np.repeat(np.arange(n), n)
-            kernel_sum = np.bincount(rows, weights=np.exp(-0.5 * sq).ravel(), minlength=n)
+            kernel_sum = np.bincount(rows, weights=np.exp(-0.5 * square).ravel(), minlength=n)
             return np.log(kernel_sum / n) + constant
         # group the candidates by query (stable: each group keeps its order)
         order = np.argsort(qi, kind="stable")
