@@ -9,8 +9,10 @@ The model is the one ``configs/planning/pendulum.yaml`` learns: knn retrieval
 experience retained, a 2-state HMM scorer; it holds 3,000 cases (the
 experiment's whole budget: 15 random episodes of 200 steps).  A control
 step is 45 ``successors_batch`` calls of 300 queries each; the table also
-gives one such call, the oracle's step (Pendulum's equations) and value
-iteration's build, solve and greedy step on the same model.  The wall clock
+gives one such call, the oracle's step (Pendulum's equations), value
+iteration's build, solve and greedy step on the same model, and the CEM step
+of ``configs/planning/nao_reach_joint.yaml`` on the MuJoCo and the PyBullet
+Nao oracles (snapshots restored per candidate).  The wall clock
 of a shared machine measures the neighbours too: the CPU time and the load
 average are printed beside it.
 """
@@ -22,6 +24,7 @@ import os
 import platform
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -64,6 +67,51 @@ def timed(func: Callable[[], object], repeats: int) -> tuple[float, float]:
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
     return 1000.0 * float(np.median(walls)), 1000.0 * float(np.median(cpus))
+
+
+def nao_oracle_row(simulator: str, repeats: int) -> tuple[str, float, float, None]:
+    """One CEM step (100 × 8 × 3, nao_reach_joint.yaml's) on the Nao oracle of a simulator.
+
+    The oracle restores a snapshot of the episode into a second backend for
+    each of the 300 candidate sequences and steps it 8 times: 2,400 control
+    cycles of the simulator per plan.
+
+    Parameters
+    ----------
+    simulator : {"mujoco", "pybullet"}
+    repeats : int
+
+    Returns
+    -------
+    tuple
+        A row of the table.
+    """
+    from casml.planning import ReachTask, make_oracle
+
+    def factory() -> Any:
+        return casml.make_backend(simulator, control="joint")
+
+    with factory() as backend:
+        state = backend.reset(seed=3)
+        task = ReachTask(min_distance=0.05, max_distance=0.15, target_spread=0.6)
+        task.bind(backend)
+        rng = np.random.default_rng(0)
+        task.reset(backend, rng)
+        oracle = make_oracle(backend, factory)
+        cem = CEMPlanner(
+            n_candidates=100, horizon=8, iterations=3, n_elites=10, failure_penalty=1.0
+        )
+
+        def step() -> None:
+            cem.reset()
+            oracle.sync(backend)
+            cem.plan(state, oracle, task, rng)
+
+        try:
+            wall, cpu = timed(step, max(3, repeats // 4))
+        finally:
+            oracle.close()
+    return (f"CEM control step, Nao {simulator} oracle, joint (100 × 8 × 3)", wall, cpu, None)
 
 
 def main() -> None:
@@ -118,6 +166,7 @@ def main() -> None:
                 lambda: vi.plan(state, dynamics, task, rng), 5 * repeats
             ), None)
         )  # fmt: skip
+    rows += [nao_oracle_row(simulator, repeats) for simulator in ("mujoco", "pybullet")]
     machine = platform.processor() or platform.machine()
     load = os.getloadavg()[0]
     n_cases = len(model.case_base)

@@ -28,6 +28,10 @@ ENFORCED = {
 # Parameters must be documented on functions (classes document theirs in the
 # class docstring, which numpydoc checks against __init__ under PR01 too).
 ENFORCED_ON_FUNCTIONS = {"PR01"}
+# Packages held to more: every parameter and every returned value of a function
+# or method described (shapes and units), one type per line of Returns.
+STRICT_PACKAGES = ("casml.planning.", "casml.experiments.planning.")
+ENFORCED_STRICT = {"PR07", "RT01", "RT02", "RT03"}
 
 
 def _modules() -> list[str]:
@@ -61,5 +65,7 @@ def test_docstring(name):
     result = validate(name)
     is_function = result["type"] in {"function", "method"}
     codes = ENFORCED | (ENFORCED_ON_FUNCTIONS if is_function else set())
+    if is_function and name.startswith(STRICT_PACKAGES):
+        codes |= ENFORCED_STRICT
     errors = [f"{code}: {message}" for code, message in result["errors"] if code in codes]
     assert not errors, "\n".join([name, *errors])

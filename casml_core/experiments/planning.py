@@ -447,6 +447,7 @@ class Planning(ExperimentKind):
         Returns
         -------
         type of PlanningSection
+            The experiment section with typed ``task`` and ``planners``.
         """
         return planning_section(registry)
 
@@ -463,6 +464,7 @@ class Planning(ExperimentKind):
         Returns
         -------
         list of (str, str)
+            Dotted paths and messages of the problems; empty when there are none.
         """
         from casml.errors import ConfigError
 
@@ -505,6 +507,7 @@ class Planning(ExperimentKind):
         Returns
         -------
         list of WorkUnit
+            The units, variant by variant, seed by seed.
         """
         exp = config["experiment"]
         seed = int(config.get("seed", 0))
@@ -536,7 +539,9 @@ class Planning(ExperimentKind):
         Parameters
         ----------
         units : sequence of WorkUnit
+            The run's work units, in plan order.
         registry : casml.registry.Registry
+            Where the tasks, planners, models and backends are looked up.
         """
         super().check_units([u for u in units if u.data["on"] == "model"], registry)
         if units:
@@ -553,6 +558,7 @@ class Planning(ExperimentKind):
         config : mapping
             The resolved run config.
         registry : casml.registry.Registry
+            Where the tasks, planners, models and backends are looked up.
 
         Returns
         -------
@@ -632,7 +638,13 @@ class Planning(ExperimentKind):
         observers.unit_finished(unit=unit, record=dict(record))
 
     def csv_columns(self) -> tuple[str, ...]:
-        """Per-unit CSV columns besides the metrics and timings."""
+        """Per-unit CSV columns besides the metrics and timings.
+
+        Returns
+        -------
+        tuple of str
+            Keys of a unit's record, in column order.
+        """
         return (
             "unit",
             "group",
@@ -657,10 +669,12 @@ class Planning(ExperimentKind):
         Parameters
         ----------
         context : casml.experiments.OutputContext
+            The run's config, units, records and stored arrays.
 
         Returns
         -------
         list of pathlib.Path
+            The figures written (their first format).
         """
         if not context.records:
             return []

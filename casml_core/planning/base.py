@@ -82,7 +82,10 @@ def action_box(space: SpaceInfo) -> tuple[NDArray, NDArray]:
 
     Returns
     -------
-    low, high : ndarray of shape (action_dim,)
+    low : ndarray of shape (action_dim,)
+        The lower bound of each action dimension, in the actions' units.
+    high : ndarray of shape (action_dim,)
+        The upper bound of each action dimension.
 
     Raises
     ------
@@ -145,7 +148,9 @@ class Dynamics(Protocol):
         Returns
         -------
         states : ndarray of shape (n, horizon + 1, state_dim)
+            The predicted states of each sequence, its start first.
         ok : ndarray of bool, shape (n, horizon)
+            False from a sequence's first step with no prediction on.
         """
         ...
 
@@ -199,7 +204,9 @@ class MarkovDynamics:
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            States, one per row, in the state's units.
         actions : ndarray of shape (n, action_dim)
+            Actions, one per row, in the actions' units.
         rng : numpy.random.Generator
             Source of any draw.
         successor : {"sample", "mean"}
@@ -313,14 +320,19 @@ class ModelDynamics(MarkovDynamics):
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            States, one per row, in the state's units.
         actions : ndarray of shape (n, action_dim)
+            Actions, one per row, in the actions' units.
         rng : numpy.random.Generator
+            The source of every random draw.
         successor : {"sample", "mean"}
 
         Returns
         -------
         next_states : ndarray of shape (n, state_dim)
+            The predicted next states; NaN rows where ``ok`` is False.
         ok : ndarray of bool, shape (n,)
+            False where the model has no candidate successor.
         """
         self.n_calls += 1
         batch = self.model.successors_batch(states, actions)
@@ -340,6 +352,7 @@ def successor_means(batch: Any) -> NDArray:
     Returns
     -------
     ndarray of shape (n_queries, state_dim)
+        The mean candidate of each query; NaN rows for queries without one.
     """
     counts = batch.counts
     out = np.full((len(counts), batch.states.shape[1]), np.nan)
@@ -387,8 +400,11 @@ def rollout_returns(
     Returns
     -------
     returns : ndarray of shape (n,)
+        The discounted return of each sequence, in the task's reward units.
     states : ndarray of shape (n, horizon + 1, state_dim)
+        The states each sequence visited (see :meth:`Dynamics.rollout`).
     ok : ndarray of bool, shape (n, horizon)
+        False from a sequence's first failed prediction on.
     """
     n, horizon, _ = actions.shape
     states, ok = dynamics.rollout(state, actions, rng, successor, task.terminated)
@@ -522,7 +538,13 @@ class Planner:
         self.params = params
 
     def get_config(self) -> dict[str, Any]:
-        """The config section that rebuilds this planner: ``{"name": ..., **params}``."""
+        """The config section that rebuilds this planner: ``{"name": ..., **params}``.
+
+        Returns
+        -------
+        dict
+            JSON-able: ``name`` and every parameter.
+        """
         return {"name": self.name, **self.params.model_dump(mode="json")}
 
     def __repr__(self) -> str:
@@ -564,6 +586,7 @@ class Planner:
         Returns
         -------
         PlanResult
+            The action to take, with the plan and what it predicts.
         """
         raise NotImplementedError(f"{type(self).__name__}.plan is not implemented")
 
@@ -573,13 +596,16 @@ class Planner:
         Parameters
         ----------
         dynamics : Dynamics
+            What the plans look ahead through (a model or an oracle).
         task : casml.planning.tasks.Task
+            The episode's task: reward and termination.
         backend : casml.backends.Backend, optional
             Passed to ``dynamics.sync`` before each plan (an oracle's simulator).
 
         Returns
         -------
         PlannerPolicy
+            A policy whose ``act`` plans with this planner.
         """
         return PlannerPolicy(self, dynamics, task, backend)
 
@@ -590,8 +616,11 @@ class PlannerPolicy:
     Parameters
     ----------
     planner : Planner
+        The planner that chooses each action.
     dynamics : Dynamics
+        What the plans look ahead through (a model or an oracle).
     task : casml.planning.tasks.Task
+        The episode's task: reward and termination.
     backend : casml.backends.Backend or None
         Synced into the dynamics before each plan.
 
@@ -627,13 +656,16 @@ class PlannerPolicy:
         Parameters
         ----------
         state : ndarray of shape (state_dim,)
+            The current state, in the state's units.
         t : int
             The step (unused: the planner replans from the state).
         rng : numpy.random.Generator
+            The source of every random draw.
 
         Returns
         -------
         ndarray of shape (action_dim,)
+            The planned action to take now.
         """
         start = time.perf_counter()
         if self.backend is not None:
@@ -655,6 +687,7 @@ def params_of(planner_cls: type[Planner], section: Mapping[str, Any]) -> Planner
     Returns
     -------
     PlannerParams
+        The validated parameters.
 
     Raises
     ------

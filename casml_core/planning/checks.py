@@ -81,7 +81,9 @@ class IntegratorDynamics(MarkovDynamics):
         Parameters
         ----------
         states : ndarray of shape (n, 2)
+            States, one per row, in the state's units.
         actions : ndarray of shape (n, 2)
+            Actions, one per row, in the actions' units.
         rng : numpy.random.Generator
             Unused.
         successor : {"sample", "mean"}
@@ -90,7 +92,9 @@ class IntegratorDynamics(MarkovDynamics):
         Returns
         -------
         next_states : ndarray of shape (n, 2)
+            The states after one step of the integrator.
         ok : ndarray of bool, shape (n,)
+            All True (the integrator always predicts).
         """
         self.n_calls += 1
         self.batch_sizes.append(len(states))
@@ -135,11 +139,17 @@ class TargetTask(Task):
 
         Parameters
         ----------
-        states, actions, next_states : ndarray of shape (n, ...)
+        states : ndarray of shape (n, 2)
+            The states before each step (unused).
+        actions : ndarray of shape (n, 2)
+            The actions (unused).
+        next_states : ndarray of shape (n, 2)
+            The states after each step.
 
         Returns
         -------
         ndarray of shape (n,)
+            Minus the distance of each next state to the target.
         """
         return -np.linalg.norm(next_states - self.target, axis=1)
 
@@ -149,10 +159,12 @@ class TargetTask(Task):
         Parameters
         ----------
         state : ndarray
+            The current state, in the state's units.
 
         Returns
         -------
         dict
+            ``success`` (within the tolerance) and ``final_distance``.
         """
         d = float(np.linalg.norm(state - self.target))
         return {"success": d <= 0.02, "final_distance": d}
@@ -185,14 +197,19 @@ class GridMDP(MarkovDynamics):
         Parameters
         ----------
         states : ndarray of shape (m, 1)
+            States, one per row, in the state's units.
         actions : ndarray of shape (m, 1)
+            Actions, one per row, in the actions' units.
         rng : numpy.random.Generator
+            The source of every random draw.
         successor : {"sample", "mean"}
 
         Returns
         -------
         next_states : ndarray of shape (m, 1)
+            The next grid cells (the rows of a draw).
         ok : ndarray of bool, shape (m,)
+            All True.
         """
         self.n_calls += 1
         nxt = np.clip(np.round(states + np.round(actions)), 0, self.n - 1)
@@ -225,6 +242,7 @@ class ChainTask(Task):
         Returns
         -------
         ndarray of shape (m,)
+            The reward of each step.
         """
         goal = self.params.n - 1
         return ((next_states[:, 0] == goal) & (states[:, 0] != goal)).astype(float)
@@ -235,10 +253,12 @@ class ChainTask(Task):
         Parameters
         ----------
         next_states : ndarray of shape (m, 1)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of bool, shape (m,)
+            Whether each next state is the goal cell.
         """
         return next_states[:, 0] == self.params.n - 1
 
@@ -390,6 +410,7 @@ def check_task(task: Task, backend: Any, *, seed: int = 0) -> None:
         Bound to the task and reset with ``seed``; its states and actions
         from a few random steps are the rows checked.
     seed : int, default=0
+        The backend's reset seed and the seed of the random steps.
 
     Raises
     ------

@@ -326,14 +326,18 @@ class RandomPlanner(_Planner):
         Parameters
         ----------
         state : ndarray of shape (state_dim,)
+            The current state, in the state's units.
         dynamics : casml.planning.base.Dynamics
             Only its ``space`` is read.
         task : casml.planning.tasks.Task
+            The episode's task: reward and termination.
         rng : numpy.random.Generator
+            The source of every random draw.
 
         Returns
         -------
         casml.planning.base.PlanResult
+            The drawn action (no plan, no prediction).
         """
         low, high = action_box(dynamics.space)
         return PlanResult(action=rng.uniform(low, high))
@@ -373,6 +377,7 @@ class StraightLinePlanner(_Planner):
         Parameters
         ----------
         state : ndarray of shape (state_dim,)
+            The current state, in the state's units.
         dynamics : casml.planning.base.Dynamics
             Its ``space``: actions must be displacements of the hand.
         task : casml.planning.tasks.Task
@@ -383,6 +388,7 @@ class StraightLinePlanner(_Planner):
         Returns
         -------
         casml.planning.base.PlanResult
+            The capped step at the target (no plan, no prediction).
 
         Raises
         ------

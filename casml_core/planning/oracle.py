@@ -91,6 +91,7 @@ class PendulumDynamics(MarkovDynamics):
         Returns
         -------
         PendulumDynamics
+            The dynamics with the environment's parameters.
         """
         u = env.unwrapped
         return cls(
@@ -109,6 +110,7 @@ class PendulumDynamics(MarkovDynamics):
         Parameters
         ----------
         backend : casml.backends.gymnasium_env.GymnasiumBackend
+            The simulator the episode runs on.
         """
         env = backend.env.unwrapped
         th, thdot = (float(x) for x in env.state)
@@ -132,13 +134,17 @@ class PendulumDynamics(MarkovDynamics):
         Parameters
         ----------
         states : ndarray of shape (n, 3)
+            States, one per row, in the state's units.
         actions : ndarray of shape (n, 1)
+            Actions, one per row, in the actions' units.
         rng : numpy.random.Generator
+            The source of every random draw.
         successor : {"sample", "mean"}
 
         Returns
         -------
         next_states : ndarray of shape (n, 3)
+            The true next states ``(cos θ', sin θ', θ̇')``.
         ok : ndarray of bool, shape (n,)
             All True.
         """
@@ -186,6 +192,7 @@ class GymStateOracle:
         Parameters
         ----------
         backend : casml.backends.gymnasium_env.GymnasiumBackend
+            The simulator the episode runs on.
         """
         self._state = copy.deepcopy(backend.env.unwrapped.state)
 
@@ -204,6 +211,7 @@ class GymStateOracle:
         state : ndarray of shape (state_dim,)
             The current observation (the synced state is used to start).
         actions : ndarray of shape (n, horizon, action_dim)
+            The candidate action sequences, one per row, in the actions' units.
         rng : numpy.random.Generator
             Unused.
         successor : {"sample", "mean"}
@@ -214,6 +222,7 @@ class GymStateOracle:
         Returns
         -------
         states : ndarray of shape (n, horizon + 1, state_dim)
+            The observations each sequence visited, the current one first.
         ok : ndarray of bool, shape (n, horizon)
             All True.
         """
@@ -269,6 +278,7 @@ class NaoSnapshotOracle:
         Parameters
         ----------
         backend : casml.backends.nao_arm.NaoArmBackend
+            The simulator the episode runs on.
         """
         self._snapshot = backend.snapshot()
 
@@ -287,6 +297,7 @@ class NaoSnapshotOracle:
         state : ndarray of shape (state_dim,)
             The current state (the snapshot is what starts each sequence).
         actions : ndarray of shape (n, horizon, action_dim)
+            The candidate action sequences, one per row, in the actions' units.
         rng : numpy.random.Generator
             Unused (the clone's servo noise continues the episode's generator).
         successor : {"sample", "mean"}
@@ -297,6 +308,7 @@ class NaoSnapshotOracle:
         Returns
         -------
         states : ndarray of shape (n, horizon + 1, state_dim)
+            The states each sequence visited, the current one first.
         ok : ndarray of bool, shape (n, horizon)
             All True.
         """
@@ -334,6 +346,7 @@ def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
     Returns
     -------
     PendulumDynamics, GymStateOracle or NaoSnapshotOracle
+        The oracle that fits the backend.
 
     Raises
     ------

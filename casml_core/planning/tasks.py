@@ -98,6 +98,7 @@ class Task:
         Parameters
         ----------
         backend : casml.backends.Backend
+            The simulator the episode runs on.
 
         Raises
         ------
@@ -128,12 +129,16 @@ class Task:
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            The states before each step, one per row, in the state's units.
         actions : ndarray of shape (n, action_dim)
+            The action of each step, in the actions' units.
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of shape (n,)
+            The reward of each step, in the task's reward units.
         """
         raise NotImplementedError(f"{type(self).__name__}.reward is not implemented")
 
@@ -143,10 +148,12 @@ class Task:
         Parameters
         ----------
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of bool, shape (n,)
+            Whether each next state ends the episode.
         """
         return np.zeros(len(next_states), dtype=bool)
 
@@ -159,12 +166,18 @@ class Task:
         Parameters
         ----------
         backend : casml.backends.Backend
-        state, action, next_state : ndarray
-            The step, the action as applied.
+            The simulator the episode runs on.
+        state : ndarray of shape (state_dim,)
+            The state before the step.
+        action : ndarray of shape (action_dim,)
+            The action, as the backend applied it.
+        next_state : ndarray of shape (state_dim,)
+            The state after the step.
 
         Returns
         -------
         float
+            The step's reward, in the task's reward units.
         """
         return float(self.reward(state[None], action[None], next_state[None])[0])
 
@@ -174,11 +187,14 @@ class Task:
         Parameters
         ----------
         backend : casml.backends.Backend
+            The simulator the episode runs on.
         next_state : ndarray of shape (state_dim,)
+            The state after the step.
 
         Returns
         -------
         bool
+            Whether the episode ends here.
         """
         return bool(self.terminated(next_state[None])[0])
 
@@ -308,6 +324,7 @@ class ReachTask(Task):
         Parameters
         ----------
         rng : numpy.random.Generator
+            The source of every random draw.
 
         Returns
         -------
@@ -344,6 +361,7 @@ class ReachTask(Task):
         backend : casml.backends.Backend
             The arm (bound before).
         rng : numpy.random.Generator
+            The source of every random draw.
         """
         self.target = self.draw_target(rng)
 
@@ -358,10 +376,12 @@ class ReachTask(Task):
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            States, one per row, in the state's units.
 
         Returns
         -------
         ndarray of shape (n,)
+            The distance of each state's hand to the target, m.
         """
         gap = states[:, self.hand_index] - self.target
         return np.sqrt(np.einsum("ij,ij->i", gap, gap))
@@ -372,12 +392,16 @@ class ReachTask(Task):
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            The states before each step, one per row, in the state's units.
         actions : ndarray of shape (n, action_dim)
+            The action of each step, in the actions' units.
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of shape (n,)
+            Minus the distance of each next state's hand to the target, m.
         """
         return -self.distance(next_states)
 
@@ -387,10 +411,12 @@ class ReachTask(Task):
         Parameters
         ----------
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of bool, shape (n,)
+            Whether each next state's hand is within the tolerance of the target.
         """
         if not self.params.terminate_on_success:
             return np.zeros(len(next_states), dtype=bool)
@@ -402,10 +428,12 @@ class ReachTask(Task):
         Parameters
         ----------
         state : ndarray of shape (state_dim,)
+            The current state, in the state's units.
 
         Returns
         -------
         dict
+            ``success`` (the hand within the tolerance) and ``final_distance`` (m).
         """
         d = float(self.distance(state[None])[0])
         return {"success": d <= self.params.tolerance, "final_distance": d}
@@ -423,12 +451,14 @@ def pendulum_reward(states: NDArray, actions: NDArray, next_states: NDArray) -> 
     states : ndarray of shape (n, 3)
         ``cos θ, sin θ, θ̇``.
     actions : ndarray of shape (n, 1)
+        Actions, one per row, in the actions' units.
     next_states : ndarray of shape (n, 3)
         Unused: the reward is the state's before the step.
 
     Returns
     -------
     ndarray of shape (n,)
+        Pendulum-v1's reward of each step.
     """
     theta = np.arctan2(states[:, 1], states[:, 0])
     u = np.clip(actions[:, 0], -2.0, 2.0)
@@ -443,11 +473,14 @@ def mountain_car_reward(states: NDArray, actions: NDArray, next_states: NDArray)
     states : ndarray of shape (n, 2)
         Position, velocity (unused).
     actions : ndarray of shape (n, 1)
+        Actions, one per row, in the actions' units.
     next_states : ndarray of shape (n, 2)
+        The states after each step, one per row.
 
     Returns
     -------
     ndarray of shape (n,)
+        MountainCarContinuous-v0's reward of each step.
     """
     u = np.clip(actions[:, 0], -1.0, 1.0)
     return -0.1 * u**2 + 100.0 * _mountain_car_goal(next_states)
@@ -524,6 +557,7 @@ class GymTask(Task):
         Parameters
         ----------
         backend : casml.backends.gymnasium_env.GymnasiumBackend
+            The simulator the episode runs on.
 
         Raises
         ------
@@ -561,12 +595,16 @@ class GymTask(Task):
         Parameters
         ----------
         states : ndarray of shape (n, state_dim)
+            The states before each step, one per row, in the state's units.
         actions : ndarray of shape (n, action_dim)
+            The action of each step, in the actions' units.
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of shape (n,)
+            The environment's reward of each step, computed in numpy.
         """
         return self._bound().reward(states, actions, next_states)
 
@@ -576,10 +614,12 @@ class GymTask(Task):
         Parameters
         ----------
         next_states : ndarray of shape (n, state_dim)
+            The states after each step, one per row.
 
         Returns
         -------
         ndarray of bool, shape (n,)
+            Whether each next state ends the episode (the environment's rule).
         """
         return self._bound().terminated(next_states)
 
@@ -591,11 +631,18 @@ class GymTask(Task):
         Parameters
         ----------
         backend : casml.backends.gymnasium_env.GymnasiumBackend
-        state, action, next_state : ndarray
+            The simulator the episode runs on.
+        state : ndarray of shape (state_dim,)
+            The state before the step (unused: the environment's reward is read).
+        action : ndarray of shape (action_dim,)
+            The action as applied (unused).
+        next_state : ndarray of shape (state_dim,)
+            The state after the step (unused).
 
         Returns
         -------
         float
+            The reward the environment returned for the step.
         """
         reward = backend.last_reward
         return math.nan if reward is None else float(reward)
@@ -606,10 +653,13 @@ class GymTask(Task):
         Parameters
         ----------
         backend : casml.backends.gymnasium_env.GymnasiumBackend
+            The simulator the episode runs on.
         next_state : ndarray
+            The state after the step.
 
         Returns
         -------
         bool
+            Whether the environment terminated or truncated the episode.
         """
         return bool(getattr(backend, "done", False))

@@ -111,11 +111,14 @@ class KernelMDP:
         Parameters
         ----------
         points : ndarray of shape (n, state_dim)
+            Where to weigh, in the state's units.
         k : int
+            Nearest MDP states per point (at most the number of states).
 
         Returns
         -------
         index : ndarray of intp, shape (n, k)
+            The ``k`` nearest MDP states of each point.
         weight : ndarray of shape (n, k)
             Rows sum to 1 (all weight on the nearest when the others underflow).
         """
@@ -135,12 +138,16 @@ class KernelMDP:
         Parameters
         ----------
         values : ndarray of shape (n_states,)
+            A value per MDP state, in the task's reward units.
         points : ndarray of shape (n, state_dim)
+            Where to interpolate, in the state's units.
         k : int
+            Nearest MDP states weighed per point.
 
         Returns
         -------
         ndarray of shape (n,)
+            The interpolated value at each point.
         """
         index, weight = self.kernel(points, k)
         return (weight * values[index]).sum(axis=1)
@@ -165,12 +172,16 @@ def build_kernel_mdp(
         With ``step``; a :class:`~casml.planning.base.ModelDynamics` gives the
         whole successor distribution (``successor="distribution"``).
     states : ndarray of shape (n_states, state_dim)
+        States, one per row, in the state's units.
     actions : ndarray of shape (n_actions, action_dim)
+        Actions, one per row, in the actions' units.
     n_neighbors : int
+        MDP states each successor is spread over by the kernel.
     bandwidth : float or None
         In standardised units; None: the median distance to the
         ``n_neighbors``-th nearest state.
     successor : {"distribution", "mean"}
+        A model's whole successor distribution, or its mean.
     rng : numpy.random.Generator
         For dynamics that draw (an oracle's ``step`` is deterministic).
     chunk : int, default=4096
@@ -179,6 +190,7 @@ def build_kernel_mdp(
     Returns
     -------
     KernelMDP
+        The sample-based MDP: states, actions, successors, rewards.
     """
     from scipy.spatial import cKDTree
 
@@ -273,6 +285,7 @@ def set_rewards(mdp: KernelMDP, task: Task, failure_penalty: float) -> None:
     ----------
     mdp : KernelMDP
     task : casml.planning.tasks.Task
+        The episode's task: reward and termination.
     failure_penalty : float
     """
     n_s, n_a = len(mdp.states), len(mdp.actions)
@@ -308,11 +321,14 @@ def solve(
     tol : float
         Stop when the largest change of a value is below it.
     max_iterations : int
+        Sweeps at most.
 
     Returns
     -------
     values : ndarray of shape (n_states,)
+        The state values at convergence (or after ``max_iterations``).
     iterations : int
+        The sweeps made.
     residual : float
         The last largest change.
     """
@@ -461,7 +477,9 @@ class ValueIterationPlanner(_Planner):
         dynamics : casml.planning.base.MarkovDynamics
             With ``state_set`` (and ``action_set`` for k-means actions).
         task : casml.planning.tasks.Task
+            The episode's task: reward and termination.
         rng : numpy.random.Generator
+            The source of every random draw.
         """
         import time
 
@@ -512,9 +530,13 @@ class ValueIterationPlanner(_Planner):
         Parameters
         ----------
         state : ndarray of shape (state_dim,)
+            The current state, in the state's units.
         dynamics : casml.planning.base.MarkovDynamics
+            What the plans look ahead through (a model or an oracle).
         task : casml.planning.tasks.Task
+            The episode's task: reward and termination.
         rng : numpy.random.Generator
+            The source of every random draw.
 
         Returns
         -------
