@@ -275,3 +275,48 @@ def test_scorers_are_chosen_by_name_in_a_config(data):
         model = casml.CASML.from_config({"scoring": section})
         model.fit(train[:2])
         assert model.scoring_.name == name
+
+
+# docs/examples/compare_paired.py, which gives docs/comparison.md its paired numbers
+
+
+def test_compare_paired_differences_by_hand(tmp_path, monkeypatch):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "examples" / "compare_paired.py"
+    spec = importlib.util.spec_from_file_location("compare_paired", path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "compare_paired", module)  # its dataclass looks itself up
+    spec.loader.exec_module(module)
+    header = "model,budget,instance,energy_score,coverage,minmax,delta,position,failures\n"
+    lines = [
+        "ref,5,0,0.010,0.8,1,1,1,0",
+        "ref,5,1,0.020,0.8,1,1,1,2",
+        "ref,5,2,0.030,0.8,1,1,1,1",
+        "new,5,0,0.011,0.9,1,1,1,0",
+        "new,5,1,0.018,0.9,1,1,1,0",
+        "new,5,2,0.033,0.9,1,1,,1",  # an absent metric is left out
+    ]
+    (tmp_path / "compare.csv").write_text(header + "\n".join(lines) + "\n", encoding="utf-8")
+    energies = {"ref": [[1.0, 2.0, np.nan]] * 3, "new": [[1.0, 2.5, 3.0]] * 3}
+    for model, arrays in energies.items():
+        folder = tmp_path / "units" / model / "b05"
+        folder.mkdir(parents=True)
+        for i, e in enumerate(arrays):
+            np.savez(folder / f"i{i:02d}.npz", heldout_energy=np.array(e))
+    (row,) = module.paired_differences(tmp_path, "ref", scale=1000.0)
+    assert (row.model, row.budget) == ("new", 5)
+    d = np.array([1.0, -2.0, 3.0])  # energy differences in thousandths
+    mean, se, lower, n = row.stats["energy_score"]
+    assert mean == pytest.approx(2 / 3) and n == 3 and lower == 1
+    assert se == pytest.approx(d.std(ddof=1) / math.sqrt(3))
+    assert row.stats["coverage"][:3] == pytest.approx((0.1, 0.0, 0))  # unitless: not scaled
+    # failures 0, -2, 0: mean -2/3, sample variance (4 + 16 + 4) / 9 / 2 = 4/3, se 2/3
+    assert row.stats["failures"] == pytest.approx((-2 / 3, 2 / 3, 1, 3))
+    assert row.stats["position"][3] == 2
+    assert "action" not in row.stats
+    assert row.differ == pytest.approx(0.5)  # of the two transitions both predicted, one differs
+    with pytest.raises(ValueError, match="reference 'old' is not a model of the run"):
+        module.paired_differences(tmp_path, "old")
