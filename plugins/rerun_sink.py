@@ -219,6 +219,35 @@ def _padded(arrays: Sequence[NDArray]) -> NDArray:
     return out
 
 
+def _plot_scales(states: NDArray, candidates: NDArray, width: int) -> NDArray:
+    """The y scale of each dimension's 2-D plan plot: values upwards, a quarter as tall as wide.
+
+    Rerun's 2-D views draw y downwards (their view coordinates are ignored,
+    rerun-io/rerun#1387) at one scale for both axes, so a dimension spanning
+    0.01 over 200 steps would be a flat line.  The plot's entity gets a
+    transform that scales y by ``-width / (4 * span)``: the logged strips keep
+    the true values.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n_steps + 1, state_dim)
+        The executed states.
+    candidates : ndarray of shape (n_shown_total, horizon + 1, state_dim)
+        Every shown candidate (no padding).
+    width : int
+        The plot's width, control steps.
+
+    Returns
+    -------
+    ndarray of shape (state_dim,)
+        Negative scales (a constant dimension gets -1).
+    """
+    values = np.concatenate([states, candidates.reshape(-1, states.shape[1])])
+    span = np.nanmax(values, axis=0) - np.nanmin(values, axis=0)
+    good = np.isfinite(span) & (span > 0)
+    return np.where(good, -width / (4.0 * np.where(good, span, 1.0)), -1.0)
+
+
 def nao_arm_links(joint_angles: ArrayLike) -> NDArray:
     """The Nao's left arm as link endpoints, by the arm model's forward kinematics.
 
@@ -836,7 +865,9 @@ class RerunSink:
         ``states[: t + 1]`` (blue), under ``units/<unit>/plans/3d/e<episode>``
         with three position dimensions, and for every state dimension under
         ``units/<unit>/plans/series/<dim>/e<episode>`` as 2-D strips of
-        (control step, value), a candidate's ``h``-th state at ``t + h``.
+        (control step, value), a candidate's ``h``-th state at ``t + h``; that
+        entity's static ``Transform3D`` scales y to draw values upwards and
+        the plot four times as wide as tall (the strips keep the values).
         At step ``n_steps`` the whole executed path is logged (no candidates).
         NaN-padded candidates are left out.  Does nothing outside a run.  See
         :func:`casml.plugins.hookspecs.casml_plans`.
@@ -918,8 +949,11 @@ class RerunSink:
         horizon = cand.shape[2]
         starts = np.repeat(np.arange(n_steps), counts)  # the step each shown candidate began at
         x = (starts[:, None] + np.arange(horizon)[None, :]).astype(float)
+        scales = _plot_scales(states, shown, n_steps + horizon)
         for k, part in enumerate(self._parts(self._state_names())):
             base = self._entity(unit, "plans", "series", part, f"e{episode}")
+            # the strips hold the true values; the transform only draws them y-up, 4:1
+            rec.log(base, rr.Transform3D(scale=[1.0, scales[k], 1.0]), static=True)
             strips = list(np.stack([x, shown[:, :, k]], axis=-1))
             rec.send_columns(
                 f"{base}/candidates",

@@ -837,6 +837,12 @@ def test_candidates_and_executed_path_per_control_step_in_2d(pendulum_plans: tup
     for step_colors, step_radii in zip(colors, radii, strict=True):
         assert [c == packed for c in step_colors] == [True] + [False] * 15  # the best, highlighted
         assert step_radii[0] < step_radii[1] < 0  # UI points: the best wider
+    # each dimension's plot draws values upwards, four times as wide (10 + 5 steps) as tall
+    for k, name in enumerate(["cos_theta", "sin_theta", "theta_dot"]):
+        (scale,) = column(entities, f"{base}/{name}/e2", "Transform3D:scale")
+        values = np.concatenate([executed[:, k], arrays["plan_candidates"][..., k].ravel()])
+        expected = -15 / (4 * (values.max() - values.min()))
+        np.testing.assert_allclose(scale, [[1.0, expected, 1.0]], rtol=1e-6)
     assert not any("/random/s00/plans" in path for path in entities)  # a baseline has no plans
     views = blueprint_views(result.recording)
     kind, queries = views["plans: theta_dot (rad/s)"]
