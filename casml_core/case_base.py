@@ -261,3 +261,114 @@ class CaseBase:
         self._n = i + 1
         self.index.add(state)
         return i
+
+    def edit(
+        self,
+        keep: NDArray | None = None,
+        rows: NDArray | None = None,
+        states: NDArray | None = None,
+        actions: NDArray | None = None,
+        deltas: NDArray | None = None,
+    ) -> None:
+        """Replace some cases in place, delete others, then rebuild the index once.
+
+        The batch operation of case revision: O(n_cases) vectorised work per
+        call, whatever the number of rows changed, so a revision strategy
+        acting on a batch never rebuilds the neighbour index per case.  The
+        rows ``rows`` are overwritten first, then the rows where ``keep`` is
+        False are deleted (indices refer to the case base before the call);
+        the remaining cases keep their relative order.  Everything is
+        checked before anything changes.
+
+        Parameters
+        ----------
+        keep : ndarray of bool, shape (n_cases,), optional
+            Rows to keep; None keeps every row.
+        rows : ndarray of intp, shape (n_replaced,), optional
+            Distinct rows in ``[0, n_cases)`` to overwrite.
+        states : ndarray of shape (n_replaced, state_dim), optional
+            Their new states; required with ``rows``, as are the next two.
+        actions : ndarray of shape (n_replaced, action_dim), optional
+            Their new actions.
+        deltas : ndarray of shape (n_replaced, state_dim), optional
+            Their new state changes.
+
+        Raises
+        ------
+        ValueError
+            For a mask or rows of the wrong shape or range, repeated rows,
+            or replacement values of the wrong shape or not finite.
+        """
+        n, d = self._n, self.state_dim
+        if keep is not None:
+            keep = np.asarray(keep)
+            if keep.dtype != np.bool_ or keep.shape != (n,):
+                raise ValueError(
+                    f"keep must be a boolean mask of shape ({n},), got {keep.dtype} {keep.shape}"
+                )
+        replaced = np.asarray(rows if rows is not None else [], dtype=np.intp).reshape(-1)
+        if len(replaced):
+            if replaced.min() < 0 or replaced.max() >= n:
+                raise ValueError(f"rows must lie in [0, {n}), got {replaced.tolist()}")
+            if len(np.unique(replaced)) != len(replaced):
+                raise ValueError(f"rows must be distinct, got {replaced.tolist()}")
+            values = {}
+            for name, value, width in (
+                ("states", states, d),
+                ("actions", actions, self.action_dim),
+                ("deltas", deltas, d),
+            ):
+                if value is None:
+                    raise ValueError(f"{name} is required with rows")
+                value = np.asarray(value, dtype=float)
+                if value.shape != (len(replaced), width):
+                    raise ValueError(
+                        f"{name} must have shape ({len(replaced)}, {width}), got {value.shape}"
+                    )
+                if not np.isfinite(value).all():
+                    raise ValueError(f"{name} must be finite")
+                values[name] = value
+            new_rows = np.concatenate(
+                [values["states"], values["deltas"], values["actions"]], axis=1
+            )
+            self._rows[replaced] = new_rows
+            norms = np.sqrt(np.einsum("ij,ij->i", values["actions"], values["actions"]))
+            self._action_norms[replaced] = norms
+            units = np.zeros_like(values["actions"])
+            np.divide(values["actions"], norms[:, None], out=units, where=norms[:, None] > 0)
+            self._action_units[replaced] = units
+        elif keep is None or keep.all():
+            return
+        if keep is not None and not keep.all():
+            m = int(keep.sum())
+            self._rows[:m] = self._rows[:n][keep]
+            self._action_norms[:m] = self._action_norms[:n][keep]
+            self._action_units[:m] = self._action_units[:n][keep]
+            self._n = m
+        self.index.rebuild(self.states)
+
+    def delete(self, mask: NDArray) -> None:
+        """Delete the cases where ``mask`` is True (one index rebuild).
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shape (n_cases,)
+            True for the rows to delete; the others keep their order.
+        """
+        self.edit(keep=~np.asarray(mask, dtype=bool))
+
+    def replace(self, rows: NDArray, states: NDArray, actions: NDArray, deltas: NDArray) -> None:
+        """Overwrite cases in place (one index rebuild); see :meth:`edit`.
+
+        Parameters
+        ----------
+        rows : ndarray of intp, shape (n_replaced,)
+            Distinct rows to overwrite.
+        states : ndarray of shape (n_replaced, state_dim)
+            Their new states.
+        actions : ndarray of shape (n_replaced, action_dim)
+            Their new actions.
+        deltas : ndarray of shape (n_replaced, state_dim)
+            Their new state changes.
+        """
+        self.edit(rows=rows, states=states, actions=actions, deltas=deltas)

@@ -17,7 +17,14 @@ from sklearn.utils.validation import check_is_fitted
 
 from casml.case_base import CaseBase
 from casml.errors import ConfigError, ConfigIssue
-from casml.strategies import STRATEGY_KINDS, Strategy
+from casml.strategies import (
+    ALL_STRATEGY_KINDS,
+    STRATEGY_KINDS,
+    CaseEdit,
+    Experiences,
+    RevisionContext,
+    Strategy,
+)
 from casml.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
 from casml.trajectory import MAX_MAGNITUDE, Trajectory, as_finite_array
 from casml.validation import check_generator
@@ -56,6 +63,10 @@ class CASML(BaseEstimator):
         Decides what to keep: ``casml`` (tau 5 mm, sigma 1 mm).
     scoring : str, mapping or Strategy, default="hmm"
         Weighs candidates: ``hmm`` (2 states, full covariances).
+    revision : None, str, mapping or Strategy, default=None
+        Revises the case base after retention, once per learned batch
+        (``competence``, ``merge``, ``replace``; ``docs/revision.md``).  None:
+        no revision, the paper's learner.
     random_state : int, default=0
         Seed of every random choice made while fitting (the HMM's mixture
         initialisation).  Sampling takes its own ``rng`` argument.
@@ -77,6 +88,8 @@ class CASML(BaseEstimator):
         ``D``, the first state of every observed episode.
     n_observations_ : int
         Experiences observed (retained or not).
+    n_revisions_ : int
+        Revisions run (batches revised); 0 without a revision strategy.
     state_dim_, action_dim_ : int
         Dimensions fixed by the first experience.
 
@@ -102,6 +115,7 @@ class CASML(BaseEstimator):
         reuse: Any = "cosine",
         retention: Any = "casml",
         scoring: Any = "hmm",
+        revision: Any = None,
         random_state: int = 0,
         brute_force_threshold: int = 16384,
         registry: Any = None,
@@ -110,6 +124,7 @@ class CASML(BaseEstimator):
         self.reuse = reuse
         self.retention = retention
         self.scoring = scoring
+        self.revision = revision
         self.random_state = random_state
         self.brute_force_threshold = brute_force_threshold
         self.registry = registry
@@ -122,8 +137,8 @@ class CASML(BaseEstimator):
         Parameters
         ----------
         config : mapping or pydantic model
-            ``{retrieval: {name, ...}, reuse: ..., retention: ..., scoring: ...}``;
-            missing sections take the defaults.
+            ``{retrieval: {name, ...}, reuse: ..., retention: ..., scoring: ...,
+            revision: ...}``; missing sections take the defaults (no revision).
         **kwargs
             Further constructor arguments (``random_state``, ``registry``, ...).
         """
@@ -139,13 +154,14 @@ class CASML(BaseEstimator):
                     )
                 ]
             )
-        unknown = set(config) - set(STRATEGY_KINDS)
+        unknown = set(config) - set(ALL_STRATEGY_KINDS)
         if unknown:
             raise ConfigError(
                 [
                     ConfigIssue(
                         f"model.{k}",
-                        "unknown section; expected retrieval, reuse, retention or scoring",
+                        "unknown section; expected retrieval, reuse, retention, scoring or "
+                        "revision",
                     )
                     for k in sorted(unknown)
                 ]
@@ -155,7 +171,10 @@ class CASML(BaseEstimator):
         return model
 
     def _resolve_strategies(self, prefix: str = "") -> dict[str, Strategy]:
-        """Validate every parameter and build fresh strategy objects; raise one ConfigError."""
+        """Validate every parameter and build fresh strategy objects; raise one ConfigError.
+
+        The optional kinds (``revision``) appear only when set (not None).
+        """
         from casml.registry import Registry, builtin_registry
 
         registry = self.registry if self.registry is not None else builtin_registry()
@@ -177,6 +196,14 @@ class CASML(BaseEstimator):
                 built[kind] = registry.create_strategy(kind, spec, path=prefix + kind)
             except ConfigError as exc:
                 issues.extend(exc.errors)
+        revision = getattr(self, "revision", None)
+        if revision is not None:
+            try:
+                built["revision"] = registry.create_strategy(
+                    "revision", revision, path=prefix + "revision"
+                )
+            except ConfigError as exc:
+                issues.extend(exc.errors)
         for name in ("random_state", "brute_force_threshold"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
@@ -188,7 +215,10 @@ class CASML(BaseEstimator):
         return built
 
     def get_config(self) -> dict[str, dict[str, Any]]:
-        """The resolved model section: every strategy with all its parameters."""
+        """The resolved model section: every strategy with all its parameters.
+
+        ``revision`` is present only when the model has a revision strategy.
+        """
         return {k: s.get_config() for k, s in self._resolve_strategies().items()}
 
     def _initialize(self, state_dim: int, action_dim: int) -> None:
@@ -201,6 +231,7 @@ class CASML(BaseEstimator):
         self.reuse_ = strategies["reuse"]
         self.retention_ = strategies["retention"]
         self.scoring_ = strategies["scoring"]
+        self.revision_ = strategies.get("revision")
         self.state_dim_ = state_dim
         self.action_dim_ = action_dim
         self.case_base_ = CaseBase(
@@ -212,6 +243,8 @@ class CASML(BaseEstimator):
         self._lengths: list[int] = []
         self._last_next: NDArray | None = None
         self._scorer_stale = True
+        self.n_revisions_ = 0
+        self._pending = None if self.revision_ is None else _PendingBatch(state_dim, action_dim)
 
     # -- learning ------------------------------------------------------------------
     def fit(self, trajectories: Iterable[Trajectory]) -> CASML:
@@ -315,6 +348,8 @@ class CASML(BaseEstimator):
             self._initialize(len(s), len(a))
         starts = first or (not continues if new_episode is None else bool(new_episode))
         if starts:
+            if self._pending is not None and len(self._pending):
+                self._revise()  # the previous episode ended: revise its batch
             self._start_episode(s)
         self._learn(s, a, s_next)
         return self
@@ -342,6 +377,8 @@ class CASML(BaseEstimator):
         self.n_observations_ += len(actions)
         self._last_next = states[-1].copy()
         self._scorer_stale = True
+        if self._pending is not None:
+            self._revise()
 
     def _learn(self, s: NDArray, a: NDArray, s_next: NDArray) -> None:
         self._append_observed(s_next[None])
@@ -353,12 +390,67 @@ class CASML(BaseEstimator):
 
     def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
         cb = self.case_base_
+        pending = self._pending  # None without a revision strategy
         if len(cb):
             reused = self._reused(s, a)
             predicted = self._predicted_deltas(reused, a)
+            if pending is not None:
+                pending.add_pairs(reused, predicted - delta)
             if not self.retention_.should_retain(cb, reused, s, delta, predicted):
+                if pending is not None:
+                    pending.add(s, a, delta, -1)
                 return
-        cb.append(s, a, delta)
+        row = cb.append(s, a, delta)
+        if pending is not None:
+            pending.add(s, a, delta, row)
+
+    # -- revision ------------------------------------------------------------------
+    def revise(self) -> CASML:
+        """Revise the case base with the experiences learned since the last revision.
+
+        :meth:`fit` revises after each episode and :meth:`observe` when an
+        episode starts, so this is needed only to revise the experiences of an
+        :meth:`observe` stream's current episode now.  Without a revision
+        strategy, or with nothing new, it changes nothing.
+
+        Returns
+        -------
+        CASML
+            ``self``.
+        """
+        check_is_fitted(self, "case_base_")
+        if self._pending is not None and len(self._pending):
+            self._revise()
+        return self
+
+    def _revise(self) -> None:
+        """Hand the pending batch to the revision strategy and apply its edit."""
+        assert self._pending is not None and self.revision_ is not None
+        batch = self._pending.take()
+        seed = np.random.SeedSequence([int(self.random_state), 1, self.n_revisions_])
+        context = RevisionContext(
+            reused=self._revision_reused,
+            predict=self._predicted_deltas,
+            rng=np.random.default_rng(seed),
+            n_observations=int(self.n_observations_),
+        )
+        edit = self.revision_.revise(self.case_base_, batch, context)
+        self.n_revisions_ += 1
+        if edit is None:
+            return
+        if not isinstance(edit, CaseEdit):
+            raise TypeError(
+                f"the revision strategy {self.revision_.name!r} returned "
+                f"{type(edit).__name__}; expected a casml.strategies.CaseEdit or None"
+            )
+        if not edit.is_empty:
+            self.case_base_.edit(edit.keep, edit.rows, edit.states, edit.actions, edit.deltas)
+
+    def _revision_reused(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
+        """C_A of many queries for a revision strategy (retrieval's scale kept as it is)."""
+        if len(self.case_base_) == 0 or len(S) == 0:
+            return _EMPTY_INDEX, _EMPTY_INDEX
+        return self._reused_batch(S, A)
 
     def _reused(self, s: NDArray, a: NDArray) -> NDArray:
         """C_A: retrieved cases near ``s`` whose action is similar to ``a``."""
@@ -684,3 +776,77 @@ class CASML(BaseEstimator):
         from casml.persistence import casml_from_state
 
         return casml_from_state(cls, state)
+
+
+class _PendingBatch:
+    """The experiences learned since the last revision, with retention's reused pairs.
+
+    Grows by appending to Python lists (one small array per experience, as
+    retention computes them anyway) and is turned into one
+    :class:`casml.strategies.Experiences` by :meth:`take`.
+    """
+
+    def __init__(self, state_dim: int, action_dim: int) -> None:
+        self.state_dim = state_dim
+        self.action_dim = action_dim
+        self._clear()
+
+    def _clear(self) -> None:
+        self.states: list[NDArray] = []
+        self.actions: list[NDArray] = []
+        self.deltas: list[NDArray] = []
+        self.retained: list[int] = []
+        self.pair_cases: list[NDArray] = []
+        self.pair_errors: list[NDArray] = []
+        self.pair_counts: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def add_pairs(self, cases: NDArray, errors: NDArray) -> None:
+        """Record the reused cases of the next experience and their prediction errors."""
+        self.pair_cases.append(cases)
+        self.pair_errors.append(np.sqrt(np.einsum("ij,ij->i", errors, errors)))
+        self.pair_counts.append(len(cases))
+
+    def add(self, state: NDArray, action: NDArray, delta: NDArray, row: int) -> None:
+        """Record one experience and the case row it became (-1: not retained)."""
+        if len(self.pair_counts) == len(self.states):  # no pairs: the case base was empty
+            self.pair_cases.append(_EMPTY_INDEX)
+            self.pair_errors.append(np.empty(0))
+            self.pair_counts.append(0)
+        self.states.append(np.array(state, dtype=float))
+        self.actions.append(np.array(action, dtype=float))
+        self.deltas.append(np.array(delta, dtype=float))
+        self.retained.append(int(row))
+
+    def take(self) -> Experiences:
+        """The batch as arrays; the pending list is emptied."""
+        n = len(self.states)
+        d, da = self.state_dim, self.action_dim
+        batch = Experiences(
+            states=np.array(self.states).reshape(n, d),
+            actions=np.array(self.actions).reshape(n, da),
+            deltas=np.array(self.deltas).reshape(n, d),
+            retained=np.array(self.retained, dtype=np.intp),
+            pair_experience=np.repeat(np.arange(n, dtype=np.intp), self.pair_counts),
+            pair_case=np.concatenate([_EMPTY_INDEX, *self.pair_cases]).astype(np.intp),
+            pair_error=np.concatenate([np.empty(0), *self.pair_errors]),
+        )
+        self._clear()
+        return batch
+
+    def restore(self, batch: Experiences) -> None:
+        """Refill the pending list from a saved batch (:mod:`casml.persistence`)."""
+        self._clear()
+        counts = np.bincount(batch.pair_experience, minlength=len(batch)).tolist()
+        bounds = np.cumsum([0, *counts])
+        for i in range(len(batch)):
+            lo, hi = bounds[i], bounds[i + 1]
+            self.pair_cases.append(batch.pair_case[lo:hi].copy())
+            self.pair_errors.append(batch.pair_error[lo:hi].copy())
+            self.pair_counts.append(int(counts[i]))
+            self.states.append(batch.states[i].copy())
+            self.actions.append(batch.actions[i].copy())
+            self.deltas.append(batch.deltas[i].copy())
+            self.retained.append(int(batch.retained[i]))

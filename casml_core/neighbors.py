@@ -221,6 +221,25 @@ class NeighborIndex:
         self._ball = None
         self._ball_wait = self._ball_skip = 0
 
+    def rebuild(self, points: NDArray) -> None:
+        """Replace every indexed point by ``points`` (O(n) work, one rebuild).
+
+        What a batch of case deletions or replacements needs: the index then
+        holds exactly ``points``, in order, with the current :attr:`scale`.
+
+        Parameters
+        ----------
+        points : ndarray of shape (n_points, dim)
+            The new points, in the original coordinates.
+        """
+        points = np.asarray(points, dtype=float)
+        n = len(points)
+        if n > len(self._points):
+            self._points = np.empty((n, self.dim))
+            self._aug = np.empty((self.dim + 1, n))
+        self._n = n
+        self.set_scale(self._scale, points)
+
     def _expanded(self, q: NDArray, lo: int = 0) -> NDArray:
         """``|p|² - 2 p·q`` for points ``lo..n-1``, shape (n - lo,)."""
         self._query[: self.dim] = q

@@ -750,6 +750,8 @@ def casml_state(model: CASML) -> tuple[dict[str, Any], dict[str, NDArray]]:
     check_is_fitted(model, "case_base_")
     model._fitted_scorer()  # a lazy cache: the next query would fit it alike
     strategies = {kind: getattr(model, kind + "_") for kind in _STRATEGY_KINDS}
+    if getattr(model, "revision_", None) is not None:
+        strategies["revision"] = model.revision_
     states = {kind: strategy_state(s, kind) for kind, s in strategies.items()}
     cb = model.case_base_
     n_obs = model._n_observed
@@ -772,6 +774,11 @@ def casml_state(model: CASML) -> tuple[dict[str, Any], dict[str, NDArray]]:
             continue
         strategy_meta[kind], own = state
         arrays.update({f"{kind}.{k}": v for k, v in own.items()})
+    pending = getattr(model, "_pending", None)
+    if pending is not None and len(pending):
+        batch = pending.take()
+        pending.restore(batch)  # saving does not change the model
+        arrays.update({f"pending.{name}": getattr(batch, name) for name in _PENDING})
     actions = cb.actions
     meta = {
         "params": {
@@ -785,6 +792,11 @@ def casml_state(model: CASML) -> tuple[dict[str, Any], dict[str, NDArray]]:
         "state_scale_pending": bool(cb.state_scale_pending),
         "state_scale_count": int(cb._scale_count),
         "strategies": strategy_meta,
+        **(
+            {"n_revisions": int(model.n_revisions_)}
+            if getattr(model, "revision_", None) is not None
+            else {}
+        ),
         "data_bounds": {
             "state_low": observed.min(axis=0).tolist(),
             "state_high": observed.max(axis=0).tolist(),
@@ -856,6 +868,7 @@ def casml_from_state(model_class: type[CASML], state: SavedState) -> CASML:
         raise state.error("state.params", f"missing {', '.join(missing)}")
     model = model_class(
         **{kind: params[kind] for kind in _STRATEGY_KINDS},
+        revision=params.get("revision"),
         random_state=params["random_state"],
         brute_force_threshold=params["brute_force_threshold"],
         registry=state.registry_arg,
@@ -906,7 +919,8 @@ def casml_from_state(model_class: type[CASML], state: SavedState) -> CASML:
         if (scale <= 0).any():
             raise state.error("state_scale", f"must be > 0, got {scale.tolist()}")
     strategy_meta = state.value("strategies", dict)
-    for kind in _STRATEGY_KINDS:
+    kinds = (*_STRATEGY_KINDS, "revision") if model.revision_ is not None else _STRATEGY_KINDS
+    for kind in kinds:
         own_meta = strategy_meta.get(kind)
         strategy = getattr(model, kind + "_")
         prefix = kind + "."
@@ -940,4 +954,61 @@ def casml_from_state(model_class: type[CASML], state: SavedState) -> CASML:
     model.n_observations_ = n_obs_exp
     model._last_next = observed[-1].copy()
     model._scorer_stale = strategy_meta.get("scoring") is None
+    _restore_revision(model, state, n)
     return model
+
+
+_PENDING = (
+    "states",
+    "actions",
+    "deltas",
+    "retained",
+    "pair_experience",
+    "pair_case",
+    "pair_error",
+)
+"""The arrays of a pending revision batch (``pending.<name>``), as in ``Experiences``."""
+
+
+def _restore_revision(model: CASML, state: SavedState, n_cases: int) -> None:
+    """The revision count and the experiences still pending revision, checked."""
+    from casml.strategies import Experiences
+
+    pending = {k[len("pending.") :] for k in state.arrays if k.startswith("pending.")}
+    if model.revision_ is None:
+        if pending:
+            raise state.error(
+                f"pending.{sorted(pending)[0]}", "a pending revision batch, but no revision"
+            )
+        return
+    model.n_revisions_ = state.value("n_revisions", int, minimum=0)
+    if not pending:
+        return
+    d, da = model.state_dim_, model.action_dim_
+    n = len(state.arrays["pending.states"]) if "pending.states" in state.arrays else -1
+    if n < 1:
+        raise state.error("pending.states", "missing or empty")
+    pairs = len(state.arrays.get("pending.pair_case", ()))
+    batch = Experiences(
+        states=state.array("pending.states", (n, d)),
+        actions=state.array("pending.actions", (n, da)),
+        deltas=state.array("pending.deltas", (n, d)),
+        retained=state.array("pending.retained", (n,), kinds="iu").astype(np.intp),
+        pair_experience=state.array("pending.pair_experience", (pairs,), kinds="iu").astype(
+            np.intp
+        ),
+        pair_case=state.array("pending.pair_case", (pairs,), kinds="iu").astype(np.intp),
+        pair_error=state.array("pending.pair_error", (pairs,)),
+    )
+    for name, rows, limit in (
+        ("retained", batch.retained, n_cases),
+        ("pair_case", batch.pair_case, n_cases),
+        ("pair_experience", batch.pair_experience, n),
+    ):
+        low = -1 if name == "retained" else 0
+        if len(rows) and (rows.min() < low or rows.max() >= limit):
+            raise state.error(f"pending.{name}", f"rows must lie in [{low}, {limit})")
+    if (np.diff(batch.pair_experience) < 0).any():
+        raise state.error("pending.pair_experience", "must be sorted")
+    assert model._pending is not None
+    model._pending.restore(batch)

@@ -1,6 +1,7 @@
-"""The four strategy protocols of the CBR cycle and the base class of strategies.
+"""The strategy protocols of the CBR cycle and the base class of strategies.
 
-CASML's retrieve, reuse, retain and score steps are pluggable.  A strategy is
+CASML's retrieve, reuse, retain and score steps are pluggable, and so is the
+optional revise step (:class:`Revision`, none by default).  A strategy is
 a small value object: it is built from a frozen pydantic ``Params`` model
 (validated at construction) and holds no fitted state, except the scorer,
 which is fitted to the observed states.  The built-in strategies live in
@@ -9,6 +10,7 @@ which is fitted to the observed states.  The built-in strategies live in
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
@@ -19,19 +21,34 @@ from casml.errors import ConfigError
 from casml.validation import issues_from_validation_error, numbers_only
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from casml.case_base import CaseBase
 
 __all__ = [
+    "ALL_STRATEGY_KINDS",
+    "OPTIONAL_STRATEGY_KINDS",
     "STRATEGY_KINDS",
+    "CaseEdit",
+    "Experiences",
     "Params",
     "Retention",
     "Retrieval",
     "Reuse",
+    "Revision",
+    "RevisionContext",
     "Scorer",
     "Strategy",
 ]
 
 STRATEGY_KINDS = ("retrieval", "reuse", "retention", "scoring")
+"""The strategy kinds every CASML model has (each with a default)."""
+
+OPTIONAL_STRATEGY_KINDS = ("revision",)
+"""Strategy kinds a model may go without: ``None`` (the default) means no such step."""
+
+ALL_STRATEGY_KINDS = STRATEGY_KINDS + OPTIONAL_STRATEGY_KINDS
+"""Every strategy kind, required ones first."""
 
 
 class Params(BaseModel):
@@ -279,5 +296,151 @@ class Scorer(Protocol):
         ndarray of shape (n_candidates,)
             Log-likelihoods; the learner turns them into probabilities per query
             with a softmax, so only differences within a query matter.
+        """
+        ...
+
+
+_NO_INDEX = np.empty(0, dtype=np.intp)
+
+
+@dataclass(frozen=True)
+class Experiences:
+    """A batch of experiences the learner has just learned, for a revision strategy.
+
+    One batch is one episode of :meth:`casml.CASML.fit` (or the experiences
+    :meth:`casml.CASML.observe` received since the last revision).  Besides
+    the experiences themselves it holds what retention computed for each of
+    them: the reused cases ``C_A`` and how far each one's prediction was
+    from the observed change.  Case indices are rows of the case base as it
+    is when :meth:`Revision.revise` is called (only appends happened since).
+
+    Parameters
+    ----------
+    states : ndarray of shape (n_experiences, state_dim)
+        The experiences' states ``s``.
+    actions : ndarray of shape (n_experiences, action_dim)
+        Their actions ``a``.
+    deltas : ndarray of shape (n_experiences, state_dim)
+        Their observed changes ``Δs = s' - s``.
+    retained : ndarray of intp, shape (n_experiences,)
+        The case row each experience became, or -1 where retention did not
+        keep it.
+    pair_experience : ndarray of intp, shape (n_pairs,)
+        For each (experience, reused case) pair of the batch, the experience
+        (row of ``states``), sorted.
+    pair_case : ndarray of intp, shape (n_pairs,)
+        The reused case of each pair (row of the case base).
+    pair_error : ndarray of shape (n_pairs,)
+        ``‖Δŝ_c - Δs‖``: the Euclidean distance between the change the case
+        predicted for the experience and the observed one (state units).
+    """
+
+    states: NDArray
+    actions: NDArray
+    deltas: NDArray
+    retained: NDArray
+    pair_experience: NDArray = field(default_factory=lambda: _NO_INDEX)
+    pair_case: NDArray = field(default_factory=lambda: _NO_INDEX)
+    pair_error: NDArray = field(default_factory=lambda: np.empty(0))
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+
+@dataclass(frozen=True)
+class RevisionContext:
+    """What a revision strategy may ask of the learner besides the case base.
+
+    Parameters
+    ----------
+    reused : callable
+        ``reused(states, actions) -> (query_index, case_index)``: C_A of many
+        queries as pairs sorted by query (the learner's retrieval and reuse,
+        batched and memory-bounded), over the current case base.
+    predict : callable
+        ``predict(cases, actions) -> deltas``: the changes of shape
+        (len(cases), state_dim) the cases predict for the actions (one row
+        per case), as the learner's reuse adapts them.
+    rng : numpy.random.Generator
+        The source of every random choice of this revision; the learner
+        derives it from its ``random_state`` and the number of revisions so
+        far, so one seed gives one revised case base.
+    n_observations : int
+        Experiences observed so far, this batch included.
+    """
+
+    reused: Callable[[NDArray, NDArray], tuple[NDArray, NDArray]]
+    predict: Callable[[NDArray, NDArray], NDArray]
+    rng: np.random.Generator
+    n_observations: int
+
+
+@dataclass(frozen=True)
+class CaseEdit:
+    """Changes to a case base that a revision strategy asks for.
+
+    Applied by :meth:`casml.case_base.CaseBase.edit` in this order: the rows
+    ``rows`` are overwritten with the new ``states``/``actions``/``deltas``
+    (all indices refer to the case base before the edit), then the rows
+    where ``keep`` is False are deleted; the remaining rows keep their
+    relative order, and the neighbour index is rebuilt once.
+
+    Parameters
+    ----------
+    keep : ndarray of bool, shape (n_cases,) or None
+        Rows to keep; None keeps all.
+    rows : ndarray of intp, shape (n_replaced,)
+        Distinct rows to overwrite; may be empty.
+    states : ndarray of shape (n_replaced, state_dim) or None
+        Their new states.
+    actions : ndarray of shape (n_replaced, action_dim) or None
+        Their new actions.
+    deltas : ndarray of shape (n_replaced, state_dim) or None
+        Their new changes.
+    """
+
+    keep: NDArray | None = None
+    rows: NDArray = field(default_factory=lambda: _NO_INDEX)
+    states: NDArray | None = None
+    actions: NDArray | None = None
+    deltas: NDArray | None = None
+
+    @property
+    def is_empty(self) -> bool:
+        """Whether the edit changes nothing (no row replaced, every row kept)."""
+        return len(self.rows) == 0 and (self.keep is None or bool(self.keep.all()))
+
+
+@runtime_checkable
+class Revision(Protocol):
+    """Revises the case base after retention (the paper's future work, §7).
+
+    The learner calls :meth:`revise` after each learned batch of
+    experiences (an episode of :meth:`casml.CASML.fit`; in
+    :meth:`casml.CASML.observe`, when a new episode starts, and on
+    :meth:`casml.CASML.revise`), so its cost is amortised over the batch.
+    A revision strategy may keep per-case state (counts, running errors);
+    it then returns an edit and updates that state as if the edit were
+    applied, which the learner does at once.
+    """
+
+    def revise(
+        self, case_base: CaseBase, experiences: Experiences, context: RevisionContext
+    ) -> CaseEdit | None:
+        """Decide which cases to delete or replace after a batch of experiences.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases, the batch's retained ones included.
+        experiences : Experiences
+            The batch just learned, with retention's reused pairs.
+        context : RevisionContext
+            The learner's batched retrieval and reuse, and a seeded generator.
+
+        Returns
+        -------
+        CaseEdit or None
+            The changes; None (or an empty edit) changes nothing.
         """
         ...

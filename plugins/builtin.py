@@ -44,8 +44,9 @@ def casml_register(registry: Registration) -> None:
     from casml.experiments import BUILTIN_EXPERIMENTS
     from casml.planning import BUILTIN_PLANNING
     from casml.plugins import BUILTIN_STRATEGIES
+    from casml.plugins.revision import BUILTIN_REVISIONS
 
-    for cls in BUILTIN_STRATEGIES:
+    for cls in (*BUILTIN_STRATEGIES, *BUILTIN_REVISIONS):
         registry.add_strategy(cls)
     for name, entry_point in BUILTIN_BACKENDS:
         registry.add_backend(name, entry_point)

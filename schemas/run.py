@@ -17,7 +17,7 @@ import inspect
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Optional
 
 from pydantic import (
     BaseModel,
@@ -30,6 +30,7 @@ from pydantic import (
     model_validator,
 )
 from pydantic_core import PydanticCustomError
+from typing_extensions import TypeAliasType
 
 from casml.schemas.sections import (
     ConfigBool,
@@ -180,7 +181,9 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
 
     Each of ``retrieval``, ``reuse``, ``retention`` and ``scoring`` is a union
     of the registered strategies' sections, chosen by ``name``; a missing one
-    takes the default strategy with its default parameters.
+    takes the default strategy with its default parameters.  ``revision``
+    (when any revision strategy is registered) is such a union or null, the
+    default: no revision.
 
     Parameters
     ----------
@@ -216,6 +219,25 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
                 + f"; default {default!r} with its default parameters.",
             ),
         )
+    revisions = {
+        e.name: strategy_section("revision", e.load(), e.plugin)
+        for e in registry.entries("revision")
+    }
+    if revisions:
+        fields["revision"] = (
+            Optional[  # noqa: UP045 (an alias keeps the union's unhashable metadata apart)
+                TypeAliasType(
+                    "RevisionStrategy", tagged_union("name", "revision strategy", revisions)
+                )
+            ],
+            Field(
+                None,
+                description="The revision strategy, run after retention once per learned "
+                "episode: {name: ..., ...parameters}, one of "
+                + ", ".join(repr(n) for n in revisions)
+                + "; null (the default): no revision, the paper's learner.",
+            ),
+        )
     name_field: Any = (
         Literal[DEFAULT_MODEL],
         Field(DEFAULT_MODEL, description="Selects the CASML model (the default)."),
@@ -223,7 +245,8 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
     return create_model(
         "ModelConfig",
         __base__=Section,
-        __doc__="The CASML model: its retrieval, reuse, retention and scoring strategies.",
+        __doc__="The CASML model: its retrieval, reuse, retention, scoring and (optional) "
+        "revision strategies.",
         __module__=PUBLIC_MODULE,
         name=name_field,
         **fields,
