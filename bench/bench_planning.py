@@ -1,8 +1,11 @@
 """Benchmark planning: one CEM control step on CASML (Pendulum-v1), and the pieces of it.
 
 Run ``python bench/bench_planning.py`` (``--quick`` for fewer repeats); prints a
-markdown table.  Target (issue 10): a CEM control step of 300 candidates ×
-horizon 15 × 3 iterations on CASML median <= 100 ms on this 2-core machine.
+markdown table.  ``--against REV`` instead times the CEM step of this tree's
+planner and of ``casml_core/planning/mpc.py`` at git revision ``REV``,
+interleaved (a change's cost on a loaded machine).  Target (issue 10): a CEM
+control step of 300 candidates × horizon 15 × 3 iterations on CASML median
+<= 100 ms on this 2-core machine.
 
 The model is the one ``configs/planning/pendulum.yaml`` learns: knn retrieval
 (k = 5, θ̇ / 8) with a KD-tree from 256 cases, local_linear reuse, every
@@ -114,9 +117,78 @@ def nao_oracle_row(simulator: str, repeats: int) -> tuple[str, float, float, Non
     return (f"CEM control step, Nao {simulator} oracle, joint (100 × 8 × 3)", wall, cpu, None)
 
 
+def against(rev: str, model: casml.CASML, env: Any, repeats: int) -> None:
+    """CEM steps of this tree's ``mpc.py`` and of ``rev``'s, interleaved, on one model.
+
+    The old module is read with ``git show rev:casml_core/planning/mpc.py``
+    and imported beside the current one (the rest of the package is this
+    tree's), so only the planner's own code differs; the two must return the
+    same action at every repeat.  Prints both medians of CPU time and their
+    ratio: robust to a loaded machine, which slows both alike.
+
+    Parameters
+    ----------
+    rev : str
+        A git revision of this repository.
+    model : casml.CASML
+        The fitted model to plan on.
+    env : casml.backends.Backend
+        Its Pendulum backend.
+    repeats : int
+        Steps of each.
+    """
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    source = subprocess.run(
+        ["git", "show", f"{rev}:casml_core/planning/mpc.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parent,
+    ).stdout
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "mpc_against.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location("mpc_against", path)
+        assert spec is not None and spec.loader is not None
+        old = importlib.util.module_from_spec(spec)
+        sys.modules["mpc_against"] = old  # pydantic resolves the Params' annotations there
+        spec.loader.exec_module(old)
+    task = GymTask()
+    task.bind(env)
+    dynamics = ModelDynamics(model, env.metadata)
+    state = env.reset(seed=7)
+    kwargs = {"n_candidates": 300, "horizon": 15, "iterations": 3, "n_elites": 30}
+    planners = {rev: old.CEMPlanner(**kwargs), "this tree": CEMPlanner(**kwargs)}
+    cpu: dict[str, list[float]] = {name: [] for name in planners}
+    for r in range(-1, repeats):  # -1: a warm-up, not counted
+        actions = []
+        for name, planner in planners.items():
+            planner.reset()
+            start = time.process_time()
+            actions.append(planner.plan(state, dynamics, task, np.random.default_rng(r + 1)).action)
+            if r >= 0:
+                cpu[name].append(time.process_time() - start)
+        assert np.array_equal(actions[0], actions[1]), "the two planners chose different actions"
+    medians = {name: 1000.0 * float(np.median(v)) for name, v in cpu.items()}
+    print(f"CEM control step (300 × 15 × 3), median CPU ms of {repeats}, interleaved:")
+    for name, ms in medians.items():
+        print(f"  {name}: {ms:.2f}")
+    print(f"  ratio this tree / {rev}: {medians['this tree'] / medians[rev]:.4f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="only compare the CEM step with casml_core/planning/mpc.py of git revision REV",
+    )
     args = parser.parse_args()
     repeats = 5 if args.quick else 21
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -128,6 +200,9 @@ def main() -> None:
             env, random_policy(space, 200, np.random.default_rng(0)), 15, seed=100
         )
         model = casml.CASML(**MODEL, brute_force_threshold=256, random_state=0).fit(episodes)
+        if args.against:
+            against(args.against, model, env, 2 * repeats)
+            return
         task = GymTask()
         task.bind(env)
         dynamics = ModelDynamics(model, space)
