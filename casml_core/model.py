@@ -108,6 +108,8 @@ class CASML(BaseEstimator):
     array([[0.008, 0.008, 0.008]])
     """
 
+    revision: Any = None  # the default of the parameter of that name (see __init__)
+
     def __init__(
         self,
         *,
@@ -124,7 +126,10 @@ class CASML(BaseEstimator):
         self.reuse = reuse
         self.retention = retention
         self.scoring = scoring
-        self.revision = revision
+        if revision is not None:
+            # at its default, the class attribute answers: a subclass whose __init__
+            # predates the parameter (and clone or get_params on it) sees no new attribute
+            self.revision = revision
         self.random_state = random_state
         self.brute_force_threshold = brute_force_threshold
         self.registry = registry

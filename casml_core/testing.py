@@ -32,7 +32,15 @@ from pydantic import BaseModel, ValidationError
 
 from casml.errors import ConfigError, NotFittedError
 from casml.protocol_checks import check_model, check_policy, check_source, model_tags
-from casml.strategies import STRATEGY_KINDS, Retention, Retrieval, Reuse, Scorer, Strategy
+from casml.strategies import (
+    ALL_STRATEGY_KINDS,
+    Retention,
+    Retrieval,
+    Reuse,
+    Revision,
+    Scorer,
+    Strategy,
+)
 
 if TYPE_CHECKING:
     from casml.case_base import CaseBase
@@ -52,7 +60,13 @@ __all__ = [
     "strategy_tags",
 ]
 
-PROTOCOLS = {"retrieval": Retrieval, "reuse": Reuse, "retention": Retention, "scoring": Scorer}
+PROTOCOLS = {
+    "retrieval": Retrieval,
+    "reuse": Reuse,
+    "retention": Retention,
+    "scoring": Scorer,
+    "revision": Revision,
+}
 """The protocol a strategy of each kind must satisfy."""
 
 
@@ -242,7 +256,12 @@ def _strategy_checks(tags: StrategyTags) -> Iterator[tuple[str, _StrategyCheck]]
         yield "check_scorer_fit_reproducible", _check_scorer_fit_reproducible
     if tags.batch_scoring:
         yield "check_log_likelihood_batch_matches_single", _check_log_likelihood_batch
-    if tags.kind in STRATEGY_KINDS:
+    if tags.kind == "revision":
+        yield "check_revised_case_base_valid", _check_revised_case_base_valid
+        yield "check_revision_deterministic", _check_revision_deterministic
+        yield "check_revision_fit_matches_observe", _check_revision_fit_matches_observe
+        yield "check_revision_state_round_trip", _check_revision_state_round_trip
+    if tags.kind in ALL_STRATEGY_KINDS:
         yield "check_model_batch_matches_single", _check_model_batch_matches_single
 
 
@@ -278,6 +297,15 @@ def check_strategy(strategy_cls: type[Strategy], *, random_state: int = 0) -> It
       row q equals ``similar`` of every case with action q; ``adapt`` with one
       action per case equals it with each query's shared action.
     - retention: ``should_retain`` gives the same ``bool`` twice.
+    - revision: a model that revises after each episode has a valid case
+      base (finite columns, the cached action norms and unit actions of its
+      actions, a neighbour index that finds every case at its own state, no
+      more cases than experiences, :meth:`casml.CASML.revise` with nothing
+      pending changes nothing); one ``random_state`` gives one case base, bit
+      for bit; ``fit`` equals ``observe`` of the same episodes followed by
+      ``revise()``; a saved and loaded model (the strategy's
+      ``get_state``/``set_state``) learns a further episode exactly as the
+      original.
     - scoring: ``fit`` returns ``self``; one seed gives one fitted scorer;
       ``log_likelihood`` gives one float (not NaN) per candidate, and with
       ``query_index`` the same values as query by query.
@@ -322,8 +350,8 @@ def _check_kind_and_name(cls: type[Strategy]) -> None:
     assert isinstance(cls, type) and issubclass(cls, Strategy), (
         f"{cls!r} is not a casml.strategies.Strategy subclass"
     )
-    assert cls.kind in STRATEGY_KINDS, (
-        f"{cls.__name__}.kind is {cls.kind!r}; expected one of {', '.join(STRATEGY_KINDS)}"
+    assert cls.kind in ALL_STRATEGY_KINDS, (
+        f"{cls.__name__}.kind is {cls.kind!r}; expected one of {', '.join(ALL_STRATEGY_KINDS)}"
     )
     assert isinstance(cls.name, str) and cls.name, f"{cls.__name__}.name must be a non-empty str"
 
@@ -1089,6 +1117,126 @@ def _check_model_batch_matches_single(cls: type[Strategy], random_state: int) ->
                     )
 
 
+# -- revision ------------------------------------------------------------------------------------
+
+
+def _revised(cls: type[Strategy], random_state: int, state_dim: int, action_dim: int) -> Any:
+    """A model revising with ``cls()`` fitted on random episodes, and those episodes."""
+    from casml.model import CASML
+
+    rng = np.random.default_rng([random_state, state_dim, action_dim, 11])
+    train = _random_trajectories(rng, state_dim, action_dim, n_episodes=6)
+    model = CASML(revision=cls(), random_state=random_state, brute_force_threshold=8)
+    return model.fit(train), train
+
+
+def _case_base_arrays(model: Any) -> tuple[NDArray, ...]:
+    cb = model.case_base
+    return (cb.states, cb.actions, cb.deltas, cb.action_norms, cb.action_units)
+
+
+def _check_revised_case_base_valid(cls: type[Strategy], random_state: int) -> None:
+    for state_dim, action_dim in _accepted_dims(cls):
+        model, _ = _revised(cls, random_state, state_dim, action_dim)
+        where = f"[state_dim={state_dim}, action_dim={action_dim}, random_state={random_state}]"
+        rule = f"{cls.__name__}: a revised case base must stay valid"
+        cb = model.case_base
+        n = len(cb)
+        assert 1 <= n <= model.n_observations_, (
+            f"{rule}; {n} cases from {model.n_observations_} experiences {where}"
+        )
+        for name, value in zip(
+            ("states", "actions", "deltas", "action_norms", "action_units"),
+            _case_base_arrays(model),
+            strict=True,
+        ):
+            assert len(value) == n and np.isfinite(value).all(), (
+                f"{rule}; case_base.{name} has {len(value)} rows or a non-finite value {where}"
+            )
+        norms = np.sqrt(np.einsum("ij,ij->i", cb.actions, cb.actions))
+        assert np.allclose(cb.action_norms, norms, rtol=1e-12, atol=0), (
+            f"{rule}; case_base.action_norms are not the norms of the actions {where}"
+        )
+        units = np.divide(
+            cb.actions, norms[:, None], out=np.zeros_like(cb.actions), where=norms[:, None] > 0
+        )
+        assert np.allclose(cb.action_units, units, rtol=1e-12, atol=1e-15), (
+            f"{rule}; case_base.action_units are not the unit actions {where}"
+        )
+        assert len(cb.index) == n, f"{rule}; the index holds {len(cb.index)} of {n} cases {where}"
+        qi, ci = cb.index.within_batch(np.array(cb.states), 0.0)
+        found = np.zeros(n, dtype=bool)
+        found[ci[ci == qi]] = True
+        assert found.all(), (
+            f"{rule}; the neighbour index does not find case {int(np.argmin(found))} at its "
+            f"own state {where}"
+        )
+        before = [a.copy() for a in _case_base_arrays(model)]
+        model.revise()
+        for a, b in zip(before, _case_base_arrays(model), strict=True):
+            assert np.array_equal(a, b), f"{rule}; revise() with nothing pending changed it {where}"
+
+
+def _check_revision_deterministic(cls: type[Strategy], random_state: int) -> None:
+    for state_dim, action_dim in _accepted_dims(cls):
+        one, _ = _revised(cls, random_state, state_dim, action_dim)
+        two, _ = _revised(cls, random_state, state_dim, action_dim)
+        for a, b in zip(_case_base_arrays(one), _case_base_arrays(two), strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b), (
+                f"{cls.__name__}: two fits with random_state={random_state} give different "
+                f"case bases [state_dim={state_dim}, action_dim={action_dim}]"
+            )
+
+
+def _check_revision_fit_matches_observe(cls: type[Strategy], random_state: int) -> None:
+    from casml.model import CASML
+
+    for state_dim, action_dim in _accepted_dims(cls):
+        fitted, train = _revised(cls, random_state, state_dim, action_dim)
+        streamed = CASML(revision=cls(), random_state=random_state, brute_force_threshold=8)
+        for episode in train:
+            for t in range(len(episode.actions)):
+                streamed.observe(
+                    episode.states[t],
+                    episode.actions[t],
+                    episode.states[t + 1],
+                    new_episode=t == 0,
+                )
+        streamed.revise()
+        for a, b in zip(_case_base_arrays(fitted), _case_base_arrays(streamed), strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b), (
+                f"{cls.__name__}: fit(episodes) and observe(...) of the same episodes then "
+                f"revise() give different case bases ({len(fitted.case_base)} and "
+                f"{len(streamed.case_base)} cases) [state_dim={state_dim}, "
+                f"action_dim={action_dim}, random_state={random_state}]"
+            )
+
+
+def _check_revision_state_round_trip(cls: type[Strategy], random_state: int) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from casml.persistence import load_model
+
+    for state_dim, action_dim in _accepted_dims(cls):
+        model, train = _revised(cls, random_state, state_dim, action_dim)
+        with tempfile.TemporaryDirectory() as folder:
+            loaded = load_model(model.save(Path(folder) / "model.npz"))
+        extra = train[0]
+        for m in (model, loaded):
+            for t in range(len(extra.actions)):
+                m.observe(
+                    extra.states[t], extra.actions[t], extra.states[t + 1], new_episode=t == 0
+                )
+            m.revise()
+        for a, b in zip(_case_base_arrays(model), _case_base_arrays(loaded), strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b), (
+                f"{cls.__name__}: a saved and loaded model learns an episode differently from "
+                f"the original (its get_state/set_state lose something) [state_dim={state_dim}, "
+                f"action_dim={action_dim}, random_state={random_state}]"
+            )
+
+
 # -- learners ------------------------------------------------------------------------------------
 
 
@@ -1135,7 +1283,10 @@ def _fresh(learner: Any) -> Any:
 def _check_init_stores_params(learner: Any) -> None:
     model = type(learner)(**learner.get_params(deep=False))
     params = set(model.get_params(deep=False))
-    attributes = set(vars(model))
+    # a parameter at its default may be answered by a class attribute (CASML.revision)
+    attributes = set(vars(model)) | {
+        p for p in params if p not in vars(model) and p in dir(type(model))
+    }
     assert attributes == params, (
         f"{type(model).__name__}.__init__ sets {sorted(attributes - params)} beyond its "
         f"arguments (or misses {sorted(params - attributes)})"

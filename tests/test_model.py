@@ -199,7 +199,6 @@ def test_init_only_stores_parameters_and_clone_works():
         "reuse": "cosine",
         "retention": "casml",
         "scoring": "hmm",
-        "revision": None,
         "random_state": 7,
         "brute_force_threshold": 16384,
         "registry": None,
