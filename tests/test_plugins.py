@@ -15,6 +15,7 @@ from casml.errors import ConfigError, PluginLoadError, RegistryConflict
 from casml.plugins import BUILTIN_STRATEGIES
 from casml.plugins.manager import PluginManager
 from casml.plugins.retrieval import RadiusRetrieval
+from casml.plugins.revision import BUILTIN_REVISIONS
 from casml.registry import KINDS, KindSpec, Registration, Registry, builtin_registry
 from casml.schemas import build_run_config, json_schema
 from casml.schemas.loading import validate_config
@@ -82,7 +83,7 @@ def test_builtins_are_registered_explicitly(manager):
     (info,) = manager.list_plugins()
     assert (info.name, info.origin, info.module) == ("casml", "builtin", "casml.plugins.builtin")
     strategies = [e.load() for e in info.entries if KINDS[e.kind].strategy]
-    assert set(strategies) == set(BUILTIN_STRATEGIES)
+    assert set(strategies) == set(BUILTIN_STRATEGIES) | set(BUILTIN_REVISIONS)
     assert manager.registry.names("retrieval") == ["knn", "radius"]
     assert manager.registry.owner("scoring", "hmm") == "casml"
     assert {"mujoco", "pybullet"} <= set(manager.registry.names("backend"))
