@@ -968,7 +968,9 @@ def _describe_model(path: str, header: dict[str, Any]) -> dict[str, Any]:
             "n_observations": state.get("n_observations"),
             "n_episodes": state.get("n_episodes"),
             "strategies": {
-                k: params.get(k) for k in ("retrieval", "reuse", "retention", "scoring")
+                k: params.get(k)
+                for k in ("retrieval", "reuse", "retention", "scoring", "revision")
+                if k != "revision" or k in params  # a model without revision: no key
             },
             "random_state": params.get("random_state"),
             "brute_force_threshold": params.get("brute_force_threshold"),
