@@ -27,6 +27,7 @@ from pydantic import (
     create_model,
     field_serializer,
     field_validator,
+    model_serializer,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -176,6 +177,22 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
     return section
 
 
+class CASMLModelSection(Section):
+    """Base of the ``casml`` model's section: ``revision: null`` is left out of its dump.
+
+    So a config without revision dumps (and hashes: a run folder's
+    ``config_hash``) exactly as before the revision kind existed, and a
+    resumed run of an older config finds its units.
+    """
+
+    @model_serializer(mode="wrap")
+    def _no_revision(self, handler: SerializerFunctionWrapHandler) -> Any:
+        data = handler(self)
+        if isinstance(data, dict) and "revision" in data and data["revision"] is None:
+            del data["revision"]
+        return data
+
+
 def build_model_config(registry: Registry) -> type[BaseModel]:
     """The ``casml`` model's section for the strategies of one registry.
 
@@ -244,7 +261,7 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
     )
     return create_model(
         "ModelConfig",
-        __base__=Section,
+        __base__=CASMLModelSection,
         __doc__="The CASML model: its retrieval, reuse, retention, scoring and (optional) "
         "revision strategies.",
         __module__=PUBLIC_MODULE,
