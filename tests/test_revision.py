@@ -55,9 +55,9 @@ def _batch(states, actions, deltas, retained=None, pairs=()):
     pc = np.array([p[1] for p in pairs], dtype=np.intp)
     err = np.array([p[2] for p in pairs], dtype=float)
     return Experiences(
-        states=np.asarray(states, float).reshape(n, -1),
-        actions=np.asarray(actions, float).reshape(n, -1),
-        deltas=np.asarray(deltas, float).reshape(n, -1),
+        states=np.asarray(states, float).reshape(n, -1) if n else np.zeros((0, 1)),
+        actions=np.asarray(actions, float).reshape(n, -1) if n else np.zeros((0, 1)),
+        deltas=np.asarray(deltas, float).reshape(n, -1) if n else np.zeros((0, 1)),
         retained=np.full(n, -1, np.intp) if retained is None else np.asarray(retained, np.intp),
         pair_experience=pe,
         pair_case=pc,
@@ -450,3 +450,14 @@ def test_save_and_load_keep_the_pending_batch(tmp_path):
     np.testing.assert_array_equal(loaded.revision_.memory_errors_, model.revision_.memory_errors_)
     plain = casml.CASML().fit(train)
     assert "pending.states" not in np.load(plain.save(tmp_path / "p.npz"))
+
+
+def test_competence_is_idempotent_after_a_deletion():
+    # down to low water once, a revision of the same state (no new experience) deletes nothing
+    cb, problems = _competence_setting()
+    revision = CompetenceRevision(fraction=0.4, low_water=0.5)
+    edit = revision.revise(cb, problems, _context(cb, 0.5, n_observations=5))
+    cb.edit(edit.keep)
+    empty = _batch(np.zeros((0, 1)).reshape(0, 1), np.zeros((0, 1)), np.zeros((0, 1)))
+    assert revision.revise(cb, empty, _context(cb, 0.5, n_observations=5)) is None
+    assert len(cb) == 1 and revision.n_seen_ == 5
