@@ -205,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         choices=("png", "svg", "pdf"),
         metavar="FORMAT",
-        help="file format of the figures: png, svg or pdf (repeatable; default png)",
+        help="file format of the figures: png, svg or pdf (repeatable; default: the run's "
+        "figure_formats)",
     )
     plot.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 
@@ -1135,8 +1136,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from casml.runner import NotARunFolder, replot
 
     try:
-        formats = args.formats or ("png",)
-        paths = replot(args.run_dir, formats=formats, plugin_manager=_manager(args))
+        paths = replot(args.run_dir, formats=args.formats, plugin_manager=_manager(args))
     except NotARunFolder as exc:
         raise _InputError(str(exc)) from None
     if not args.quiet:

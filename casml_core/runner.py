@@ -393,7 +393,10 @@ def _run_locked(
         summary = kind.summarize(ordered)
         t_units = time.perf_counter()
         csvs = write_csvs(out, kind_name, kind.csv_columns(), ordered, summary)
-        context = OutputContext(out, resolved, list(units), ordered, summary, store.load_arrays)
+        formats = tuple(resolved.get("figure_formats") or ("png",))
+        context = OutputContext(
+            out, resolved, list(units), ordered, summary, store.load_arrays, formats
+        )
         figs = kind.figures(context)
         timings = _timings(computed, t_units - t_start, time.perf_counter() - t_units)
         result = RunResult(
@@ -648,7 +651,7 @@ class NotARunFolder(CasmlError, ValueError):
 def replot(
     run_dir: str | Path,
     *,
-    formats: Sequence[str] = ("png",),
+    formats: Sequence[str] | None = None,
     plugin_manager: Any = None,
 ) -> list[Path]:
     """Redraw a finished run's figures from its folder, without recomputing anything.
@@ -664,8 +667,10 @@ def replot(
     ----------
     run_dir : str or pathlib.Path
         The output folder of a finished ``casml run``.
-    formats : sequence of str, default=("png",)
-        File formats of the figures: ``"png"``, ``"svg"``, ``"pdf"``.
+    formats : sequence of str, optional
+        File formats of the figures: ``"png"``, ``"svg"``, ``"pdf"``;
+        default: the run's own ``figure_formats`` (``png`` for a run
+        written before that key existed).
     plugin_manager : casml.plugins.manager.PluginManager, optional
         Where the experiment kind is looked up (a plugin's kind needs its
         plugin).  Default: one built for the call.
@@ -720,6 +725,8 @@ def replot(
                 )
             records.append(record)
         summary = kind.summarize(records)
+        if formats is None:
+            formats = resolved.get("figure_formats") or ("png",)
         context = OutputContext(
             out, resolved, list(units), records, summary, store.load_arrays, tuple(formats)
         )

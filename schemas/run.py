@@ -404,6 +404,12 @@ def output_problem(output: str | os.PathLike[str]) -> tuple[str, str] | None:
     return None
 
 
+FigureFormat = Literal["png", "svg", "pdf"]
+"""A file format a run's figures can be written in."""
+
+_PNG_ONLY: list[FigureFormat] = ["png"]
+
+
 class RunConfigBase(Section):
     """One run: an experiment kind with its sections (a robot, policies, a model).
 
@@ -449,6 +455,14 @@ class RunConfigBase(Section):
         "'model.'; casml.load_model, casml inspect and casml sample read that file), for "
         "the experiment kinds that fit one. Not part of the results' hash: units finished "
         "before it was switched on keep no model.",
+    )
+
+    figure_formats: list[FigureFormat] = Field(
+        default_factory=lambda: _PNG_ONLY.copy(),
+        min_length=1,
+        description="File formats of the run's figures, each beside the other in figures/ "
+        "(png for a quick look, svg or pdf for a paper). Not part of the results' hash: "
+        "changing it and running again redraws the figures without recomputing a unit.",
     )
 
     casml_kinds: ClassVar[dict[str, Any]] = {}

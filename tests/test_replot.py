@@ -58,6 +58,30 @@ def test_plot_format_svg_writes_beside_png(finished) -> None:
         assert (out / name).with_suffix(".svg").is_file()
 
 
+def test_figure_formats_of_a_run_are_drawn_and_kept_by_plot(finished, tmp_path) -> None:
+    out, names = finished
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    results_before = json.loads((again / "results.json").read_text())
+    # a finished run with other formats: the figures are redrawn, no unit is recomputed
+    result = run({**TINY_CONFIG, "figure_formats": ["svg", "pdf"]}, output_dir=again)
+    assert result.n_computed == 0
+    assert sorted(p.relative_to(again).with_suffix(".png").as_posix() for p in result.figures) == (
+        names
+    )
+    assert all(p.suffix == ".svg" for p in result.figures)
+    for name in names:
+        assert (again / name).with_suffix(".pdf").is_file()
+    after = json.loads((again / "results.json").read_text())
+    assert after["config_hash"] == results_before["config_hash"]  # not part of the hash
+    assert after["config"]["figure_formats"] == ["svg", "pdf"]
+    # casml plot without --format draws the run's own formats
+    shutil.rmtree(again / "figures")
+    assert main(["plot", str(again), "-q"]) == 0
+    assert all((again / n).with_suffix(".svg").is_file() for n in names)
+    assert not any((again / n).is_file() for n in names)  # no png: not one of its formats
+
+
 def test_replot_function_returns_the_figures(finished) -> None:
     out, names = finished
     paths = replot(out, formats=("pdf",))
@@ -87,3 +111,11 @@ def test_plot_refuses_a_run_with_a_missing_unit(finished, tmp_path, capsys) -> N
     assert main(["plot", str(copy)]) == 2
     err = capsys.readouterr().err
     assert str(copy) in err and "missing or damaged" in err
+
+
+def test_an_unknown_figure_format_is_named_with_its_line(tmp_path, capsys) -> None:
+    config = tmp_path / "formats.yaml"
+    config.write_text("experiment: {kind: approximation}\nfigure_formats: [png, gif]\n")
+    assert main(["validate", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "figure_formats[1] (line 2): Input should be 'png', 'svg' or 'pdf' (got 'gif')" in err
