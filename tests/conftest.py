@@ -84,9 +84,9 @@ def pytest_report_header(config: pytest.Config) -> str:
     return f"casml test seed: {SEED} (set CASML_TEST_SEED to change)"
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def seed() -> int:
-    """The test seed."""
+    """The test seed (session-scoped, so that module-scoped fixtures can use it)."""
     return SEED
 
 

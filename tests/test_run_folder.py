@@ -328,13 +328,22 @@ def test_run_json_is_created_exclusively(tmp_path: Path) -> None:
 # -- items 2 and 3: a unit's files are checked before they are trusted --------------------------
 
 
-@pytest.fixture
-def finished(tmp_path: Path, seed: int) -> dict[str, Any]:
-    """A finished tiny run: its folder, config and unit records."""
+@pytest.fixture(scope="module")
+def finished_once(tmp_path_factory: pytest.TempPathFactory, seed: int) -> dict[str, Any]:
+    """One finished tiny run of the module (read only: :func:`finished` copies it)."""
+    out = tmp_path_factory.mktemp("finished") / "out"
     config = tiny_config(seed)
-    result = run(config, output_dir=tmp_path)
-    records = {u: json.loads((tmp_path / "units" / f"{u}.json").read_text()) for u in UNITS}
-    return {"out": tmp_path, "config": config, "result": result, "records": records}
+    result = run(config, output_dir=out)
+    records = {u: json.loads((out / "units" / f"{u}.json").read_text()) for u in UNITS}
+    return {"out": out, "config": config, "result": result, "records": records}
+
+
+@pytest.fixture
+def finished(finished_once: dict[str, Any], tmp_path: Path) -> dict[str, Any]:
+    """A finished tiny run: its folder (this test's copy, to damage), config and unit records."""
+    out = tmp_path / "out"
+    shutil.copytree(finished_once["out"], out)
+    return {**finished_once, "out": out}
 
 
 UNITS = ("i00", "i01", "i02")
