@@ -5,17 +5,28 @@ installed in the environment (a broken one above all) cannot change what the
 tests see.  The tests about entry points delete the variable with
 ``monkeypatch.delenv`` and install their own distributions on ``sys.path``;
 the entry points installed before the session stay hidden from them.
+
+The native thread pools (OpenBLAS, OpenMP) run one thread per test process,
+as the experiment kinds run their units (``threadpool_limits(1)``): the
+suite's arrays are small, and ``make test-fast`` already runs one pytest
+worker per core, where two BLAS threads per worker only spin against each
+other (a 3 x 3 triangular solve then takes milliseconds).  A value set in the
+environment before the session is kept.
 """
 
 from __future__ import annotations
 
 import os
-from importlib import metadata
-from typing import Any
 
-import numpy as np
-import pytest
-from hypothesis import settings
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")  # before numpy loads its BLAS; subprocesses inherit
+
+from importlib import metadata  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 SEED = int(os.environ.get("CASML_TEST_SEED", "0"))
 
