@@ -34,7 +34,8 @@ def test_scores_equal_hmmlearn_score(data, covariance_type, n_iter):
         },
     ).fit(train)
     checked = 0
-    for s, a in zip(held.states[:-1], held.actions, strict=True):
+    # every third held-out step (about 100 candidates): hmmlearn scores one at a time
+    for s, a in zip(held.states[:-1:3], held.actions[::3], strict=True):
         succ = model.successors(s, a)
         reference = np.array([model.hmm.score(np.vstack([s, c])) for c in succ.states])
         np.testing.assert_allclose(succ.log_likelihoods, reference, rtol=0, atol=1e-9)
