@@ -23,6 +23,7 @@ from casml.strategies import (
     CaseEdit,
     Experiences,
     RevisionContext,
+    RevisionSequence,
     Strategy,
 )
 from casml.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
@@ -63,10 +64,10 @@ class CASML(BaseEstimator):
         Decides what to keep: ``casml`` (tau 5 mm, sigma 1 mm).
     scoring : str, mapping or Strategy, default="hmm"
         Weighs candidates: ``hmm`` (2 states, full covariances).
-    revision : None, str, mapping or Strategy, default=None
+    revision : None, str, mapping, Strategy or list of them, default=None
         Revises the case base after retention, once per learned batch
-        (``competence``, ``merge``, ``replace``; ``docs/revision.md``).  None:
-        no revision, the paper's learner.
+        (``competence``, ``merge``, ``replace``; ``docs/revision.md``); a list
+        runs its strategies in order.  None: no revision, the paper's learner.
     random_state : int, default=0
         Seed of every random choice made while fitting (the HMM's mixture
         initialisation).  Sampling takes its own ``rng`` argument.
@@ -202,7 +203,19 @@ class CASML(BaseEstimator):
             except ConfigError as exc:
                 issues.extend(exc.errors)
         revision = getattr(self, "revision", None)
-        if revision is not None:
+        if isinstance(revision, list | tuple):  # a sequence of revision strategies
+            steps = []
+            for i, step in enumerate(revision):
+                try:
+                    steps.append(
+                        registry.create_strategy("revision", step, path=f"{prefix}revision[{i}]")
+                    )
+                except ConfigError as exc:
+                    issues.extend(exc.errors)
+            if not revision:
+                issues.append(ConfigIssue(prefix + "revision", "an empty list; use null for none"))
+            built["revision"] = RevisionSequence(steps)  # type: ignore[assignment]
+        elif revision is not None:
             try:
                 built["revision"] = registry.create_strategy(
                     "revision", revision, path=prefix + "revision"
@@ -219,7 +232,7 @@ class CASML(BaseEstimator):
             raise ConfigError(issues)
         return built
 
-    def get_config(self) -> dict[str, dict[str, Any]]:
+    def get_config(self) -> dict[str, Any]:
         """The resolved model section: every strategy with all its parameters.
 
         ``revision`` is present only when the model has a revision strategy.

@@ -37,6 +37,7 @@ __all__ = [
     "Reuse",
     "Revision",
     "RevisionContext",
+    "RevisionSequence",
     "Scorer",
     "Strategy",
 ]
@@ -444,3 +445,157 @@ class Revision(Protocol):
             The changes; None (or an empty edit) changes nothing.
         """
         ...
+
+
+def _remap(experiences: Experiences, keep: NDArray) -> Experiences:
+    """The batch with case rows renumbered after the rows where ``keep`` is False went."""
+    new_row = np.cumsum(keep) - 1
+    live = keep[experiences.pair_case]
+    retained = experiences.retained
+    retained = np.where(retained >= 0, np.where(keep[retained], new_row[retained], -1), -1)
+    return Experiences(
+        states=experiences.states,
+        actions=experiences.actions,
+        deltas=experiences.deltas,
+        retained=retained.astype(np.intp),
+        pair_experience=experiences.pair_experience[live],
+        pair_case=new_row[experiences.pair_case[live]].astype(np.intp),
+        pair_error=experiences.pair_error[live],
+    )
+
+
+class RevisionSequence:
+    """Several revision strategies run one after the other on each batch.
+
+    What ``CASML(revision=[spec, spec, ...])`` resolves to: each step's edit
+    is applied to the case base before the next step sees it (one index
+    rebuild per step that changes something), and the batch's case rows are
+    renumbered for the deletions (pairs of a deleted case are dropped; a
+    replaced case keeps its pairs, with the errors of what it was).  A step
+    with per-case state defines ``forget(keep)``, which the sequence calls
+    when another step deletes cases (``keep``: the rows kept).
+
+    Parameters
+    ----------
+    steps : sequence of Strategy
+        Revision strategies (``kind == "revision"``), in order.
+
+    Attributes
+    ----------
+    steps : tuple of Strategy
+        The strategies.
+    """
+
+    kind = "revision"
+    name = "sequence"
+
+    def __init__(self, steps: Any) -> None:
+        self.steps = tuple(steps)
+
+    def revise(
+        self, case_base: CaseBase, experiences: Experiences, context: RevisionContext
+    ) -> CaseEdit | None:
+        """Run every step on the batch, applying each one's edit before the next.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases after retention of the batch; edited in place.
+        experiences : Experiences
+            The batch.
+        context : RevisionContext
+            Shared by the steps.
+
+        Returns
+        -------
+        None
+            The edits are already applied.
+        """
+        for step in self.steps:
+            edit = step.revise(case_base, experiences, context)
+            if edit is None or edit.is_empty:
+                continue
+            case_base.edit(edit.keep, edit.rows, edit.states, edit.actions, edit.deltas)
+            if edit.keep is not None and not edit.keep.all():
+                experiences = _remap(experiences, edit.keep)
+                for other in self.steps:  # per-case state of the others follows the deletion
+                    forget = getattr(other, "forget", None)
+                    if other is not step and forget is not None:
+                        forget(edit.keep)
+        return None
+
+    def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
+        """Each step's check of the data's dimensions (:meth:`Strategy.validate_dimensions`).
+
+        Parameters
+        ----------
+        state_dim : int
+            Dimension of a state.
+        action_dim : int
+            Dimension of an action.
+        """
+        for step in self.steps:
+            step.validate_dimensions(state_dim, action_dim)
+
+    def get_config(self) -> list[dict[str, Any]]:
+        """The steps' config sections, in order: what ``revision: [...]`` rebuilds."""
+        return [step.get_config() for step in self.steps]
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """Every step's state, for a saved model: arrays under ``<step>.<name>``.
+
+        Returns
+        -------
+        meta : dict
+            ``{"steps": [meta or None, ...]}``, one per step (None: no state).
+        arrays : dict of str to ndarray
+            Each step's arrays, prefixed by its position.
+        """
+        from casml.persistence import strategy_state
+
+        metas: list[Any] = []
+        arrays: dict[str, NDArray] = {}
+        for i, step in enumerate(self.steps):
+            state = strategy_state(step, f"revision[{i}]")
+            if state is None:
+                metas.append(None)
+                continue
+            metas.append(state[0])
+            arrays.update({f"{i}.{k}": v for k, v in state[1].items()})
+        return {"steps": metas}, arrays
+
+    def set_state(self, meta: dict[str, Any], arrays: dict[str, NDArray]) -> None:
+        """Restore what :meth:`get_state` gave.
+
+        Parameters
+        ----------
+        meta : dict
+            :meth:`get_state`'s first value.
+        arrays : dict of str to ndarray
+            Its second value.
+
+        Raises
+        ------
+        ValueError
+            For another number of steps, or a step's own refusal.
+        """
+        metas = meta.get("steps")
+        if not isinstance(metas, list) or len(metas) != len(self.steps):
+            raise ValueError(f"steps must list {len(self.steps)} states, got {metas!r}")
+        for i, (step, own_meta) in enumerate(zip(self.steps, metas, strict=True)):
+            own = {k[len(f"{i}.") :]: v for k, v in arrays.items() if k.startswith(f"{i}.")}
+            if own_meta is None:
+                continue
+            set_state = getattr(step, "set_state", None)
+            if set_state is None:
+                raise ValueError(f"step {i} ({step.name!r}) has saved state but no set_state")
+            set_state(own_meta, own)
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and other.steps == self.steps  # type: ignore[attr-defined]
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.steps))
+
+    def __repr__(self) -> str:
+        return f"RevisionSequence({list(self.steps)!r})"

@@ -416,6 +416,17 @@ class _PerCaseState(Strategy):
             self.stats_ = np.concatenate([self.stats_, self._initial(n_cases - have)])
         return self.stats_
 
+    def forget(self, keep: NDArray) -> None:
+        """Drop the statistics of the cases another revision step deleted.
+
+        Parameters
+        ----------
+        keep : ndarray of bool, shape (n_cases,)
+            The rows kept by that step's edit (cases not tracked yet are
+            past the end of the statistics and need nothing).
+        """
+        self.stats_ = self.stats_[keep[: len(self.stats_)]]
+
     def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
         """The per-case statistics, for a saved model.
 
@@ -831,6 +842,20 @@ class ReplaceRevision(Strategy):
             actions=experiences.actions[exp],
             deltas=new,
         )
+
+    def forget(self, keep: NDArray) -> None:
+        """Drop the memories of the cases another revision step deleted.
+
+        Parameters
+        ----------
+        keep : ndarray of bool, shape (n_cases,)
+            The rows kept by that step's edit (cases not tracked yet are
+            past the end of the memories and need nothing).
+        """
+        tracked = keep[: len(self.seen_)]
+        self.seen_ = self.seen_[tracked]
+        self.memory_deltas_ = self.memory_deltas_[tracked]
+        self.memory_errors_ = self.memory_errors_[tracked]
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
         """The per-case memories, for a saved model.

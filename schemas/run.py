@@ -17,13 +17,15 @@ import inspect
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Literal, Optional
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Optional, Union
 
 from pydantic import (
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
     SerializerFunctionWrapHandler,
+    Tag,
     create_model,
     field_serializer,
     field_validator,
@@ -43,7 +45,7 @@ from casml.schemas.sections import (
     field_error,
     strict_scalars,
 )
-from casml.schemas.unions import tagged_union
+from casml.schemas.unions import _TAGS, tagged_union
 from casml.strategies import STRATEGY_KINDS, Strategy
 
 if TYPE_CHECKING:
@@ -241,18 +243,27 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
         for e in registry.entries("revision")
     }
     if revisions:
-        fields["revision"] = (
-            Optional[  # noqa: UP045 (an alias keeps the union's unhashable metadata apart)
-                TypeAliasType(
-                    "RevisionStrategy", tagged_union("name", "revision strategy", revisions)
-                )
+        # an alias keeps the tagged union's unhashable metadata out of Optional/Union
+        one: Any = TypeAliasType(  # type: ignore[misc]
+            "RevisionStrategy", tagged_union("name", "revision strategy", revisions)
+        )
+        _TAGS.update(("revision=one", "revision=list"))  # no config keys: paths drop them
+        either: Any = Annotated[
+            Union[  # noqa: UP007
+                Annotated[one, Tag("revision=one")],
+                Annotated[list[one], Field(min_length=1), Tag("revision=list")],  # type: ignore[valid-type]
             ],
+            Discriminator(lambda v: "revision=list" if isinstance(v, list) else "revision=one"),
+        ]
+        fields["revision"] = (
+            Optional[either],  # noqa: UP045
             Field(
                 None,
                 description="The revision strategy, run after retention once per learned "
                 "episode: {name: ..., ...parameters}, one of "
                 + ", ".join(repr(n) for n in revisions)
-                + "; null (the default): no revision, the paper's learner.",
+                + ", or a list of them (run in order); null (the default): no revision, the "
+                "paper's learner.",
             ),
         )
     name_field: Any = (

@@ -14,7 +14,7 @@ from casml.plugins.revision import (
     MergeRevision,
     ReplaceRevision,
 )
-from casml.strategies import CaseEdit, Experiences, RevisionContext, Strategy
+from casml.strategies import CaseEdit, Experiences, RevisionContext, RevisionSequence, Strategy
 from casml.testing import parametrize_with_checks
 
 SEED = 0
@@ -461,3 +461,88 @@ def test_competence_is_idempotent_after_a_deletion():
     empty = _batch(np.zeros((0, 1)).reshape(0, 1), np.zeros((0, 1)), np.zeros((0, 1)))
     assert revision.revise(cb, empty, _context(cb, 0.5, n_observations=5)) is None
     assert len(cb) == 1 and revision.n_seen_ == 5
+
+
+# -- a sequence of revision strategies -----------------------------------------------------------
+SEQUENCE = [{"name": "replace"}, {"name": "competence", "fraction": 0.2}]
+
+
+def _stream(model, episodes):
+    for episode in episodes:
+        for t in range(len(episode.actions)):
+            model.observe(
+                episode.states[t], episode.actions[t], episode.states[t + 1], new_episode=t == 0
+            )
+    return model.revise()
+
+
+def test_a_sequence_runs_its_steps_in_order_and_keeps_their_state_aligned(tmp_path):
+    train, _ = synthetic_benchmark(n_train=6, n_states=30, seed=0)
+    kwargs = {"retrieval": {"name": "radius", "radius": 0.003}}
+    model = casml.CASML(revision=SEQUENCE, **kwargs).fit(train)
+    replace, competence = model.revision_.steps
+    assert isinstance(replace, ReplaceRevision) and isinstance(competence, CompetenceRevision)
+    n = len(model.case_base)
+    assert n <= np.ceil(0.2 * model.n_observations_)
+    assert len(replace.seen_) == n  # competence's deletions reached replace's memories
+    assert model.get_config()["revision"][1]["fraction"] == 0.2
+    again = casml.CASML(revision=SEQUENCE, **kwargs).fit(train)
+    np.testing.assert_array_equal(again.case_base.states, model.case_base.states)
+    streamed = _stream(casml.CASML(revision=SEQUENCE, **kwargs), train)
+    np.testing.assert_array_equal(streamed.case_base.states, model.case_base.states)
+    loaded = casml.load_model(model.save(tmp_path / "m.npz"))
+    assert loaded.get_config() == model.get_config()
+    extra, _ = synthetic_benchmark(n_train=1, n_states=30, seed=9)
+    for m in (model, loaded):
+        _stream(m, extra)
+    np.testing.assert_array_equal(loaded.case_base.states, model.case_base.states)
+    np.testing.assert_array_equal(loaded.revision_.steps[0].seen_, model.revision_.steps[0].seen_)
+
+
+def test_a_sequence_renumbers_the_batch_after_a_deletion():
+    # a recorder after a deleting step sees the pairs of the kept cases only, renumbered
+    cb = _case_base([[0.0], [0.5], [3.0]], [[1.0]] * 3, [[0.1]] * 3)
+    batch = _batch(
+        [[0.2], [3.1]],
+        [[1.0]] * 2,
+        [[0.1]] * 2,
+        retained=[-1, 2],
+        pairs=[(0, 0, 0.0), (0, 1, 0.0), (1, 2, 0.0)],
+    )
+    recorder = _Recorder()
+    sequence = RevisionSequence([CompetenceRevision(max_cases=2, fraction=None, low_water=1.0),
+                                 recorder])  # fmt: skip
+    assert sequence.revise(cb, batch, _context(cb, 0.5, n_observations=2)) is None
+    assert len(cb) == 2  # case 0 (RC 0.5) deleted
+    _, seen, _ = recorder.batches[0]
+    assert seen.pair_case.tolist() == [0, 1] and seen.pair_experience.tolist() == [0, 1]
+    assert seen.retained.tolist() == [-1, 1]
+
+
+@pytest.mark.parametrize(
+    ("spec", "path"),
+    [
+        ([{"name": "replace"}, {"name": "competence", "fraction": 2}], "revision[1].fraction"),
+        ([], "revision"),
+        ([{"name": "nope"}], "revision[0].name"),
+    ],
+)
+def test_bad_sequences_name_the_step(spec, path):
+    with pytest.raises(casml.ConfigError) as info:
+        casml.CASML.from_config({"revision": spec})
+    assert info.value.errors[0].path == "model." + path
+
+
+def test_a_run_config_takes_a_list_of_revisions(tmp_path):
+    config = tmp_path / "run.yaml"
+    config.write_text(
+        "experiment: {kind: approximation, n_instances: 1, n_train: 2}\n"
+        "backend: {name: mujoco}\npolicies: {policy: {kind: scripted, name: lift}}\n"
+        "model: {revision: [{name: replace}, {name: competence, fraction: 0.5}]}\n"
+    )
+    model = casml.CASML.from_config(casml.load_config(config).model)
+    assert [step["name"] for step in model.get_config()["revision"]] == ["replace", "competence"]
+    config.write_text(config.read_text().replace("fraction: 0.5", "fraction: 5"))
+    with pytest.raises(casml.ConfigError) as info:
+        casml.load_config(config)
+    assert "model.revision" in str(info.value) and "fraction" in str(info.value)

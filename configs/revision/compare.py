@@ -46,6 +46,8 @@ def main(without: str, with_: str) -> None:
     )
     print("|" + "---|" * 15)
     for group, ua in a.items():
+        if group not in b:  # a run of some of the radii: compare those
+            continue
         ub = b[group]
         both = sorted(set(ua) & set(ub))
 
