@@ -402,20 +402,30 @@ def test_a_record_without_hashes_is_recomputed(finished: dict, messages: Message
     assert "has no content hashes" in messages.warnings()[0]
 
 
-@pytest.mark.parametrize(
-    ("damage", "says"),
-    [
-        (b"", "EOFError"),
-        (b"PK\x03\x04 not really a zip archive", "BadZipFile"),
-        ("truncate", "damaged"),
-        (b"garbage, neither zip nor npy", "numpy would have to unpickle it"),
-        ("pickle", "numpy would have to unpickle it"),
-    ],
-)
-def test_a_damaged_npz_is_recomputed(
-    finished: dict, messages: Messages, damage: Any, says: str
-) -> None:
-    path = finished["out"] / "units" / "i02.npz"
+def discarded(finished: dict[str, Any], messages: Messages, unit: str, name: str) -> str:
+    """The store refuses ``unit``: None, its files deleted, one warning naming ``name``."""
+    out = finished["out"]
+    assert UnitStore(out, again_hash(out), {}).load(unit) is None
+    assert not (out / "units" / f"{unit}.json").exists()
+    assert not (out / "units" / f"{unit}.npz").exists()
+    (warning,) = messages.warnings()
+    assert str(out / "units" / name) in warning and "recomputing it" in warning, warning
+    return warning
+
+
+# Each damage is checked where it is caught, the unit store, in the fast lane; the whole
+# resumed run (the unit recomputed to the same metrics, the folder trusted again) once there
+# and for every damage in the slow lane: those runs differ only in the file damaged.
+DAMAGED_NPZ = [
+    (b"", "EOFError"),
+    (b"PK\x03\x04 not really a zip archive", "BadZipFile"),
+    ("truncate", "damaged"),
+    (b"garbage, neither zip nor npy", "numpy would have to unpickle it"),
+    ("pickle", "numpy would have to unpickle it"),
+]
+
+
+def damage_npz(path: Path, damage: Any) -> None:
     if damage == "truncate":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     elif damage == "pickle":
@@ -425,30 +435,61 @@ def test_a_damaged_npz_is_recomputed(
         np.savez(path, **arrays)
     else:
         path.write_bytes(damage)
+
+
+def first_fast_rest_slow(cases: list[tuple[Any, str]]) -> list[Any]:
+    return [cases[0], *(pytest.param(*case, marks=pytest.mark.slow) for case in cases[1:])]
+
+
+@pytest.mark.parametrize(("damage", "says"), DAMAGED_NPZ)
+def test_a_damaged_npz_is_discarded(
+    finished: dict, messages: Messages, damage: Any, says: str
+) -> None:
+    damage_npz(finished["out"] / "units" / "i02.npz", damage)
+    warning = discarded(finished, messages, "i02", "i02.npz")
+    assert says in warning and "allow_pickle" not in warning, warning
+
+
+@pytest.mark.parametrize(("damage", "says"), first_fast_rest_slow(DAMAGED_NPZ))
+def test_a_damaged_npz_is_recomputed(
+    finished: dict, messages: Messages, damage: Any, says: str
+) -> None:
+    damage_npz(finished["out"] / "units" / "i02.npz", damage)
     resumed(finished, messages, 1, "i02.npz")
     warning = messages.warnings()[0]
     assert says in warning and "allow_pickle" not in warning, warning
 
 
-@pytest.mark.parametrize(
-    ("content", "says"),
-    [
-        ("{", "is not readable JSON"),
-        ("[1, 2, 3]", "a JSON list, not an object"),
-        ('{"unit": "i01"}', "no 'group'"),
-        ("metrics", "'metrics' is 'oops', expected dict or null"),
-        ("complete", "'complete' is 'yes', expected bool"),
-    ],
-)
-def test_a_record_of_the_wrong_structure_is_recomputed(
-    finished: dict, messages: Messages, content: str, says: str
-) -> None:
-    path = finished["out"] / "units" / "i01.json"
+WRONG_RECORDS = [
+    ("{", "is not readable JSON"),
+    ("[1, 2, 3]", "a JSON list, not an object"),
+    ('{"unit": "i01"}', "no 'group'"),
+    ("metrics", "'metrics' is 'oops', expected dict or null"),
+    ("complete", "'complete' is 'yes', expected bool"),
+]
+
+
+def write_wrong_record(finished: dict[str, Any], content: str) -> None:
     if content == "metrics":
         content = json.dumps({**finished["records"]["i01"], "metrics": "oops"})
     elif content == "complete":
         content = json.dumps({**finished["records"]["i01"], "complete": "yes"})
-    path.write_text(content)
+    (finished["out"] / "units" / "i01.json").write_text(content)
+
+
+@pytest.mark.parametrize(("content", "says"), WRONG_RECORDS)
+def test_a_record_of_the_wrong_structure_is_discarded(
+    finished: dict, messages: Messages, content: str, says: str
+) -> None:
+    write_wrong_record(finished, content)
+    assert says in discarded(finished, messages, "i01", "i01.json")  # not a bare TypeError
+
+
+@pytest.mark.parametrize(("content", "says"), first_fast_rest_slow(WRONG_RECORDS))
+def test_a_record_of_the_wrong_structure_is_recomputed(
+    finished: dict, messages: Messages, content: str, says: str
+) -> None:
+    write_wrong_record(finished, content)
     resumed(finished, messages, 1, "i01.json")  # not a bare TypeError or KeyError
     assert says in messages.warnings()[0]
 
