@@ -49,10 +49,22 @@ def unit_records(out: Path) -> list[dict[str, Any]]:
     return [json.loads((out / p).read_text()) for p in results["files"]["units"]]
 
 
-def test_results_json_matches_unit_records(tmp_path: Path, seed: int) -> None:
-    result = run(tiny_config(seed), output_dir=tmp_path)
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory, seed: int) -> casml.RunResult:
+    """The tiny config's run, once per module: read it, or copy its folder (:func:`copy_of`)."""
+    return run(tiny_config(seed), output_dir=tmp_path_factory.mktemp("tiny") / "out")
+
+
+def copy_of(result: casml.RunResult, out: Path) -> Path:
+    """A copy of a finished run's folder at ``out`` (which may exist, empty)."""
+    shutil.copytree(result.output_dir, out, dirs_exist_ok=True)
+    return out
+
+
+def test_results_json_matches_unit_records(tiny_run: casml.RunResult) -> None:
+    result = tiny_run
     document = json.loads(result.results_json.read_text())
-    records = unit_records(tmp_path)
+    records = unit_records(result.output_dir)
     assert [r["unit"] for r in records] == ["i00", "i01", "i02"]
     complete = [r for r in records if r["complete"]]
     assert complete, "no instance completed; the tiny config should be easy"
@@ -70,12 +82,12 @@ def test_results_json_matches_unit_records(tmp_path: Path, seed: int) -> None:
     assert set(document["timings"]) >= {"wall_s", "units_s", "unit_mean_sample_s"}
 
 
-def test_csv_and_figures(tmp_path: Path, seed: int) -> None:
-    result = run(tiny_config(seed), output_dir=tmp_path)
+def test_csv_and_figures(tiny_run: casml.RunResult) -> None:
+    result = tiny_run
     units_csv, groups_csv = result.csvs
     rows = list(csv.DictReader(units_csv.open()))
     assert [r["unit"] for r in rows] == ["i00", "i01", "i02"]
-    records = unit_records(tmp_path)
+    records = unit_records(result.output_dir)
     for row, record in zip(rows, records, strict=True):
         assert int(row["n_cases"]) == record["n_cases"]
         if record["complete"]:
@@ -108,9 +120,11 @@ def test_same_seed_same_results_any_n_jobs(tmp_path: Path, seed: int) -> None:
     assert other.metrics != one.metrics
 
 
-def test_resume_computes_only_missing_units(tmp_path: Path, seed: int) -> None:
-    first = run(tiny_config(seed), output_dir=tmp_path)
-    before = json.loads(first.results_json.read_text())
+def test_resume_computes_only_missing_units(
+    tmp_path: Path, seed: int, tiny_run: casml.RunResult
+) -> None:
+    copy_of(tiny_run, tmp_path)  # the first run
+    before = json.loads((tmp_path / "results.json").read_text())
     (tmp_path / "units" / "i01.json").unlink()  # killed before i01 was committed
     (tmp_path / "units" / ".i02.json.casml-tmp-x1y2z3").write_text('{"unit": "i02", "partial')
     (tmp_path / "units" / "i02.json").unlink()
@@ -145,8 +159,8 @@ def test_outputs_respect_the_umask_and_cleanup_spares_user_files(tmp_path: Path,
         assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask, path
 
 
-def test_changed_config_is_refused(tmp_path: Path, seed: int) -> None:
-    run(tiny_config(seed), output_dir=tmp_path)
+def test_changed_config_is_refused(tmp_path: Path, seed: int, tiny_run: casml.RunResult) -> None:
+    copy_of(tiny_run, tmp_path)  # the first run
     changed = tiny_config(seed)
     changed["model"]["retrieval"]["radius"] = 0.003
     # the count is of the units finished under the folder's own config, not the new one
