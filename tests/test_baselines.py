@@ -32,7 +32,7 @@ from casml.schemas.loading import validate_config
 # small settings: the conformance suite fits each model a dozen times
 FAST = {
     "knn_gaussian": lambda: KNNGaussian(k=5, n_candidates=16, random_state=0),
-    "gp": lambda: GaussianProcess(n_candidates=16, max_train=60, random_state=0),
+    "gp": lambda: GaussianProcess(n_candidates=16, max_train=30, random_state=0),
     "mlp_ensemble": lambda: MLPEnsemble(
         n_members=3, hidden_layer_sizes=(16,), max_iter=60, random_state=0
     ),
