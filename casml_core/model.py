@@ -411,7 +411,7 @@ class CASML(BaseEstimator):
         pending = self._pending  # None without a revision strategy
         if len(cb):
             reused = self._reused(s, a)
-            predicted = self._predicted_deltas(reused, a)
+            predicted = self._predicted_deltas(reused, a, s)
             if pending is not None:
                 pending.add_pairs(reused, predicted - delta)
             if not self.retention_.should_retain(cb, reused, s, delta, predicted):
@@ -480,13 +480,22 @@ class CASML(BaseEstimator):
             return _EMPTY_INDEX
         return retrieved[self.reuse_.similar(cb, retrieved, a)]
 
-    def _predicted_deltas(self, cases: NDArray, actions: NDArray) -> NDArray:
-        """The state changes the reused ``cases`` predict for ``actions``.
+    def _predicted_deltas(
+        self, cases: NDArray, actions: NDArray, states: NDArray | None = None
+    ) -> NDArray:
+        """The state changes the reused ``cases`` predict for ``actions`` (at ``states``).
 
         The cases' own ``Δs`` (the paper), unless the reuse strategy adapts
-        them (``adapt``); ``actions`` is one action or one row per case.
+        them: ``adapt_at(case_base, cases, states, actions)`` when it has it
+        and the query states are given, else ``adapt(case_base, cases,
+        actions)``; ``actions`` and ``states`` are one row or one row per case.
         """
-        adapt = getattr(self.reuse_, "adapt", None)
+        reuse = self.reuse_
+        if states is not None:
+            adapt_at = getattr(reuse, "adapt_at", None)
+            if adapt_at is not None:
+                return adapt_at(self.case_base_, cases, states, actions)
+        adapt = getattr(reuse, "adapt", None)
         if adapt is None:
             return self.case_base_.take("deltas", cases)
         return adapt(self.case_base_, cases, actions)
@@ -623,7 +632,7 @@ class CASML(BaseEstimator):
         cases = self._reused(s, a)
         if len(cases) == 0:
             return Successors(np.empty((0, self.state_dim_)), np.empty(0), np.empty(0), cases)
-        candidates = s + self._predicted_deltas(cases, a)
+        candidates = s + self._predicted_deltas(cases, a, s)
         ll = scorer.log_likelihood(s[None], candidates)
         return Successors(candidates, normalize_log_likelihoods(ll), ll, cases)
 
@@ -654,7 +663,7 @@ class CASML(BaseEstimator):
         qi, ci = self._reused_batch(S, A)
         offsets = np.zeros(len(S) + 1, dtype=np.intp)
         np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
-        candidates = S[qi] + self._predicted_deltas(ci, A[qi])
+        candidates = S[qi] + self._predicted_deltas(ci, A[qi], S[qi])
         ll = scorer.log_likelihood(S, candidates, qi) if len(ci) else np.empty(0)
         probs = normalize_log_likelihoods(ll, offsets)
         return SuccessorsBatch(candidates, probs, ll, ci, offsets)

@@ -195,6 +195,9 @@ class Reuse(Protocol):
     A reuse strategy may also define ``adapt(case_base, cases, actions)``,
     returning the state changes of shape (len(cases), state_dim) the cases
     predict for the query actions; without it, a case predicts its own ``Δs``.
+    One that adapts to the query state too defines ``adapt_at(case_base,
+    cases, states, actions)`` (states and actions: one row, or one per case),
+    which the learner then calls instead, with the query states.
     """
 
     def similar(self, case_base: CaseBase, cases: NDArray, actions: NDArray) -> NDArray:
@@ -359,9 +362,10 @@ class RevisionContext:
         queries as pairs sorted by query (the learner's retrieval and reuse,
         batched and memory-bounded), over the current case base.
     predict : callable
-        ``predict(cases, actions) -> deltas``: the changes of shape
-        (len(cases), state_dim) the cases predict for the actions (one row
-        per case), as the learner's reuse adapts them.
+        ``predict(cases, actions, states=None) -> deltas``: the changes of
+        shape (len(cases), state_dim) the cases predict for the actions (one
+        row per case), as the learner's reuse adapts them; with ``states``
+        (one row per case), at those query states (a reuse's ``adapt_at``).
     rng : numpy.random.Generator
         The source of every random choice of this revision; the learner
         derives it from its ``random_state`` and the number of revisions so
@@ -371,7 +375,7 @@ class RevisionContext:
     """
 
     reused: Callable[[NDArray, NDArray], tuple[NDArray, NDArray]]
-    predict: Callable[[NDArray, NDArray], NDArray]
+    predict: Callable[..., NDArray]
     rng: np.random.Generator
     n_observations: int
 

@@ -159,6 +159,8 @@ class StrategyTags:
         A reuse with the dense ``similar_mask(case_base, actions)``.
     adapt : bool, default=False
         A reuse with ``adapt(case_base, cases, actions)``.
+    adapt_at : bool, default=False
+        A reuse with ``adapt_at(case_base, cases, states, actions)``.
     batch_scoring : bool, default=False
         A scorer whose ``log_likelihood`` takes ``query_index`` (the ``Scorer``
         protocol requires it; the learner's batch path passes it).
@@ -169,6 +171,7 @@ class StrategyTags:
     retrieve_mask: bool = False
     similar_mask: bool = False
     adapt: bool = False
+    adapt_at: bool = False
     batch_scoring: bool = False
 
 
@@ -215,6 +218,7 @@ def strategy_tags(strategy_cls: type[Strategy]) -> StrategyTags:
         retrieve_mask=kind == "retrieval" and has("retrieve_mask"),
         similar_mask=kind == "reuse" and has("similar_mask"),
         adapt=kind == "reuse" and has("adapt"),
+        adapt_at=kind == "reuse" and has("adapt_at"),
         batch_scoring=batch_scoring,
     )
 
@@ -249,6 +253,8 @@ def _strategy_checks(tags: StrategyTags) -> Iterator[tuple[str, _StrategyCheck]]
         yield "check_similar_mask_matches_similar", _check_similar_mask_matches_similar
     if tags.adapt:
         yield "check_adapt_batch_matches_single", _check_adapt_batch_matches_single
+    if tags.adapt_at:
+        yield "check_adapt_at_batch_matches_single", _check_adapt_at_batch_matches_single
     if tags.kind == "retention":
         yield "check_should_retain_output", _check_should_retain_output
     if tags.kind == "scoring":
@@ -895,6 +901,42 @@ def _check_adapt_batch_matches_single(cls: type[Strategy], random_state: int) ->
             single = _call(rule, call, s.label(), strategy.adapt, s.case_base, cases, s.actions[q])
             got = batch[offsets[q] : offsets[q + 1]]
             what = f"query {q}, one action per case against {call}"
+            _check_close(rule, what, got, single, s.label())
+
+
+_ADAPT_AT = (
+    "adapt_at must return floats of shape (n, state_dim), the same for one state and action "
+    "per case as for each query's shared state and action"
+)
+
+
+def _check_adapt_at_batch_matches_single(cls: type[Strategy], random_state: int) -> None:
+    rule = f"{cls.__name__}: {_ADAPT_AT}"
+    for strategy, s in _settings(cls, random_state):
+        rng = np.random.default_rng([random_state, s.state_dim, s.action_dim, s.n_cases, 1])
+        query_index, case_index = _random_pairs(rng, len(s.states), s.n_cases)
+        states, actions = _readonly(s.states[query_index]), _readonly(s.actions[query_index])
+        call = f"adapt_at(case_base, {len(case_index)} cases, one state and action per case)"
+        batch = _call(
+            rule, call, s.label(), strategy.adapt_at, s.case_base, case_index, states, actions
+        )
+        _check_array(rule, call, batch, np.floating, (len(case_index), s.state_dim), s.label())
+        offsets = _segments(query_index, len(s.states))
+        for q in range(len(s.states)):
+            cases = case_index[offsets[q] : offsets[q + 1]]
+            call = f"adapt_at(case_base, {len(cases)} cases, states[{q}], actions[{q}])"
+            single = _call(
+                rule,
+                call,
+                s.label(),
+                strategy.adapt_at,
+                s.case_base,
+                cases,
+                s.states[q],
+                s.actions[q],
+            )
+            got = batch[offsets[q] : offsets[q + 1]]
+            what = f"query {q}, one state and action per case against {call}"
             _check_close(rule, what, got, single, s.label())
 
 

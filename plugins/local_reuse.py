@@ -11,7 +11,12 @@ action with a local Jacobian,
 
     Δs(a) = Δs_c + J_c (a - a_c),
 
-where ``J_c`` (state_dim × action_dim) is the action part of a ridge
+and, with ``state_offset``, at the query state too,
+
+    Δs(s, a) = Δs_c + J_c (a - a_c) + K_c (s - s_c),
+
+where ``J_c`` (state_dim × action_dim) and ``K_c`` (state_dim ×
+state_dim) are the action and state parts of a ridge
 regression of ``Δs`` on ``(s, a)`` over the ``n_neighbors`` cases nearest to
 case ``c`` in standardised ``(s, a)`` (CASSL's local regression, as a CBR
 adaptation step).  Regressing on the state too keeps the action slope from
@@ -51,8 +56,9 @@ class LocalLinearReuse(Strategy):
 
     Similar means ``‖(a_c - a) / action_scale‖ <= max_distance`` (every
     retrieved case when ``max_distance`` is None).  A reused case ``c``
-    predicts ``Δs_c + J_c (a - a_c)`` (``adaptation="local_linear"``) or its
-    own ``Δs_c`` (``"none"``), see the module docstring.
+    predicts ``Δs_c + J_c (a - a_c)`` (``adaptation="local_linear"``), with
+    ``state_offset`` also ``+ K_c (s - s_c)``, or its own ``Δs_c``
+    (``"none"``), see the module docstring.
 
     Parameters
     ----------
@@ -70,6 +76,10 @@ class LocalLinearReuse(Strategy):
             number per action dimension); None: the actions' own units.
         adaptation : {"local_linear", "none"}, default="local_linear"
             How a reused case's state change is adapted to the query action.
+        state_offset : bool, default=False
+            Also adapt it to the query state, ``+ K_c (s - s_c)`` with
+            ``K_c`` the state part of the local fit (:meth:`adapt_at`); needs
+            ``features="state_action"``.
         features : {"state_action", "action"}, default="state_action"
             The regressors of the local fit besides the intercept: the case
             states and actions, or the actions only.
@@ -122,6 +132,12 @@ class LocalLinearReuse(Strategy):
             "local_linear",
             description="'local_linear': a case predicts Δs_c + J_c (a - a_c), J_c the action "
             "Jacobian of a local ridge fit of Δs around the case; 'none': its own Δs_c.",
+        )
+        state_offset: bool = Field(
+            False,
+            description="Also adapt a case to the query state: Δs_c + J_c (a - a_c) + "
+            "K_c (s - s_c), K_c the state part of the same local fit (the local regression "
+            "evaluated at the query; needs features: state_action).",
         )
         features: Literal["state_action", "action"] = Field(
             "state_action",
@@ -186,7 +202,7 @@ class LocalLinearReuse(Strategy):
 
     # -- dimensions ---------------------------------------------------------------------
     def validate_dimensions(self, state_dim: int, action_dim: int) -> None:
-        """Refuse an ``action_scale`` whose length is not ``action_dim``.
+        """Refuse an ``action_scale`` of another length, a ``state_offset`` without state features.
 
         Parameters
         ----------
@@ -198,8 +214,19 @@ class LocalLinearReuse(Strategy):
         Raises
         ------
         casml.ConfigError
-            Naming ``reuse.action_scale`` and both lengths.
+            Naming ``reuse.action_scale`` and both lengths, or
+            ``reuse.state_offset`` without ``features: state_action``.
         """
+        if self.params.state_offset and self.params.features != "state_action":
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        "reuse.state_offset",
+                        "needs features: state_action (the state slopes come from the local "
+                        f"fit on states and actions), got features: {self.params.features}",
+                    )
+                ]
+            )
         scale = self.params.action_scale
         if scale is not None and len(scale) != action_dim:
             raise ConfigError(
@@ -304,6 +331,40 @@ class LocalLinearReuse(Strategy):
             deltas += jacobians[:, :, j] * diff[:, j, None]
         return deltas
 
+    def adapt_at(
+        self, case_base: CaseBase, cases: NDArray, states: NDArray, actions: NDArray
+    ) -> NDArray:
+        """State changes the ``cases`` predict at query states and actions.
+
+        ``Δs_c + J_c (a - a_c) + K_c (s - s_c)`` with ``state_offset``
+        (the local regression evaluated at the query), else :meth:`adapt`.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases.
+        cases : ndarray of intp, shape (n,)
+            Indices of the reused cases.
+        states : ndarray of shape (state_dim,) or (n, state_dim)
+            One query state for all cases, or one per case.
+        actions : ndarray of shape (action_dim,) or (n, action_dim)
+            One query action for all cases, or one per case.
+
+        Returns
+        -------
+        ndarray of shape (n, state_dim)
+            In state units.
+        """
+        deltas = self.adapt(case_base, cases, actions)
+        if not self.params.state_offset or self.params.adaptation == "none" or len(cases) == 0:
+            return deltas
+        state_jacobians = self._state_jacobians(case_base, cases)  # (n, state_dim, state_dim)
+        diff = np.asarray(states, dtype=float) - case_base.take("states", cases)
+        diff = np.broadcast_to(diff, (len(cases), case_base.state_dim))
+        for j in range(diff.shape[1]):  # in dimension order, so both forms agree bit for bit
+            deltas += state_jacobians[:, :, j] * diff[:, j, None]
+        return deltas
+
     def jacobians(self, case_base: CaseBase) -> NDArray:
         """The local action Jacobians of every case, as :meth:`adapt` uses them.
 
@@ -338,6 +399,11 @@ class LocalLinearReuse(Strategy):
                 cache.extend(case_base, self)
         return cache.values[cases]
 
+    def _state_jacobians(self, case_base: CaseBase, cases: NDArray) -> NDArray:
+        self._jacobians(case_base, cases[:0])  # bring the cache up to date
+        assert self._cache is not None
+        return self._cache.state_values[cases]
+
     def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
         """The Jacobians fitted so far, for a saved model.
 
@@ -352,7 +418,8 @@ class LocalLinearReuse(Strategy):
             ``n_refits``, and ``n_full`` / ``n_done`` (cases at the last full
             fit, cases fitted) when Jacobians have been fitted.
         arrays : dict of str to ndarray
-            ``jacobians`` (n_done, state_dim, action_dim), ``prior``
+            ``jacobians`` (n_done, state_dim, action_dim), ``state_jacobians``
+            (n_done, state_dim, state_dim), ``prior``
             (1 + n_regressors, state_dim) and the standardisation
             ``s_mean``, ``s_std`` (state_dim,), ``a_mean``, ``a_std``
             (action_dim,); empty before the first adapted query.
@@ -364,6 +431,7 @@ class LocalLinearReuse(Strategy):
         meta.update(n_full=int(cache.n_full), n_done=int(cache.n_done))
         arrays = {
             "jacobians": cache.values[: cache.n_done],
+            "state_jacobians": cache.state_values[: cache.n_done],
             "prior": cache.prior,
             "s_mean": cache.s_mean,
             "s_std": cache.s_std,
@@ -394,6 +462,7 @@ class LocalLinearReuse(Strategy):
         )
         cache.n_full, cache.n_done = int(meta["n_full"]), int(meta["n_done"])
         cache.values, cache.prior = arrays["jacobians"].copy(), arrays["prior"].copy()
+        cache.state_values = arrays["state_jacobians"].copy()
         self._cache = cache
 
     def __getstate__(self) -> dict[str, Any]:
@@ -420,14 +489,20 @@ class LocalLinearReuse(Strategy):
         cache.extend(case_base, self)
         return cache
 
-    def _local_fit(self, case_base: CaseBase, cache: _JacobianCache, rows: NDArray) -> NDArray:
-        """Jacobians of the cases ``rows`` from their nearest cases in the whole case base."""
+    def _local_fit(
+        self, case_base: CaseBase, cache: _JacobianCache, rows: NDArray
+    ) -> tuple[NDArray, NDArray]:
+        """Action and state Jacobians of the cases ``rows`` from their nearest cases.
+
+        Shapes (len(rows), state_dim, action_dim) and (len(rows), state_dim,
+        state_dim); the state part is zero without state features.
+        """
         p = self.params
         states, actions = case_base.states, case_base.actions
         k = min(p.n_neighbors, len(states))
         ds, da = case_base.state_dim, case_base.action_dim
         if k < 2:
-            return np.zeros((len(rows), ds, da))
+            return np.zeros((len(rows), ds, da)), np.zeros((len(rows), ds, ds))
         where = cache.regressors(
             states, actions, "state" if p.neighborhood == "state" else "state_action"
         )
@@ -447,7 +522,11 @@ class LocalLinearReuse(Strategy):
             pairs = zip(gram, rhs, strict=True)
             coef = np.stack([np.linalg.lstsq(g, r, rcond=None)[0] for g, r in pairs])
         slope = coef[:, 1 + (ds if p.features == "state_action" else 0) :, :]  # (r, da, ds)
-        return np.transpose(slope / cache.a_std[None, :, None], (0, 2, 1)).copy()
+        action_part = np.transpose(slope / cache.a_std[None, :, None], (0, 2, 1)).copy()
+        if p.features != "state_action":
+            return action_part, np.zeros((len(rows), ds, ds))
+        state_slope = coef[:, 1 : 1 + ds, :] / cache.s_std[None, :, None]  # (r, ds_in, ds_out)
+        return action_part, np.transpose(state_slope, (0, 2, 1)).copy()
 
 
 class _JacobianCache:
@@ -468,6 +547,7 @@ class _JacobianCache:
         self.n_full = 0 if case_base is None else len(case_base)
         self.n_done = 0
         self.values = np.zeros((0, ds, da))
+        self.state_values = np.zeros((0, ds, ds))
         self.prior = np.zeros((0, ds))
 
     def regressors(self, states: NDArray, actions: NDArray, which: str) -> NDArray:
@@ -482,11 +562,15 @@ class _JacobianCache:
     def extend(self, case_base: CaseBase, owner: LocalLinearReuse) -> None:
         n = len(case_base)
         rows = np.arange(self.n_done, n, dtype=np.intp)
-        new = owner._local_fit(case_base, self, rows)
-        values = np.empty((n, case_base.state_dim, case_base.action_dim))
+        new, new_state = owner._local_fit(case_base, self, rows)
+        ds = case_base.state_dim
+        values = np.empty((n, ds, case_base.action_dim))
         values[: self.n_done] = self.values[: self.n_done]
         values[self.n_done :] = new
-        self.values, self.n_done = values, n
+        state_values = np.empty((n, ds, ds))
+        state_values[: self.n_done] = self.state_values[: self.n_done]
+        state_values[self.n_done :] = new_state
+        self.values, self.state_values, self.n_done = values, state_values, n
 
 
 def _nearest(points: NDArray, queries: NDArray, k: int) -> NDArray:

@@ -267,7 +267,8 @@ class CompetenceRevision(Strategy):
         keep = np.zeros(len(qi), dtype=bool)
         for lo in range(0, len(qi), _PAIR_BLOCK):
             q, c = qi[lo : lo + _PAIR_BLOCK], ci[lo : lo + _PAIR_BLOCK]
-            error = context.predict(c, self.problem_actions_[q]) - self.problem_deltas_[q]
+            predicted = context.predict(c, self.problem_actions_[q], self.problem_states_[q])
+            error = predicted - self.problem_deltas_[q]
             keep[lo : lo + _PAIR_BLOCK] = _row_norms(error) <= self.params.tolerance
         return qi[keep], ci[keep]
 

@@ -26,7 +26,16 @@ class ThresholdedLocalLinear(LocalLinearReuse):
         refresh: float = Field(0.0, ge=0, description="Refit at every growth.")
 
 
-@parametrize_with_checks([LocalLinearReuse, ThresholdedLocalLinear], random_state=SEED)
+class StateOffsetLocalLinear(LocalLinearReuse):
+    """The strategy adapting to the query state too, so the checks cover adapt_at's offset."""
+
+    class Params(LocalLinearReuse.Params):
+        state_offset: bool = Field(True, description="Adapt to the query state.")
+
+
+@parametrize_with_checks(
+    [LocalLinearReuse, ThresholdedLocalLinear, StateOffsetLocalLinear], random_state=SEED
+)
 def test_local_linear_conformance(check):
     check()
 
@@ -74,6 +83,59 @@ def test_local_linear_adapts_where_cosine_cannot():
         for name, m in (("local_linear", adapted), ("cosine", plain))
     }
     assert error["local_linear"] < 0.3 * error["cosine"], error
+
+
+def _state_dependent_episodes(rng, n=400):
+    """One-step episodes of ``s' = s + B a + C s``: the state slope of Δs is C, everywhere."""
+    B, C = np.array([[0.3], [-0.2]]), np.array([[0.1, -0.05], [0.02, 0.15]])
+    S = rng.uniform(-1, 1, (n, 2))
+    A = rng.uniform(-1, 1, (n, 1))
+    nxt = S + A @ B.T + S @ C.T
+    rows = zip(S, A, nxt, strict=True)
+    return B, C, [casml.Trajectory(np.stack([s, y]), a[None]) for s, a, y in rows]
+
+
+def test_local_linear_state_offset_evaluates_the_fit_at_the_query():
+    """On Δs = B a + C s, the offset recovers C and predicts the query exactly; without it,
+    the case's own state is off by C (s - s_c)."""
+    B, C, episodes = _state_dependent_episodes(np.random.default_rng(SEED))
+    common = {
+        "retrieval": {"name": "knn", "k": 3},
+        "retention": {"name": "casml", "tau": 0.0, "sigma": 0.0},
+    }
+    at_query = casml.CASML(
+        reuse={"name": "local_linear", "state_offset": True, "ridge": 0.0}, **common
+    ).fit(episodes)
+    at_case = casml.CASML(reuse={"name": "local_linear", "ridge": 0.0}, **common).fit(episodes)
+    reuse, cb = at_query.reuse_, at_query.case_base
+    cases = np.arange(len(cb))
+    at_query.successors(cb.states[0], cb.actions[0])  # fit the Jacobians
+    np.testing.assert_allclose(
+        reuse._state_jacobians(cb, cases), np.broadcast_to(C, (400, 2, 2)), atol=1e-9
+    )
+    s, a = np.array([0.13, -0.27]), np.array([0.4])
+    truth = s + B @ a + C @ s
+    succ = at_query.successors(s, a)
+    np.testing.assert_allclose(succ.states, np.broadcast_to(truth, succ.states.shape), atol=1e-9)
+    # by hand for one case: Δs_c + J (a - a_c) + K (s - s_c)
+    c = int(succ.cases[0])
+    by_hand = cb.deltas[c] + B @ (a - cb.actions[c]) + C @ (s - cb.states[c])
+    np.testing.assert_allclose(succ.states[0] - s, by_hand, atol=1e-9)
+    plain = at_case.successors(s, a)
+    assert np.abs(plain.states - truth).max() > 1e-3  # the state offset is what closes the gap
+    # batch equals single queries, bit for bit
+    S = cb.states[:20] + 0.01
+    A = cb.actions[:20]
+    batch = at_query.successors_batch(S, A)
+    for q in range(20):
+        np.testing.assert_array_equal(batch[q].states, at_query.successors(S[q], A[q]).states)
+
+
+def test_local_linear_state_offset_needs_state_features():
+    _, _, episodes = _state_dependent_episodes(np.random.default_rng(SEED), n=20)
+    reuse = {"name": "local_linear", "state_offset": True, "features": "action"}
+    with pytest.raises(casml.ConfigError, match=r"reuse\.state_offset: needs features"):
+        casml.CASML(reuse=reuse).fit(episodes)
 
 
 def test_local_linear_threshold_and_scale():

@@ -43,7 +43,7 @@ def _context(cb, radius, rho=0.97, n_observations=0, seed=0):
 
     return RevisionContext(
         reused=reused,
-        predict=lambda cases, actions: cb.take("deltas", cases),
+        predict=lambda cases, actions, states=None: cb.take("deltas", cases),
         rng=np.random.default_rng(seed),
         n_observations=n_observations,
     )
