@@ -74,6 +74,11 @@ _TINY = 1e-300
 # Batch queries at least this many build a KD-tree over the tail (kept until the next
 # insert): building costs about 70 scans of the tail.
 _TAIL_TREE_QUERIES = 64
+# Below the brute-force threshold, a k-nearest batch of at least _TAIL_TREE_QUERIES queries
+# over at least this many points is served by a KD-tree over all of them, built for the
+# batch and kept until the next insert (the tail tree with an empty prefix): ranking the
+# scan's candidates costs more than the build from a few hundred points on (bench/).
+_BATCH_TREE_POINTS = 512
 # A warm-started k-nearest scan (or a ball) ranks up to this many points directly; more
 # are first cut down to those tied with the k-th by a partition (or go to the full scan).
 _RANK_AT_MOST = 128
@@ -675,7 +680,9 @@ class NeighborIndex:
         With a KD-tree (:attr:`uses_tree`), one vectorised tree query (and
         one ball query for the queries with a tie at the k-th distance) serves
         all queries and a blocked scan covers the points added since the
-        tree's build; otherwise a blocked scan covers all points.
+        tree's build; otherwise a blocked scan covers all points, except for a
+        batch of at least 64 queries over at least 512 points, which a KD-tree
+        over every point serves (built for it, kept until the next insert).
 
         Parameters
         ----------
@@ -695,7 +702,13 @@ class NeighborIndex:
         if n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
         if self._tree is None:
-            qi, pi = self._scan_knn_pairs(queries, k, 0)
+            whole = None
+            if n >= _BATCH_TREE_POINTS:
+                whole = self._tail_tree_for(len(queries))  # every point: no prefix tree
+            if whole is None:
+                qi, pi = self._scan_knn_pairs(queries, k, 0)
+            else:
+                qi, pi = self._tree_knn_pairs(whole, 0, n, queries, k)
         else:
             qi, pi = self._tree_knn_pairs(self._tree, 0, self._n_tree, queries, k)
             if n > self._n_tree:

@@ -274,6 +274,25 @@ def test_batch_equals_a_loop_of_single_queries(threshold, n_queries):
                 np.testing.assert_array_equal(got, index.nearest(q, k))
 
 
+def test_a_large_knn_batch_below_the_threshold_is_served_by_a_tree_over_every_point():
+    """Ties on an integer grid: the batch tree gives every query what its single scan gives,
+    and a point added after the batch is seen by the next one (the tree is not reused)."""
+    grid = np.stack(np.meshgrid(*[np.arange(10.0)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    index = build(grid)  # 1,000 points, far below the threshold: no prefix tree
+    assert not index.uses_tree
+    queries = grid[::10] + np.array([0.5, 0.0, 0.0])  # halfway between two grid points
+    qi, pi = index.nearest_batch(queries, 7)
+    assert index._tail_tree is not None and index._tail_span == (0, 1000)
+    for q, got in zip(queries, batch_rows(qi, pi, len(queries)), strict=True):
+        np.testing.assert_array_equal(got, index.nearest(q, 7))
+    index.add(queries[0])  # now the nearest point of query 0, at distance 0
+    qi, pi = index.nearest_batch(queries, 7)
+    assert batch_rows(qi, pi, len(queries))[0][0] == 1000
+    assert index._tail_span == (0, 1001)
+    small = index.nearest_batch(queries[:10], 7)  # a small batch scans (or reuses the tree)
+    np.testing.assert_array_equal(small[1], pi[: len(small[1])])
+
+
 def test_uses_tree_is_a_read_only_flag():
     index = NeighborIndex(2, brute_force_threshold=4)
     assert index.uses_tree is False
