@@ -11,7 +11,8 @@ action with a local Jacobian,
 
     Δs(a) = Δs_c + J_c (a - a_c),
 
-and, with ``state_offset``, at the query state too,
+and, with ``state_offset`` (the default when the fit has state features), at
+the query state too,
 
     Δs(s, a) = Δs_c + J_c (a - a_c) + K_c (s - s_c),
 
@@ -56,9 +57,10 @@ class LocalLinearReuse(Strategy):
 
     Similar means ``‖(a_c - a) / action_scale‖ <= max_distance`` (every
     retrieved case when ``max_distance`` is None).  A reused case ``c``
-    predicts ``Δs_c + J_c (a - a_c)`` (``adaptation="local_linear"``), with
-    ``state_offset`` also ``+ K_c (s - s_c)``, or its own ``Δs_c``
-    (``"none"``), see the module docstring.
+    predicts ``Δs_c + J_c (a - a_c) + K_c (s - s_c)``
+    (``adaptation="local_linear"``; without the last term when
+    ``state_offset`` is false or the local fit has no state features), or
+    its own ``Δs_c`` (``"none"``), see the module docstring.
 
     Parameters
     ----------
@@ -76,10 +78,11 @@ class LocalLinearReuse(Strategy):
             number per action dimension); None: the actions' own units.
         adaptation : {"local_linear", "none"}, default="local_linear"
             How a reused case's state change is adapted to the query action.
-        state_offset : bool, default=False
+        state_offset : bool or None, default=None
             Also adapt it to the query state, ``+ K_c (s - s_c)`` with
-            ``K_c`` the state part of the local fit (:meth:`adapt_at`); needs
-            ``features="state_action"``.
+            ``K_c`` the state part of the local fit (:meth:`adapt_at`); True
+            needs ``features="state_action"``; None: whenever the features
+            include the state.
         features : {"state_action", "action"}, default="state_action"
             The regressors of the local fit besides the intercept: the case
             states and actions, or the actions only.
@@ -133,11 +136,12 @@ class LocalLinearReuse(Strategy):
             description="'local_linear': a case predicts Δs_c + J_c (a - a_c), J_c the action "
             "Jacobian of a local ridge fit of Δs around the case; 'none': its own Δs_c.",
         )
-        state_offset: bool = Field(
-            False,
+        state_offset: bool | None = Field(
+            None,
             description="Also adapt a case to the query state: Δs_c + J_c (a - a_c) + "
             "K_c (s - s_c), K_c the state part of the same local fit (the local regression "
-            "evaluated at the query; needs features: state_action).",
+            "evaluated at the query; true needs features: state_action); null: whenever "
+            "features is state_action.",
         )
         features: Literal["state_action", "action"] = Field(
             "state_action",
@@ -217,7 +221,7 @@ class LocalLinearReuse(Strategy):
             Naming ``reuse.action_scale`` and both lengths, or
             ``reuse.state_offset`` without ``features: state_action``.
         """
-        if self.params.state_offset and self.params.features != "state_action":
+        if self.params.state_offset is True and self.params.features != "state_action":
             raise ConfigError(
                 [
                     ConfigIssue(
@@ -356,7 +360,7 @@ class LocalLinearReuse(Strategy):
             In state units.
         """
         deltas = self.adapt(case_base, cases, actions)
-        if not self.params.state_offset or self.params.adaptation == "none" or len(cases) == 0:
+        if not self.offsets_state or self.params.adaptation == "none" or len(cases) == 0:
             return deltas
         state_jacobians = self._state_jacobians(case_base, cases)  # (n, state_dim, state_dim)
         diff = np.asarray(states, dtype=float) - case_base.take("states", cases)
@@ -364,6 +368,12 @@ class LocalLinearReuse(Strategy):
         for j in range(diff.shape[1]):  # in dimension order, so both forms agree bit for bit
             deltas += state_jacobians[:, :, j] * diff[:, j, None]
         return deltas
+
+    @property
+    def offsets_state(self) -> bool:
+        """Whether :meth:`adapt_at` adds ``K_c (s - s_c)`` (``state_offset``, resolved)."""
+        offset = self.params.state_offset
+        return self.params.features == "state_action" if offset is None else offset
 
     def jacobians(self, case_base: CaseBase) -> NDArray:
         """The local action Jacobians of every case, as :meth:`adapt` uses them.

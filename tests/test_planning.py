@@ -26,15 +26,15 @@ class ThresholdedLocalLinear(LocalLinearReuse):
         refresh: float = Field(0.0, ge=0, description="Refit at every growth.")
 
 
-class StateOffsetLocalLinear(LocalLinearReuse):
-    """The strategy adapting to the query state too, so the checks cover adapt_at's offset."""
+class ActionOnlyLocalLinear(LocalLinearReuse):
+    """The strategy adapting to the action alone, so the checks cover adapt_at without offset."""
 
     class Params(LocalLinearReuse.Params):
-        state_offset: bool = Field(True, description="Adapt to the query state.")
+        state_offset: bool | None = Field(False, description="No state offset.")
 
 
 @parametrize_with_checks(
-    [LocalLinearReuse, ThresholdedLocalLinear, StateOffsetLocalLinear], random_state=SEED
+    [LocalLinearReuse, ThresholdedLocalLinear, ActionOnlyLocalLinear], random_state=SEED
 )
 def test_local_linear_conformance(check):
     check()
@@ -103,10 +103,11 @@ def test_local_linear_state_offset_evaluates_the_fit_at_the_query():
         "retrieval": {"name": "knn", "k": 3},
         "retention": {"name": "casml", "tau": 0.0, "sigma": 0.0},
     }
-    at_query = casml.CASML(
-        reuse={"name": "local_linear", "state_offset": True, "ridge": 0.0}, **common
+    at_query = casml.CASML(reuse={"name": "local_linear", "ridge": 0.0}, **common).fit(episodes)
+    assert at_query.reuse_.offsets_state  # the default, with state features
+    at_case = casml.CASML(
+        reuse={"name": "local_linear", "ridge": 0.0, "state_offset": False}, **common
     ).fit(episodes)
-    at_case = casml.CASML(reuse={"name": "local_linear", "ridge": 0.0}, **common).fit(episodes)
     reuse, cb = at_query.reuse_, at_query.case_base
     cases = np.arange(len(cb))
     at_query.successors(cb.states[0], cb.actions[0])  # fit the Jacobians
@@ -136,6 +137,9 @@ def test_local_linear_state_offset_needs_state_features():
     reuse = {"name": "local_linear", "state_offset": True, "features": "action"}
     with pytest.raises(casml.ConfigError, match=r"reuse\.state_offset: needs features"):
         casml.CASML(reuse=reuse).fit(episodes)
+    # left at its default, the offset follows the features
+    model = casml.CASML(reuse={"name": "local_linear", "features": "action"}).fit(episodes)
+    assert not model.reuse_.offsets_state
 
 
 def test_local_linear_threshold_and_scale():
