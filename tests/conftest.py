@@ -16,6 +16,7 @@ environment before the session is kept.
 
 from __future__ import annotations
 
+import gc
 import os
 
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -76,6 +77,14 @@ def pytest_configure(config: pytest.Config) -> None:
     _saved.append((os.environ.get(DISABLE_ENV), manager_module.metadata))
     os.environ[DISABLE_ENV] = "1"
     manager_module.metadata = _WithoutInstalledPlugins(installed)  # type: ignore[assignment]
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    # the modules, test items and parametrize values collected live all session: moved out
+    # of the collector's generations, they are no longer traversed by every collection
+    # the tests trigger (some 1,900 in a few files); what the tests create is collected as
+    # before
+    gc.freeze()
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
