@@ -75,9 +75,11 @@ test: lint
 	$(BIN)/python -m pytest -q
 
 # The suite without the tests marked slow (subprocesses, the Dask cluster,
-# ten-state HMMs): under a minute on two cores.
+# ten-state HMMs) on both cores.  worksteal hands each worker a contiguous half
+# of the tests, so a module's shared fixtures (a finished run, a recorded data
+# set) are mostly built once, and the idle worker takes tests from the busy one.
 test-fast: $(TESTENV)
-	$(BIN)/python -m pytest -q -m "not slow" -n 2
+	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist worksteal
 
 bench: $(TESTENV)
 	$(BIN)/python bench/run_all.py
