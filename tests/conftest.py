@@ -68,14 +68,21 @@ class _WithoutInstalledPlugins:
         return getattr(metadata, name)
 
 
+@pytest.hookimpl(trylast=True)  # after pytest-xdist's, which registers "dsession" (-n N)
 def pytest_configure(config: pytest.Config) -> None:
     # before collection, so that nothing (a parametrize list, a module-level manager)
     # loads installed plugins; subprocesses and worker processes inherit the variable
+    previous = os.environ.get(DISABLE_ENV)
+    os.environ[DISABLE_ENV] = "1"
+    if config.pluginmanager.hasplugin("dsession"):
+        # pytest-xdist's controller: its workers collect and run the tests, each with its
+        # own configure; importing casml here (over a second) would only delay them
+        _saved.append((previous, None))
+        return
     import casml.plugins.manager as manager_module
 
     installed = {_entry_point_key(ep) for ep in metadata.entry_points(group="casml")}
-    _saved.append((os.environ.get(DISABLE_ENV), manager_module.metadata))
-    os.environ[DISABLE_ENV] = "1"
+    _saved.append((previous, manager_module.metadata))
     manager_module.metadata = _WithoutInstalledPlugins(installed)  # type: ignore[assignment]
 
 
@@ -90,10 +97,11 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 def pytest_unconfigure(config: pytest.Config) -> None:
     if not _saved:
         return
-    import casml.plugins.manager as manager_module
-
     previous, original = _saved.pop()
-    manager_module.metadata = original
+    if original is not None:
+        import casml.plugins.manager as manager_module
+
+        manager_module.metadata = original
     if previous is None:
         os.environ.pop(DISABLE_ENV, None)
     else:
