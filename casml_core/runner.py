@@ -393,11 +393,11 @@ def _run_locked(
         summary = kind.summarize(ordered)
         t_units = time.perf_counter()
         csvs = write_csvs(out, kind_name, kind.csv_columns(), ordered, summary)
-        formats = tuple(resolved.get("figure_formats") or ("png",))
+        formats = tuple(resolved.get("figure_formats", ("png",)))
         context = OutputContext(
             out, resolved, list(units), ordered, summary, store.load_arrays, formats
         )
-        figs = kind.figures(context)
+        figs = kind.figures(context) if formats else []  # figure_formats: [] draws none
         timings = _timings(computed, t_units - t_start, time.perf_counter() - t_units)
         result = RunResult(
             kind=kind_name,
@@ -726,6 +726,7 @@ def replot(
             records.append(record)
         summary = kind.summarize(records)
         if formats is None:
+            # the run's own formats; png for a run that drew none or predates the key
             formats = resolved.get("figure_formats") or ("png",)
         context = OutputContext(
             out, resolved, list(units), records, summary, store.load_arrays, tuple(formats)

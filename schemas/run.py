@@ -470,10 +470,10 @@ class RunConfigBase(Section):
 
     figure_formats: list[FigureFormat] = Field(
         default_factory=lambda: _PNG_ONLY.copy(),
-        min_length=1,
         description="File formats of the run's figures, each beside the other in figures/ "
-        "(png for a quick look, svg or pdf for a paper). Not part of the results' hash: "
-        "changing it and running again redraws the figures without recomputing a unit.",
+        "(png for a quick look, svg or pdf for a paper); [] draws none (a sweep whose "
+        "figures casml plot draws later). Not part of the results' hash: changing it and "
+        "running again redraws the figures without recomputing a unit.",
     )
 
     casml_kinds: ClassVar[dict[str, Any]] = {}

@@ -113,6 +113,15 @@ def test_plot_refuses_a_run_with_a_missing_unit(finished, tmp_path, capsys) -> N
     assert str(copy) in err and "missing or damaged" in err
 
 
+def test_no_figure_formats_draws_no_figures_and_plot_draws_them_later(tmp_path) -> None:
+    out = tmp_path / "bare"
+    result = run({**TINY_CONFIG, "figure_formats": []}, output_dir=out)
+    assert result.figures == [] and not list((out / "figures").glob("*"))
+    assert json.loads((out / "results.json").read_text())["files"]["figures"] == []
+    paths = replot(out)  # the run drew none: casml plot draws png
+    assert paths and all(p.suffix == ".png" and p.is_file() for p in paths)
+
+
 def test_an_unknown_figure_format_is_named_with_its_line(tmp_path, capsys) -> None:
     config = tmp_path / "formats.yaml"
     config.write_text("experiment: {kind: approximation}\nfigure_formats: [png, gif]\n")
