@@ -23,6 +23,7 @@ policies: {policy: {kind: random, n_steps: 12, seed: 0}}
 model: {retrieval: {name: radius, radius: 0.01}}
 logging: {rerun: {enabled: false}, progress: false}
 executor: {backend: sequential, n_jobs: 1}
+figure_formats: []
 """
 
 

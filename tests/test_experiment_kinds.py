@@ -115,6 +115,7 @@ def manager() -> PluginManager:
 QUIET = {
     "logging": {"rerun": {"enabled": False}, "progress": False},
     "executor": {"backend": "sequential"},
+    "figure_formats": [],
 }
 CART = {
     "experiment": {"kind": "approximation", "n_instances": 2, "n_train": 6},

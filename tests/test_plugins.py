@@ -200,6 +200,7 @@ RUN = {
     "policies": {"policy": {"kind": "random", "n_steps": 12, "seed": 0}},
     "model": {"retrieval": {"name": "every", "limit": 50}},
     "logging": {"rerun": {"enabled": False}, "progress": False},
+    "figure_formats": [],
 }
 
 

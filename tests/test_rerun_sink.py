@@ -55,6 +55,7 @@ def config(seed: int, enabled: bool = True) -> dict[str, Any]:
         "model": {"retrieval": {"name": "radius", "radius": 0.0015}},
         "logging": {"rerun": {"enabled": enabled, "path": "rec/run.rrd"}, "progress": False},
         "executor": {"backend": "sequential", "n_jobs": 1},
+        "figure_formats": [],  # the recording is checked here; figures: test_replot
         "seed": seed,
     }
 
@@ -76,6 +77,7 @@ def failing_config(seed: int) -> dict[str, Any]:
         },
         "logging": {"rerun": {"enabled": True}, "progress": False},
         "executor": {"backend": "sequential", "n_jobs": 1},
+        "figure_formats": [],
         "seed": seed,
     }
 
@@ -763,6 +765,7 @@ def planning_config(out: Path, backend: dict[str, Any], task: dict[str, Any]) ->
         },
         "executor": {"backend": "sequential"},
         "logging": {"rerun": {"enabled": True}, "progress": False},
+        "figure_formats": [],
         "seed": 0,
         "output": str(out),
     }

@@ -48,6 +48,7 @@ def tiny_config(seed: int, **changes: Any) -> dict[str, Any]:
         "model": {"retrieval": {"name": "radius", "radius": 0.002}},
         "logging": {"rerun": {"enabled": False}, "progress": False},
         "executor": {"backend": "sequential", "n_jobs": 1},
+        "figure_formats": [],  # what a folder holds is checked here; figures: test_replot
         "seed": seed,
     }
     for dotted, value in changes.items():
