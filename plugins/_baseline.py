@@ -551,25 +551,16 @@ class DeltaModel(BaseEstimator):
             raise state.error("state.params", str(_issues(exc))) from None
         except (TypeError, ValueError) as exc:
             raise state.error("state.params", str(exc)) from None
-        arrays = state.arrays
-        n = meta["n_observations"]
-        expected = {
-            "inputs": (n, ds + da),
-            "deltas": (n, ds),
-            "last_state": (ds,) if meta["has_last"] else (0,),
-        }
-        for name, shape in expected.items():
-            if name not in arrays or arrays[name].shape != shape:
-                got = arrays[name].shape if name in arrays else "nothing"
-                raise state.error(name, f"expected an array of shape {shape}, got {got}")
-        initial = arrays.get("initial_states")
-        if initial is None or initial.ndim != 2 or initial.shape[1] != ds:
-            raise state.error("initial_states", f"expected an array of shape (n_episodes, {ds})")
-        model._append(arrays["inputs"], arrays["deltas"])
-        model._initial = [row.copy() for row in initial]
-        model._last = arrays["last_state"].copy() if meta["has_last"] else None
+        n = state.value("n_observations", int, minimum=1)
+        has_last = state.value("has_last", bool)
+        model._append(state.array("inputs", (n, ds + da)), state.array("deltas", (n, ds)))
+        model._initial = [row.copy() for row in state.array("initial_states", (None, ds))]
+        last = state.array("last_state", (ds,) if has_last else (0,))
+        model._last = last.copy() if has_last else None
         x = model._standardise()
-        fitted = {k[len("fitted.") :]: v for k, v in arrays.items() if k.startswith("fitted.")}
+        fitted = {
+            k[len("fitted.") :]: v for k, v in state.arrays.items() if k.startswith("fitted.")
+        }
         try:
             model._restore_fitted(x, meta["fitted"], fitted)
         except (KeyError, TypeError, ValueError) as exc:

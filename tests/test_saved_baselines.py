@@ -111,7 +111,8 @@ def test_a_damaged_baseline_file_is_refused_naming_the_field(episodes, tmp_path)
     members["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
     bad = tmp_path / "bad.npz"
     np.savez(bad, **members)
-    with pytest.raises(ModelFileError, match=r"bad\.npz.*deltas.*expected an array of shape"):
+    shape = r"shape \(79, 3\) disagrees with the header's state, which implies \(80, 3\)"
+    with pytest.raises(ModelFileError, match=r"bad\.npz: deltas: " + shape):
         casml.load_model(bad)
     header = read_header(path)
     header["state"]["params"]["k"] = 0
