@@ -329,10 +329,7 @@ class LocalLinearReuse(Strategy):
         if self.params.adaptation == "none" or len(cases) == 0:
             return deltas
         jacobians = self._jacobians(case_base, cases)  # (n, state_dim, action_dim)
-        diff = np.asarray(actions, dtype=float) - case_base.take("actions", cases)
-        diff = np.broadcast_to(diff, (len(cases), case_base.action_dim))
-        for j in range(diff.shape[1]):  # in dimension order, so both forms agree bit for bit
-            deltas += jacobians[:, :, j] * diff[:, j, None]
+        _add_linear(deltas, jacobians, actions, case_base.take("actions", cases))
         return deltas
 
     def adapt_at(
@@ -363,10 +360,7 @@ class LocalLinearReuse(Strategy):
         if not self.offsets_state or self.params.adaptation == "none" or len(cases) == 0:
             return deltas
         state_jacobians = self._state_jacobians(case_base, cases)  # (n, state_dim, state_dim)
-        diff = np.asarray(states, dtype=float) - case_base.take("states", cases)
-        diff = np.broadcast_to(diff, (len(cases), case_base.state_dim))
-        for j in range(diff.shape[1]):  # in dimension order, so both forms agree bit for bit
-            deltas += state_jacobians[:, :, j] * diff[:, j, None]
+        _add_linear(deltas, state_jacobians, states, case_base.take("states", cases))
         return deltas
 
     @property
@@ -581,6 +575,17 @@ class _JacobianCache:
         state_values[: self.n_done] = self.state_values[: self.n_done]
         state_values[self.n_done :] = new_state
         self.values, self.state_values, self.n_done = values, state_values, n
+
+
+def _add_linear(deltas: NDArray, jacobians: NDArray, query: NDArray, at_case: NDArray) -> None:
+    """``deltas += J (query - at_case)`` per case, in place, summed in dimension order.
+
+    ``jacobians`` (n, state_dim, m), ``at_case`` (n, m), ``query`` (m,) shared or (n, m);
+    summing one input dimension at a time gives both forms the same bits.
+    """
+    diff = np.broadcast_to(np.asarray(query, dtype=float) - at_case, at_case.shape)
+    for j in range(diff.shape[1]):
+        deltas += jacobians[:, :, j] * diff[:, j, None]
 
 
 def _nearest(points: NDArray, queries: NDArray, k: int) -> NDArray:
