@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .base import Backend, BaseBackend, BaseParams, SpaceInfo, clip_norm
 from .checks import check_backend
-from .registry import make_backend
+from .factory import make_backend
 
 __all__ = [
     "Backend",

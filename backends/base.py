@@ -10,7 +10,7 @@ A backend is a simulated robot seen through states and actions::
 clips actions, and keeps the simulation untouched when an action is refused.
 A subclass fills in :meth:`BaseBackend._reset_sim` and
 :meth:`BaseBackend._apply_action`, and declares its spaces
-(:class:`~casml.protocols.SpaceInfo`, ``backend.metadata``) through class
+(:class:`~casml.learner.protocols.SpaceInfo`, ``backend.metadata``) through class
 attributes: names, units, bounds, and whether an action is a state
 displacement.
 """
@@ -27,9 +27,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from casml.protocols import SpaceInfo
-from casml.trajectory import real_dtype_problem
-from casml.validation import SCALAR_ERRORS, error_message, numbers_only
+from casml.learner.protocols import SpaceInfo
+from casml.learner.trajectory import real_dtype_problem
+from casml.utils.validation import SCALAR_ERRORS, error_message, numbers_only
 
 __all__ = ["Backend", "BaseBackend", "BaseParams", "SpaceInfo", "clip_norm", "validate_params"]
 
@@ -63,7 +63,7 @@ class Backend(Protocol):
 
     @property
     def metadata(self) -> SpaceInfo:
-        """The state and action spaces (:class:`~casml.protocols.SpaceInfo`)."""
+        """The state and action spaces (:class:`~casml.learner.protocols.SpaceInfo`)."""
         ...
 
     def reset(self, seed: int | None = None) -> np.ndarray:
@@ -225,7 +225,7 @@ class BaseBackend(ABC):
     ``state_names``, ``state_units``, ``action_names``, ``action_units``,
     ``state_low``/``state_high``, ``action_low``/``action_high`` (tuples, one
     entry per dimension; empty: the defaults of
-    :class:`~casml.protocols.SpaceInfo`) and ``action_is_displacement``
+    :class:`~casml.learner.protocols.SpaceInfo`) and ``action_is_displacement``
     (default False: say True only for actions that are commanded state
     displacements).  Without declared action bounds, a backend with an
     ``action_cap`` declares ``±action_cap`` on every axis (the box around

@@ -37,8 +37,8 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field, field_validator
 
 from casml.errors import BackendUnavailable
-from casml.protocols import SpaceInfo
-from casml.validation import reject_non_number
+from casml.learner.protocols import SpaceInfo
+from casml.utils.validation import reject_non_number
 
 from .base import BaseBackend, BaseParams
 

@@ -15,7 +15,7 @@ same load:
   ``ModelEnv`` objects doing the same work, measured in alternation with it;
   the ratio vector / loop.  Target: >= 50,000 steps/s.  The vector step's
   k-nearest batch is served by a KD-tree over every case, built once for the
-  batches and kept until the next insert (:mod:`casml.neighbors`); once more
+  batches and kept until the next insert (:mod:`casml.learner.neighbors`); once more
   with that tree switched off (every batch scanned, as casml did before),
   alternating with the default in the same process, and once with the case
   base behind the index's own KD-tree (``brute_force_threshold=1000``).
@@ -40,8 +40,8 @@ from pathlib import Path
 import numpy as np
 
 import casml
-from casml import neighbors
 from casml.envs import ModelEnv, ModelVectorEnv
+from casml.learner import neighbors
 from casml.policies import random_policy
 
 STEP_TARGET_US = 100.0

@@ -151,7 +151,7 @@ def new_process_load(path: str, runs: int = 3) -> dict[str, float]:
     """
     code = (
         "import time; t0 = time.perf_counter(); "
-        "import casml.model, casml.persistence, casml.plugins, casml.schemas.run; "
+        "import casml.learner.model, casml.learner.model_file, casml.plugins, casml.schemas.run; "
         f"t1 = time.perf_counter(); casml.load_model({path!r}); "
         "print(t1 - t0, time.perf_counter() - t1)"
     )

@@ -1,6 +1,6 @@
 """Where the neighbour index should switch from a vectorised scan to a KD-tree.
 
-``casml.neighbors.NeighborIndex`` scans every point below
+``casml.learner.neighbors.NeighborIndex`` scans every point below
 ``brute_force_threshold`` (16,384 by default) and queries a KD-tree above it.
 This script measures both paths on the same points, so the default can be
 checked on a new machine: the median time of one radius query (about 30
@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from casml.neighbors import NeighborIndex
+from casml.learner.neighbors import NeighborIndex
 
 SIZES = (1_000, 4_096, 8_192, 16_384, 65_536, 262_144)
 STEP = 0.003  # m, between consecutive queries of the walk

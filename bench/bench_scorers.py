@@ -35,7 +35,7 @@ import numpy as np
 
 import casml
 from casml import datasets
-from casml.plugins import DeltaKDEScorer, HMMScorer, JointHMMScorer, UniformScorer
+from casml.plugins.strategies import DeltaKDEScorer, HMMScorer, JointHMMScorer, UniformScorer
 
 N_EPISODES, N_STEPS, N_QUERIES, N_SINGLE = 50, 100, 1000, 2000
 SCORERS: dict[str, tuple[type, dict[str, Any]]] = {

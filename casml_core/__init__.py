@@ -8,50 +8,28 @@ simulator nor the Rerun SDK, nor even numpy.
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:
-    from casml.approximate import approximate, approximate_many
-    from casml.rollout import rollout, sample_trajectories
+from casml._compat import install_moved_modules
+
+if TYPE_CHECKING:  # the lazily bound functions, for type checkers
+    from casml.learner.approximate import approximate, approximate_many  # noqa: F401
+    from casml.sources.simulation import rollout, sample_trajectories  # noqa: F401
 
 __version__ = "0.1.0"
 
-# ``approximate`` and ``rollout`` are both a submodule and a function, and the
-# function is the package attribute.  Both resolve lazily (``import casml``
-# loads no numpy or scikit-learn, so ``casml --help`` is quick); but importing
-# a submodule makes the import system bind it as an attribute of its package
-# (``setattr(casml, "approximate", <module>)``), which would hide the function
-# once anything imports ``casml.approximate``.  The package's module class
-# therefore binds the submodule's function of the same name instead.
-_FUNCTIONS = {
-    "approximate": "approximate:approximate",
-    "approximate_many": "approximate:approximate_many",
-    "rollout": "rollout:rollout",
-    "sample_trajectories": "rollout:sample_trajectories",
-}
-
-
-class _Package(types.ModuleType):
-    """The ``casml`` package: a loaded ``casml.approximate`` binds ``casml.approximate()``."""
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name in _FUNCTIONS and isinstance(value, types.ModuleType):
-            value = getattr(value, name, value)
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
-
 # public name -> "module:attribute" (relative to the casml package)
 _LAZY = {
-    "Trajectory": "trajectory:Trajectory",
-    "Successors": "successors:Successors",
-    "SuccessorsBatch": "successors:SuccessorsBatch",
-    "CaseBase": "case_base:CaseBase",
-    "CASML": "model:CASML",
-    "load_model": "persistence:load_model",
+    "approximate": "learner.approximate:approximate",
+    "approximate_many": "learner.approximate:approximate_many",
+    "rollout": "sources.simulation:rollout",
+    "sample_trajectories": "sources.simulation:sample_trajectories",
+    "Trajectory": "learner.trajectory:Trajectory",
+    "Successors": "learner.successors:Successors",
+    "SuccessorsBatch": "learner.successors:SuccessorsBatch",
+    "CaseBase": "learner.case_base:CaseBase",
+    "CASML": "learner.model:CASML",
+    "load_model": "learner.model_file:load_model",
     "metrics": "metrics",
     "datasets": "datasets",
     "envs": "envs",
@@ -64,32 +42,25 @@ _LAZY = {
     "PluginLoadError": "errors:PluginLoadError",
     "BackendUnavailable": "errors:BackendUnavailable",
     "ConvergenceWarning": "errors:ConvergenceWarning",
-    "hookimpl": "plugins.hookspecs:hookimpl",
+    "hookimpl": "hooks.specs:hookimpl",
     "load_config": "schemas.loading:load_config",
-    "run": "runner:run",
-    "RunResult": "runner:RunResult",
+    "run": "runs.runner:run",
+    "RunResult": "runs.runner:RunResult",
     "make_backend": "backends:make_backend",
-    "SpaceInfo": "protocols:SpaceInfo",
-    "TransitionModel": "protocols:TransitionModel",
-    "Policy": "protocols:Policy",
-    "TrajectorySource": "protocols:TrajectorySource",
-    "BackendSource": "rollout:BackendSource",
-    "protocols": "protocols",
+    "SpaceInfo": "learner.protocols:SpaceInfo",
+    "TransitionModel": "learner.protocols:TransitionModel",
+    "Policy": "learner.protocols:Policy",
+    "TrajectorySource": "learner.protocols:TrajectorySource",
+    "BackendSource": "sources.simulation:BackendSource",
+    "protocols": "learner.protocols",
 }
 
-__all__ = [
-    "__version__",
-    "approximate",
-    "approximate_many",
-    "rollout",
-    "sample_trajectories",
-    *sorted(_LAZY),
-]
+__all__ = ["__version__", *sorted(_LAZY)]
 
 
 def __getattr__(name: str) -> Any:
     try:
-        target = _LAZY.get(name) or _FUNCTIONS[name]
+        target = _LAZY[name]
     except KeyError:
         raise AttributeError(f"module 'casml' has no attribute {name!r}") from None
     module_name, _, attribute = target.partition(":")
@@ -101,3 +72,6 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return __all__
+
+
+install_moved_modules()

@@ -1,10 +1,10 @@
-"""``python -m casml``: the ``casml`` command (see :mod:`casml.cli`)."""
+"""``python -m casml``: the ``casml`` command (see :mod:`casml.runs.cli`)."""
 
 from __future__ import annotations
 
 import sys
 
-from casml.cli import main
+from casml.runs.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

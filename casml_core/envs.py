@@ -60,7 +60,7 @@ except ImportError as exc:  # pragma: no cover - the extra is installed in the t
     ) from exc
 
 from casml.errors import NoPrediction
-from casml.protocols import SpaceInfo, TransitionModel
+from casml.learner.protocols import SpaceInfo, TransitionModel
 
 __all__ = ["ModelEnv", "ModelVectorEnv", "data_bounds", "spaces_from_metadata"]
 

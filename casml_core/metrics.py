@@ -49,7 +49,7 @@ from typing import Any, TypeGuard
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from casml.trajectory import Trajectory, as_finite_array
+from casml.learner.trajectory import Trajectory, as_finite_array
 
 __all__ = [
     "COVERAGE_LEVEL",

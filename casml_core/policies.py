@@ -10,7 +10,7 @@ closed-loop callable.
 
 For any robot: policy files with any number of columns, named by a header
 row (:func:`load_actions`, :func:`save_actions`), and random sequences
-within the action bounds of a :class:`~casml.protocols.SpaceInfo`
+within the action bounds of a :class:`~casml.learner.protocols.SpaceInfo`
 (:func:`random_policy`).
 
 For the Nao arm (3-D Cartesian displacements in metres, as in the paper,
@@ -35,12 +35,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .storage import atomic_write_bytes
-from .trajectory import as_finite_array
-from .validation import check_generator
+from casml.learner.trajectory import as_finite_array
+from casml.runs.storage import atomic_write_bytes
+from casml.utils.validation import check_generator
 
 if TYPE_CHECKING:
-    from .protocols import Policy, SpaceInfo
+    from casml.learner.protocols import Policy, SpaceInfo
 
 __all__ = [
     "NAO_ACTION_NAMES",
@@ -265,7 +265,7 @@ def as_policy(policy: Policy | ArrayLike) -> Policy:
     ValueError
         For something that is neither a policy nor a finite 2-D action array.
     """
-    from .protocols import Policy
+    from casml.learner.protocols import Policy
 
     if isinstance(policy, Policy):
         return policy
@@ -510,7 +510,7 @@ def random_policy(
     Parameters
     ----------
     space : SpaceInfo or (low, high)
-        The action bounds: a :class:`~casml.protocols.SpaceInfo`'s
+        The action bounds: a :class:`~casml.learner.protocols.SpaceInfo`'s
         ``action_low``/``action_high`` (``backend.metadata``), or two
         array-likes of shape (action_dim,); every bound finite.
     n_steps : int

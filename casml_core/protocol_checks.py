@@ -14,9 +14,9 @@ yields named :class:`casml.testing.Check` objects; calling one raises
 Which checks run is decided by what the object declares, as scikit-learn's
 estimator tags decide: a model's :class:`ModelTags` (``__casml_tags__``),
 a policy's ``n_steps`` and kind (open-loop :class:`~casml.policies.ActionSequence`),
-a source's :class:`~casml.protocols.SpaceInfo` (dimensions, bounds).
+a source's :class:`~casml.learner.protocols.SpaceInfo` (dimensions, bounds).
 
-:func:`check_metadata` checks a :class:`~casml.protocols.SpaceInfo` (or any
+:func:`check_metadata` checks a :class:`~casml.learner.protocols.SpaceInfo` (or any
 object with its fields); :func:`casml.backends.check_backend` uses it.
 """
 
@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.errors import NotFittedError
-from casml.protocols import Policy, TrajectorySource, TransitionModel
-from casml.trajectory import Trajectory
+from casml.learner.protocols import Policy, TrajectorySource, TransitionModel
+from casml.learner.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from casml.testing import Check
@@ -72,7 +72,7 @@ def check_metadata(
 ) -> None:
     """Check that space metadata is coherent, and of the given dimensions.
 
-    The rules: every field of :class:`~casml.protocols.SpaceInfo` exists;
+    The rules: every field of :class:`~casml.learner.protocols.SpaceInfo` exists;
     the dimensions are positive ints (equal to ``state_dim`` and
     ``action_dim`` when given); names, units and bounds have one entry per
     dimension; names are distinct non-empty str; units are str; bounds are

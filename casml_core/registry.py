@@ -9,7 +9,7 @@ plugin that contributed it and, where given, the pydantic model of its
 parameters.
 
 The registry never imports the plugin manager.  The manager
-(:class:`casml.plugins.manager.PluginManager`) creates a registry and lets
+(:class:`casml.hooks.manager.PluginManager`) creates a registry and lets
 every plugin's ``casml_register`` hook fill it, the built-in plugin first,
 the way tox's ``REGISTER.populate(manager)`` fills its environment register.
 Code that runs without a manager (``casml.CASML(retrieval="radius")``,
@@ -47,7 +47,8 @@ from pydantic import BaseModel
 from casml.errors import ConfigError, ConfigIssue, RegistryConflict
 
 __all__ = [
-    "BUILTIN_PLUGINS",
+    "BUILTIN_PLUGIN",
+    "BUILTIN_TABLE",
     "KINDS",
     "STRATEGY_KIND_NAMES",
     "Entry",
@@ -58,8 +59,16 @@ __all__ = [
     "load_target",
 ]
 
-BUILTIN_PLUGINS = (("casml", "casml.plugins.builtin"),)
-"""(name, module) of the built-in plugins; each module has a ``casml_register`` hook."""
+BUILTIN_PLUGIN = "casml"
+"""The name under which casml's own contributions are registered."""
+
+BUILTIN_TABLE = "casml.plugins.table:register_builtins"
+"""The function that adds every built-in contribution to a :class:`Registration`.
+
+A lazy ``"module:attribute"`` reference like every entry's target: the table
+(:data:`casml.plugins.table.BUILTINS`) is read when a registry is filled,
+and names its contributions by strings, so filling a registry imports none
+of them."""
 
 
 @dataclass(frozen=True)
@@ -191,12 +200,15 @@ class Entry:
         with self._lock:
             if self._loaded is None:
                 try:
-                    self._loaded = load_target(self.target)
+                    loaded = load_target(self.target)
                 except AttributeError:
                     raise ValueError(
                         f"{KINDS[self.kind].what} {self.name!r} (plugin {self.plugin!r}): "
                         f"{self.target!r} names no attribute of its module"
                     ) from None
+                if self.kind in KINDS and KINDS[self.kind].strategy:
+                    _check_strategy(self.kind, self.name, loaded, self.plugin)
+                self._loaded = loaded
             return self._loaded
 
     def params_model(self) -> type[BaseModel] | None:
@@ -255,7 +267,7 @@ class Registry:
         # registries hold classes and plugin objects; a process rebuilds its own
         raise TypeError(
             "a casml Registry cannot be pickled; worker processes build theirs from the "
-            "plugins (see casml.plugins.manager.PluginManager)"
+            "plugins (see casml.hooks.manager.PluginManager)"
         )
 
     # -- registration ----------------------------------------------------------------
@@ -526,7 +538,7 @@ class Registry:
         ----------
         kind : str
             A strategy kind (:data:`STRATEGY_KIND_NAMES`).
-        spec : str, mapping, pydantic.BaseModel or casml.strategies.Strategy
+        spec : str, mapping, pydantic.BaseModel or casml.learner.strategies.Strategy
             A name (default parameters), a ``{"name": ..., **params}`` mapping
             or model (a config section), or a strategy of this kind.
         path : str, optional
@@ -534,7 +546,7 @@ class Registry:
 
         Returns
         -------
-        casml.strategies.Strategy
+        casml.learner.strategies.Strategy
             A new strategy with validated parameters.
 
         Raises
@@ -543,7 +555,7 @@ class Registry:
             Unknown name, missing ``name`` or invalid parameters, each at its
             dotted path under ``path``.
         """
-        from casml.strategies import Strategy
+        from casml.learner.strategies import Strategy
 
         path = path or kind
         if isinstance(spec, Strategy):
@@ -695,7 +707,7 @@ class Registration:
 
         Parameters
         ----------
-        cls : type of casml.strategies.Strategy
+        cls : type of casml.learner.strategies.Strategy
             The class (not an instance), with ``kind``, ``name`` and ``Params``.
 
         Returns
@@ -779,9 +791,8 @@ def builtin_registry() -> Registry:
     with _builtin_lock:
         if _builtin is None:
             registry = Registry()
-            for plugin, module_name in BUILTIN_PLUGINS:
-                registration = Registration(plugin, registry)
-                importlib.import_module(module_name).casml_register(registry=registration)
-                registration.commit()
+            registration = Registration(BUILTIN_PLUGIN, registry)
+            load_target(BUILTIN_TABLE)(registration)
+            registration.commit()
             _builtin = registry.freeze()
         return _builtin

@@ -31,8 +31,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ValidationError
 
 from casml.errors import ConfigError, NotFittedError
-from casml.protocol_checks import check_model, check_policy, check_source, model_tags
-from casml.strategies import (
+from casml.learner.strategies import (
     ALL_STRATEGY_KINDS,
     Retention,
     Retrieval,
@@ -41,10 +40,11 @@ from casml.strategies import (
     Scorer,
     Strategy,
 )
+from casml.protocol_checks import check_model, check_policy, check_source, model_tags
 
 if TYPE_CHECKING:
-    from casml.case_base import CaseBase
-    from casml.trajectory import Trajectory
+    from casml.learner.case_base import CaseBase
+    from casml.learner.trajectory import Trajectory
 
 __all__ = [
     "Check",
@@ -191,7 +191,7 @@ def strategy_tags(strategy_cls: type[Strategy]) -> StrategyTags:
 
     Examples
     --------
-    >>> from casml.plugins.retrieval import KNNRetrieval
+    >>> from casml.plugins.strategies.retrieval import KNNRetrieval
     >>> from casml.testing import strategy_tags
     >>> tags = strategy_tags(KNNRetrieval)
     >>> tags.retrieve_batch, tags.retrieve_mask
@@ -354,7 +354,7 @@ def _bind(func: Callable[..., None], *args: Any, name: str | None = None) -> Cal
 
 def _check_kind_and_name(cls: type[Strategy]) -> None:
     assert isinstance(cls, type) and issubclass(cls, Strategy), (
-        f"{cls!r} is not a casml.strategies.Strategy subclass"
+        f"{cls!r} is not a casml.learner.strategies.Strategy subclass"
     )
     assert cls.kind in ALL_STRATEGY_KINDS, (
         f"{cls.__name__}.kind is {cls.kind!r}; expected one of {', '.join(ALL_STRATEGY_KINDS)}"
@@ -426,7 +426,8 @@ def _check_value_semantics(cls: type[Strategy]) -> None:
 def _check_protocol(cls: type[Strategy]) -> None:
     protocol = PROTOCOLS[cls.kind]
     assert isinstance(cls(), protocol), (
-        f"{cls.__name__} (kind {cls.kind!r}) lacks a method of casml.strategies.{protocol.__name__}"
+        f"{cls.__name__} (kind {cls.kind!r}) lacks a method of "
+        f"casml.learner.strategies.{protocol.__name__}"
     )
 
 
@@ -446,7 +447,7 @@ def _check_get_config_round_trip(cls: type[Strategy]) -> None:
 
 
 def _check_in_model(cls: type[Strategy]) -> None:
-    from casml.model import CASML
+    from casml.learner.model import CASML
 
     train = _data()
     model = CASML(**{cls.kind: cls()}).fit(train)  # type: ignore[arg-type]
@@ -544,7 +545,7 @@ def _random_case_base(
     2**-13 m so that equal distances occur; some states repeat.  The actions
     include zeros and parallel, opposite and repeated copies of each other.
     """
-    from casml.case_base import CaseBase
+    from casml.learner.case_base import CaseBase
 
     case_base = CaseBase(state_dim, action_dim, brute_force_threshold=threshold)
     centres = rng.uniform(-0.004, 0.004, (4, state_dim))
@@ -1089,7 +1090,7 @@ def _random_trajectories(
     n_steps: int = 25,
 ) -> list[Trajectory]:
     """Episodes that retrace one noisy plan from nearby starts, steps of about 1 mm."""
-    from casml.trajectory import Trajectory
+    from casml.learner.trajectory import Trajectory
 
     mixing = rng.normal(0.0, 1.0, (action_dim, state_dim)) / np.sqrt(action_dim * state_dim)
     plan = rng.normal(0.0, 0.001, (n_steps, action_dim))
@@ -1114,7 +1115,7 @@ def _model_queries(rng: np.random.Generator, episodes: list[Trajectory]) -> tupl
 
 
 def _check_model_batch_matches_single(cls: type[Strategy], random_state: int) -> None:
-    from casml.model import CASML
+    from casml.learner.model import CASML
 
     rule = f"{cls.__name__}: {_MODEL_BATCH}"
     for state_dim, action_dim in _accepted_dims(cls):
@@ -1164,7 +1165,7 @@ def _check_model_batch_matches_single(cls: type[Strategy], random_state: int) ->
 
 def _revised(cls: type[Strategy], random_state: int, state_dim: int, action_dim: int) -> Any:
     """A model revising with ``cls()`` fitted on random episodes, and those episodes."""
-    from casml.model import CASML
+    from casml.learner.model import CASML
 
     rng = np.random.default_rng([random_state, state_dim, action_dim, 11])
     train = _random_trajectories(rng, state_dim, action_dim, n_episodes=6)
@@ -1231,7 +1232,7 @@ def _check_revision_deterministic(cls: type[Strategy], random_state: int) -> Non
 
 
 def _check_revision_fit_matches_observe(cls: type[Strategy], random_state: int) -> None:
-    from casml.model import CASML
+    from casml.learner.model import CASML
 
     for state_dim, action_dim in _accepted_dims(cls):
         fitted, train = _revised(cls, random_state, state_dim, action_dim)
@@ -1258,7 +1259,7 @@ def _check_revision_state_round_trip(cls: type[Strategy], random_state: int) -> 
     import tempfile
     from pathlib import Path
 
-    from casml.persistence import load_model
+    from casml.learner.model_file import load_model
 
     for state_dim, action_dim in _accepted_dims(cls):
         model, train = _revised(cls, random_state, state_dim, action_dim)

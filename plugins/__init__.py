@@ -1,35 +1,13 @@
-"""Plugins: hook specifications, the plugin manager, and the built-in strategies."""
+"""casml's built-in plugins: learner strategies, transition models and observers.
 
-from __future__ import annotations
+* :mod:`casml.plugins.strategies`: retrieval, reuse, retention, revision and
+  scoring strategies of the CASML learner;
+* :mod:`casml.plugins.models`: the baseline transition models
+  (``knn_gaussian``, ``gp``, ``mlp_ensemble``);
+* :mod:`casml.plugins.sinks`: observers of a run (the Rerun recording);
+* :mod:`casml.plugins.table`: the one table that registers the built-ins,
+  as lazy ``"module:Class"`` strings (no pluggy, no simulator imported).
 
-from casml.plugins.local_reuse import LocalLinearReuse
-from casml.plugins.retention import CASMLRetention
-from casml.plugins.retrieval import KNNRetrieval, RadiusRetrieval
-from casml.plugins.reuse import CosineReuse
-from casml.plugins.scorers import DeltaKDEScorer, JointHMMScorer, UniformScorer
-from casml.plugins.scoring import HMMScorer
-
-__all__ = [
-    "BUILTIN_STRATEGIES",
-    "CASMLRetention",
-    "CosineReuse",
-    "DeltaKDEScorer",
-    "HMMScorer",
-    "JointHMMScorer",
-    "KNNRetrieval",
-    "LocalLinearReuse",
-    "RadiusRetrieval",
-    "UniformScorer",
-]
-
-BUILTIN_STRATEGIES = (
-    RadiusRetrieval,
-    KNNRetrieval,
-    CosineReuse,
-    LocalLinearReuse,
-    CASMLRetention,
-    HMMScorer,
-    UniformScorer,
-    DeltaKDEScorer,
-    JointHMMScorer,
-)
+The plugin manager and the hook specifications are the core's plugin
+machinery, in :mod:`casml.hooks`.
+"""

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 from casml.schemas.run import build_run_config
 
 if TYPE_CHECKING:
-    from casml.plugins.manager import PluginManager
+    from casml.hooks.manager import PluginManager
     from casml.registry import Registry
 
 __all__ = ["JSON_SCHEMA_DIALECT", "json_schema"]

@@ -18,7 +18,7 @@ from pydantic.fields import FieldInfo
 from casml.errors import ConfigIssue
 from casml.schemas.sections import FIELD_ERROR, SCALAR_ERRORS
 from casml.schemas.unions import UNKNOWN_CHOICE, UnionInfo, is_tag, union_info
-from casml.validation import dotted_path, error_message
+from casml.utils.validation import dotted_path, error_message
 
 __all__ = ["issues_from_error", "line_for"]
 

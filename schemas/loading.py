@@ -31,10 +31,10 @@ from casml.errors import ConfigError, ConfigIssue
 from casml.schemas.issues import Loc, issues_from_error
 from casml.schemas.run import RunConfigBase, build_run_config
 from casml.schemas.unions import union_at
-from casml.validation import dotted_path
+from casml.utils.validation import dotted_path
 
 if TYPE_CHECKING:
-    from casml.plugins.manager import PluginManager
+    from casml.hooks.manager import PluginManager
     from casml.registry import Registry
 
 __all__ = [

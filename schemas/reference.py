@@ -109,8 +109,8 @@ def config_reference(plugin_manager: Any = None) -> str:
 
 
 def hooks_reference() -> str:
-    """Markdown reference of the plugin hooks, from :mod:`casml.plugins.hookspecs`."""
-    from casml.plugins import hookspecs
+    """Markdown reference of the plugin hooks, from :mod:`casml.hooks.specs`."""
+    from casml.hooks import specs as hookspecs
 
     out = [
         _HEADER.rstrip("\n"),

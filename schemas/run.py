@@ -35,6 +35,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 from typing_extensions import TypeAliasType
 
+from casml.learner.strategies import STRATEGY_KINDS, Strategy
 from casml.schemas.sections import (
     ConfigBool,
     ConfigInt,
@@ -46,7 +47,6 @@ from casml.schemas.sections import (
     strict_scalars,
 )
 from casml.schemas.unions import _TAGS, tagged_union
-from casml.strategies import STRATEGY_KINDS, Strategy
 
 if TYPE_CHECKING:
     from casml.registry import Registry
@@ -77,7 +77,7 @@ def registry_of(source: Any = None) -> Registry:
 
     Parameters
     ----------
-    source : casml.registry.Registry, casml.plugins.manager.PluginManager or None
+    source : casml.registry.Registry, casml.hooks.manager.PluginManager or None
         None: :func:`casml.registry.builtin_registry` (no plugin loaded).
 
     Returns
@@ -115,7 +115,7 @@ def _summary(obj: object) -> str:
 
 def default_strategy_names() -> dict[str, str]:
     """The strategy of each kind a model section defaults to: ``casml.CASML``'s defaults."""
-    from casml.model import CASML
+    from casml.learner.model import CASML
 
     parameters = inspect.signature(CASML.__init__).parameters
     return {kind: parameters[kind].default for kind in STRATEGY_KINDS}
@@ -144,7 +144,7 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
     Parameters
     ----------
     kind : str
-        One of ``casml.strategies.STRATEGY_KINDS``.
+        One of ``casml.learner.strategies.STRATEGY_KINDS``.
     cls : type of Strategy
         The registered class.
     plugin : str
@@ -526,7 +526,7 @@ def build_run_config(registry: Any = None) -> type[RunConfigBase]:
 
     Parameters
     ----------
-    registry : casml.registry.Registry, casml.plugins.manager.PluginManager or None
+    registry : casml.registry.Registry, casml.hooks.manager.PluginManager or None
         None: the built-in registry (no plugin is loaded).
 
     Returns

@@ -27,7 +27,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from casml.schemas.unions import tagged_union
-from casml.validation import SCALAR_ERRORS, reject_non_number
+from casml.utils.validation import SCALAR_ERRORS, reject_non_number
 
 __all__ = [
     "FIELD_ERROR",

@@ -79,7 +79,7 @@ def pytest_configure(config: pytest.Config) -> None:
         # own configure; importing casml here (over a second) would only delay them
         _saved.append((previous, None))
         return
-    import casml.plugins.manager as manager_module
+    import casml.hooks.manager as manager_module
 
     installed = {_entry_point_key(ep) for ep in metadata.entry_points(group="casml")}
     _saved.append((previous, manager_module.metadata))
@@ -99,7 +99,7 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         return
     previous, original = _saved.pop()
     if original is not None:
-        import casml.plugins.manager as manager_module
+        import casml.hooks.manager as manager_module
 
         manager_module.metadata = original
     if previous is None:

@@ -29,7 +29,7 @@ from casml.backends.pybullet_nao import PybulletNaoBackend, PybulletNaoParams
 from casml.errors import BackendUnavailable, RegistryConflict
 from casml.policies import scripted
 from casml.registry import Registry, builtin_registry
-from casml.rollout import rollout, sample_trajectories
+from casml.sources.simulation import rollout, sample_trajectories
 
 # the Nao arm's backends; other built-in backends (gymnasium) have their own tests
 BACKENDS = [n for n in builtin_registry().names("backend") if n in ("mujoco", "pybullet")]

@@ -19,11 +19,11 @@ import casml
 from casml.backends import BaseBackend
 from casml.errors import ConfigError
 from casml.experiments import build_model
-from casml.plugins._baseline import gaussian_offsets
-from casml.plugins.gp import GaussianProcess
-from casml.plugins.knn_gaussian import KNNGaussian
-from casml.plugins.manager import PluginManager
-from casml.plugins.mlp_ensemble import MLPEnsemble
+from casml.hooks.manager import PluginManager
+from casml.plugins.models.baseline import gaussian_offsets
+from casml.plugins.models.gp import GaussianProcess
+from casml.plugins.models.knn_gaussian import KNNGaussian
+from casml.plugins.models.mlp_ensemble import MLPEnsemble
 from casml.protocol_checks import check_model, toy_trajectories
 from casml.registry import builtin_registry
 from casml.schemas import RunConfig

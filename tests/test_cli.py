@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 import casml
-import casml.cli
-from casml.cli import main
+import casml.runs.cli
+from casml.runs.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -164,8 +164,10 @@ def test_schema_prints_the_json_schema(capsys):
 def test_plugins_lists_strategies_backends_and_parameters(capsys):
     assert main(["plugins"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("casml  (builtin; casml.plugins.builtin)")
-    assert "retrieval strategy 'radius'  (casml.plugins.retrieval.RadiusRetrieval)" in out
+    assert out.startswith("casml  (builtin; casml.plugins.table)")
+    assert (
+        "retrieval strategy 'radius'  (casml.plugins.strategies.retrieval:RadiusRetrieval)" in out
+    )
     assert "radius: float = default 0.001  Retrieval radius in " in out
     assert "rho: float = default 0.97" in out
     assert "covariance_type: {'full', 'diag', 'spherical', 'tied'} = default 'full'" in out
@@ -288,7 +290,7 @@ def _fresh(code: str, *args: str) -> subprocess.CompletedProcess[str]:
 def test_importing_the_command_loads_no_heavy_module():
     """``casml --help`` imports the standard library only (measured: ~0.1 s, was ~2.5 s)."""
     heavy = ("numpy", "scipy", "sklearn", "pydantic", "matplotlib", "hmmlearn", "yaml", "tqdm")
-    code = f"import sys, casml.cli; print(sorted(m for m in {heavy!r} if m in sys.modules))"
+    code = f"import sys, casml.runs.cli; print(sorted(m for m in {heavy!r} if m in sys.modules))"
     done = _fresh(code)
     assert (done.returncode, done.stdout.strip(), done.stderr) == (0, "[]", "")
 
@@ -297,13 +299,13 @@ def test_importing_the_command_loads_no_heavy_module():
 def test_approximate_and_rollout_stay_the_functions_when_imported_lazily():
     code = (
         "import sys, types, casml\n"
-        "assert 'casml.approximate' not in sys.modules and 'numpy' not in sys.modules\n"
+        "assert 'casml.learner.approximate' not in sys.modules and 'numpy' not in sys.modules\n"
         "assert isinstance(casml.rollout, types.FunctionType)\n"  # resolves casml.rollout
-        "import casml.approximate, casml.rollout\n"  # the submodules bind no module
+        "import casml.learner.approximate, casml.rollout\n"  # the submodules bind no module
         "from casml import approximate_many, sample_trajectories\n"
-        "mod = sys.modules['casml.approximate']\n"
+        "mod = sys.modules['casml.learner.approximate']\n"
         "assert casml.approximate is mod.approximate and approximate_many is mod.approximate_many\n"
-        "assert casml.rollout is sys.modules['casml.rollout'].rollout\n"
+        "assert casml.rollout is sys.modules['casml.sources.simulation'].rollout\n"
         "print('ok')\n"
     )
     done = _fresh(code)
@@ -364,7 +366,7 @@ def test_common_options_after_the_command(tiny, capsys, monkeypatch):
     def broken(args):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr("casml.cli._cmd_schema", broken)
+    monkeypatch.setattr("casml.runs.cli._cmd_schema", broken)
     assert main(["schema", "--traceback"]) == 1
     err = capsys.readouterr().err
     assert "Traceback" in err and "RuntimeError: a bug" in err and "--traceback for" not in err
@@ -386,13 +388,13 @@ def test_only_unexpected_errors_suggest_the_traceback(raised, message, capsys, m
     def fail(args):
         raise raised
 
-    monkeypatch.setattr("casml.cli._cmd_schema", fail)
+    monkeypatch.setattr("casml.runs.cli._cmd_schema", fail)
     assert main(["schema"]) == 1
     assert capsys.readouterr().err == f"casml schema: {message}\n"
 
 
 def test_warnings_are_one_message_line(capsys, monkeypatch):
-    from casml.plugins.rerun_sink import RerunStreamWarning
+    from casml.plugins.sinks.rerun import RerunStreamWarning
 
     def warn(args):
         message = "logging.rerun.connect: the viewer went away"
@@ -400,7 +402,7 @@ def test_warnings_are_one_message_line(capsys, monkeypatch):
         warnings.warn("something foreign", UserWarning, stacklevel=1)
         return 0
 
-    monkeypatch.setattr("casml.cli._cmd_schema", warn)
+    monkeypatch.setattr("casml.runs.cli._cmd_schema", warn)
     assert main(["schema"]) == 0
     assert capsys.readouterr().err == (
         "casml: warning: logging.rerun.connect: the viewer went away\n"
@@ -411,7 +413,7 @@ def test_warnings_are_one_message_line(capsys, monkeypatch):
     import logging
 
     assert not logging.getLogger("casml").handlers  # the command put everything back
-    assert warnings.showwarning is not casml.cli._show_warning
+    assert warnings.showwarning is not casml.runs.cli._show_warning
 
 
 def test_plugins_prints_readable_types(capsys):

@@ -19,8 +19,8 @@ import pytest
 
 import casml
 from casml import datasets
-from casml.cli import main
-from casml.persistence import read_header
+from casml.learner.model_file import read_header
+from casml.runs.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "own-robot.md"

@@ -20,9 +20,9 @@ from casml.backends import BaseBackend
 from casml.errors import ConfigError
 from casml.experiments import int_seed, unit_seed
 from casml.experiments.compare import comparison_table, model_labels, model_size
+from casml.hooks.manager import PluginManager
 from casml.metrics import heldout_scores
-from casml.plugins.knn_gaussian import KNNGaussian
-from casml.plugins.manager import PluginManager
+from casml.plugins.models.knn_gaussian import KNNGaussian
 from casml.protocol_checks import toy_trajectories
 from casml.schemas.loading import validate_config
 

@@ -13,7 +13,7 @@ import yaml
 
 import casml
 from casml.errors import ConfigError
-from casml.plugins.manager import PluginManager
+from casml.hooks.manager import PluginManager
 from casml.schemas import build_run_config, json_schema
 from casml.schemas.loading import apply_overrides, parse_overrides, validate_config
 from casml.schemas.reference import config_reference

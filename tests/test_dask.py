@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from casml.runner import run
+from casml.runs.runner import run
 
 distributed = pytest.importorskip("distributed")
 

@@ -24,7 +24,7 @@ from casml import metrics
 from casml.backends import BaseBackend, BaseParams, SpaceInfo, check_backend
 from casml.policies import ActionSequence, FunctionPolicy, load_actions, random_policy, save_actions
 from casml.protocol_checks import check_source
-from casml.rollout import rollout, sample_trajectories
+from casml.sources.simulation import rollout, sample_trajectories
 
 EFFECT = np.linspace(-1.0, 1.0, 14).reshape(7, 2) * 0.01  # state change per unit action
 

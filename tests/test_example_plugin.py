@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 import casml
-from casml.cli import main
 from casml.datasets import synthetic_benchmark
-from casml.plugins.manager import PluginManager
+from casml.hooks.manager import PluginManager
+from casml.runs.cli import main
 from casml.testing import check_backend, check_strategy
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ import casml
 from casml.backends import BaseBackend
 from casml.errors import ConfigError
 from casml.experiments import ExperimentKind, UnitOutcome, WorkUnit, build_model
-from casml.plugins.manager import PluginManager
+from casml.hooks.manager import PluginManager
 from casml.schemas.loading import validate_config
 from casml.schemas.sections import ConfigInt, Section
 

@@ -11,8 +11,8 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from casml import figures
 from casml.metrics import METRICS
+from casml.runs import figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NAO = {"state_names": ("x", "y", "z"), "state_units": ("m", "m", "m")}

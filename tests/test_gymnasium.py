@@ -24,7 +24,7 @@ from casml.backends.gymnasium_env import KNOWN_SPACES, GymnasiumBackend, SpaceNa
 from casml.envs import ModelEnv, ModelVectorEnv, data_bounds, spaces_from_metadata  # noqa: E402
 from casml.errors import BackendUnavailable  # noqa: E402
 from casml.policies import FunctionPolicy, random_policy  # noqa: E402
-from casml.rollout import rollout, sample_trajectories  # noqa: E402
+from casml.sources.simulation import rollout, sample_trajectories  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 AutoresetMode = gym.vector.AutoresetMode

@@ -10,7 +10,7 @@ import pytest
 import casml
 from casml.datasets import synthetic_benchmark
 from casml.errors import ConvergenceWarning
-from casml.hmm import RegularizedGaussianHMM, TwoStepForward, fit_gaussian_hmm
+from casml.learner.hmm import RegularizedGaussianHMM, TwoStepForward, fit_gaussian_hmm
 
 COVARIANCE_TYPES = ["full", "diag", "spherical", "tied"]
 
@@ -81,7 +81,7 @@ def test_forward_handles_zero_start_probability():
 def test_logsumexp_against_scipy_and_at_the_edges():
     from scipy.special import logsumexp
 
-    from casml.hmm import logsumexp as casml_logsumexp
+    from casml.learner.hmm import logsumexp as casml_logsumexp
 
     rng = np.random.default_rng(0)
     a = rng.normal(scale=400.0, size=(50, 10))  # exp() of these alone overflows or underflows
@@ -99,7 +99,7 @@ def test_batch_scoring_in_blocks_equals_one_block(data, monkeypatch):
     S, A = held.states[:-1], held.actions
     whole = model.successors_batch(S, A)
     assert len(whole.log_likelihoods) > 3 * 7
-    monkeypatch.setattr("casml.hmm._SCORING_BLOCK", 7)
+    monkeypatch.setattr("casml.learner.hmm._SCORING_BLOCK", 7)
     blocked = model.successors_batch(S, A)
     np.testing.assert_array_equal(blocked.log_likelihoods, whole.log_likelihoods)
     np.testing.assert_array_equal(blocked.probs, whole.probs)
@@ -112,7 +112,7 @@ def test_gmm_initialisation_follows_posteriors(data):
     hmm = fit_gaussian_hmm(X, lengths, n_states=2, n_iter=0, random_state=0)
     from sklearn.mixture import GaussianMixture
 
-    from casml.hmm import variance_scale
+    from casml.learner.hmm import variance_scale
 
     gmm = GaussianMixture(2, reg_covar=1e-6 * variance_scale(X), random_state=0).fit(X)
     post = gmm.predict_proba(X)
@@ -222,7 +222,7 @@ def test_a_failing_mixture_fit_is_retried_with_more_regularisation(data, monkeyp
 
 # -- the single-query fast paths keep the bits of the general forms ------------------------------
 def test_python_logaddexp_has_numpys_bits():
-    from casml.hmm import _logaddexp
+    from casml.learner.hmm import _logaddexp
 
     rng = np.random.default_rng(1)
     x = rng.normal(size=100_000) * 10.0 ** rng.integers(-3, 4, size=100_000)
@@ -267,7 +267,7 @@ def test_single_query_scores_are_bit_identical_to_the_general_form(data, n_state
 
 
 def test_one_query_softmax_is_bit_identical_to_the_general_form():
-    from casml.successors import normalize_log_likelihoods
+    from casml.learner.successors import normalize_log_likelihoods
 
     rng = np.random.default_rng(3)
     for n in range(1, 12):

@@ -14,7 +14,7 @@ import casml
 from casml import metrics
 from casml.backends import make_backend
 from casml.errors import BackendUnavailable
-from casml.trajectory import MAX_MAGNITUDE
+from casml.learner.trajectory import MAX_MAGNITUDE
 
 HUGE = 1e155
 
@@ -175,10 +175,10 @@ def test_batch_on_a_tree_is_blocked_with_bounded_memory(wide_tree_model, monkeyp
     """A million retrieved pairs, few reused: the pairs never exist all at once."""
     import tracemalloc
 
-    import casml.model
+    import casml.learner.model
 
     model, S, A = wide_tree_model
-    monkeypatch.setattr(casml.model, "_BATCH_PAIRS", 1 << 16)
+    monkeypatch.setattr(casml.learner.model, "_BATCH_PAIRS", 1 << 16)
     tracemalloc.start()
     try:
         batch = model.successors_batch(S, A)
@@ -191,12 +191,12 @@ def test_batch_on_a_tree_is_blocked_with_bounded_memory(wide_tree_model, monkeyp
 
 @pytest.mark.parametrize("pairs", [1, 1500, 40_000])
 def test_blocked_batch_is_bit_identical(wide_tree_model, monkeypatch, pairs: int) -> None:
-    import casml.model
+    import casml.learner.model
 
     model, S, A = wide_tree_model
     S, A = S[:300], A[:300]
     whole = model.successors_batch(S, A)  # one block: 300 queries x 1000 cases < 2**20
-    monkeypatch.setattr(casml.model, "_BATCH_PAIRS", pairs)
+    monkeypatch.setattr(casml.learner.model, "_BATCH_PAIRS", pairs)
     blocked = model.successors_batch(S, A)
     for field in ("states", "probs", "log_likelihoods", "cases", "offsets"):
         np.testing.assert_array_equal(getattr(blocked, field), getattr(whole, field))

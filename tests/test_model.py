@@ -228,7 +228,7 @@ def test_fit_returns_self_and_a_second_fit_discards_the_first():
 
 
 def test_strategy_objects_are_not_mutated_by_fit():
-    from casml.plugins import HMMScorer
+    from casml.plugins.strategies import HMMScorer
 
     scorer = HMMScorer(n_states=2)
     train, _ = synthetic_benchmark(n_train=2, n_states=20)

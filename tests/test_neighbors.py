@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from casml import neighbors
-from casml.neighbors import NeighborIndex
+from casml.learner import neighbors
+from casml.learner.neighbors import NeighborIndex
 
 # 16384: the scan only; 8 and 32: a KD-tree over a prefix plus a scanned tail
 THRESHOLDS = (16384, 8, 32)

@@ -58,8 +58,8 @@ def test_public_names_resolve():
 @pytest.mark.slow
 def test_functions_named_like_their_modules_stay_functions():
     code = (
-        "import casml.approximate, casml.rollout, casml; "
-        "from casml.approximate import approximate_many; "
+        "import casml.learner.approximate, casml.rollout, casml; "
+        "from casml.learner.approximate import approximate_many; "
         "print(type(casml.approximate).__name__, type(casml.rollout).__name__)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -7,7 +7,6 @@ field; a strategy whose state cannot be saved is refused by name.
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import zipfile
@@ -21,9 +20,16 @@ from pydantic import Field
 import casml
 from casml import datasets
 from casml.errors import ModelFileError, NotFittedError
-from casml.persistence import FORMAT_VERSION, UNIT_PREFIX, model_arrays, read_header, save_model
-from casml.registry import BUILTIN_PLUGINS, Registration, Registry
-from casml.strategies import Params, Strategy
+from casml.learner.model_file import (
+    FORMAT_VERSION,
+    UNIT_PREFIX,
+    model_arrays,
+    read_header,
+    save_model,
+)
+from casml.learner.strategies import Params, Strategy
+from casml.plugins.table import register_builtins
+from casml.registry import BUILTIN_PLUGIN, Registration, Registry
 
 SEED = int(os.environ.get("CASML_TEST_SEED", "0"))  # the suite's seed (conftest prints it)
 REPO = Path(__file__).resolve().parents[1]
@@ -93,10 +99,9 @@ def learn_more(model: Any, episodes: list[casml.Trajectory]) -> None:
 def registry_with(*strategies: type, models: tuple[tuple[str, Any], ...] = ()) -> Registry:
     """The built-in contributions plus some of a test plugin."""
     registry = Registry()
-    for plugin, module in BUILTIN_PLUGINS:
-        registration = Registration(plugin, registry)
-        importlib.import_module(module).casml_register(registry=registration)
-        registration.commit()
+    registration = Registration(BUILTIN_PLUGIN, registry)
+    register_builtins(registration)
+    registration.commit()
     registration = Registration("test-plugin", registry)
     for cls in strategies:
         registration.add_strategy(cls)
@@ -217,7 +222,7 @@ def test_the_header(tmp_path):
     model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}, random_state=7)
     model.fit(episodes).save(tmp_path / "m.npz", metadata=space, info={"data": "bench"})
     header = read_header(tmp_path / "m.npz")
-    assert header["format"] == "casml.model" and header["format_version"] == FORMAT_VERSION
+    assert header["format"] == "casml.learner.model" and header["format_version"] == FORMAT_VERSION
     assert header["casml_version"] == casml.__version__ and header["model"] == "casml"
     assert (header["state_dim"], header["action_dim"]) == (3, 3)
     assert header["info"] == {"data": "bench"}
@@ -633,7 +638,7 @@ def test_a_model_class_without_from_state(tmp_path):
 
 
 def test_a_model_without_the_hooks_is_not_saved(tmp_path):
-    from casml.plugins.knn_gaussian import KNNGaussian
+    from casml.plugins.models.knn_gaussian import KNNGaussian
 
     class Unsaveable(KNNGaussian):
         get_state = None  # type: ignore[assignment]

@@ -9,7 +9,7 @@ import pytest
 from pydantic import Field
 
 import casml
-from casml.plugins.local_reuse import LocalLinearReuse
+from casml.plugins.strategies.local_reuse import LocalLinearReuse
 from casml.testing import parametrize_with_checks
 
 SEED = int(os.environ.get("CASML_TEST_SEED", "0"))  # as tests/conftest.py reads it

@@ -12,15 +12,14 @@ from pydantic import Field
 
 import casml
 from casml.errors import ConfigError, PluginLoadError, RegistryConflict
-from casml.plugins import BUILTIN_STRATEGIES
-from casml.plugins.manager import PluginManager
-from casml.plugins.retrieval import RadiusRetrieval
-from casml.plugins.revision import BUILTIN_REVISIONS
+from casml.hooks.manager import PluginManager
+from casml.learner.strategies import Params, Strategy
+from casml.plugins.strategies import BUILTIN_REVISIONS, BUILTIN_STRATEGIES
+from casml.plugins.strategies.retrieval import RadiusRetrieval
 from casml.registry import KINDS, KindSpec, Registration, Registry, builtin_registry
 from casml.schemas import build_run_config, json_schema
 from casml.schemas.loading import validate_config
 from casml.schemas.reference import hooks_reference
-from casml.strategies import Params, Strategy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,7 +80,7 @@ def make_distribution(folder: Path, name: str, entry_points: dict[str, str], mod
 
 def test_builtins_are_registered_explicitly(manager):
     (info,) = manager.list_plugins()
-    assert (info.name, info.origin, info.module) == ("casml", "builtin", "casml.plugins.builtin")
+    assert (info.name, info.origin, info.module) == ("casml", "builtin", "casml.plugins.table")
     strategies = [e.load() for e in info.entries if KINDS[e.kind].strategy]
     assert set(strategies) == set(BUILTIN_STRATEGIES) | set(BUILTIN_REVISIONS)
     assert manager.registry.names("retrieval") == ["knn", "radius"]
@@ -279,7 +278,7 @@ def test_run_with_an_in_process_plugin_runs_its_units_here(manager, tmp_path):
 
 
 def test_only_used_in_process_plugins_keep_a_run_in_process(manager):
-    from casml.runner import _in_process_plugins
+    from casml.runs.runner import _in_process_plugins
 
     manager.register(Contributor(), "contrib")
     builtin = validate_config(MINIMAL, plugin_manager=manager).model_dump(mode="json")
@@ -292,7 +291,7 @@ def test_only_used_in_process_plugins_keep_a_run_in_process(manager):
 
 def test_workers_use_the_given_managers_entry_point_choice(distributions):
     """A worker builds its manager from the run's PluginSpec: no entry point if the run had none."""
-    from casml.executor import PluginSpec, _worker_registry
+    from casml.runs.executor import PluginSpec, _worker_registry
 
     registry = _worker_registry(PluginSpec(load_entrypoints=False))
     assert registry.names("retrieval") == ["knn", "radius"]
@@ -323,7 +322,7 @@ def test_a_bare_model_loads_no_plugin(distributions, tmp_path):
             arm.reset(seed=0)
         RunConfig.model_validate({"experiment": {"kind": "approximation"},
             "policies": {"policy": {"kind": "random", "n_steps": 5, "seed": 0}}})
-        print(len(model.case_base), "casml.plugins.manager" in sys.modules, "pluggy" in sys.modules)
+        print(len(model.case_base), "casml.hooks.manager" in sys.modules, "pluggy" in sys.modules)
         """
     )
     env = {**os.environ, "PYTHONPATH": str(distributions)}
@@ -581,7 +580,7 @@ def distributions(tmp_path, monkeypatch):
         {
             "casml_goodplug_mod": """
                 import casml
-                from casml.plugins.retrieval import RadiusRetrieval
+                from casml.plugins.strategies.retrieval import RadiusRetrieval
 
                 class WideRadius(RadiusRetrieval):
                     name = "wide"
@@ -600,7 +599,7 @@ def distributions(tmp_path, monkeypatch):
 
 
 def test_entry_point_that_calls_sys_exit_is_reported_by_name(tmp_path, monkeypatch, capsys):
-    from casml.cli import main
+    from casml.runs.cli import main
 
     make_distribution(
         tmp_path,

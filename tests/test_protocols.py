@@ -12,6 +12,7 @@ import pytest
 
 import casml
 import casml.backends
+from casml.learner.protocols import SpaceInfo
 from casml.policies import ActionSequence, FunctionPolicy
 from casml.protocol_checks import (
     ModelTags,
@@ -21,7 +22,6 @@ from casml.protocol_checks import (
     model_tags,
     toy_trajectories,
 )
-from casml.protocols import SpaceInfo
 from casml.testing import Check
 
 # --------------------------------------------------------------------------- SpaceInfo
@@ -83,10 +83,10 @@ def test_space_info_refuses_incoherent_values(kwargs: dict, message: str) -> Non
 
 def test_public_names() -> None:
     assert casml.SpaceInfo is SpaceInfo is casml.backends.SpaceInfo
-    assert casml.TransitionModel is casml.protocols.TransitionModel
-    assert casml.Policy is casml.protocols.Policy
-    assert casml.TrajectorySource is casml.protocols.TrajectorySource
-    from casml.rollout import BackendSource
+    assert casml.TransitionModel is casml.learner.protocols.TransitionModel
+    assert casml.Policy is casml.learner.protocols.Policy
+    assert casml.TrajectorySource is casml.learner.protocols.TrajectorySource
+    from casml.sources.simulation import BackendSource
 
     assert casml.BackendSource is BackendSource
 

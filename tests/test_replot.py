@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from casml.cli import main
-from casml.runner import NotARunFolder, replot, run
+from casml.runs.cli import main
+from casml.runs.runner import NotARunFolder, replot, run
 
 # tests/test_runner.py's tiny_config: three model instances of a 20-step random policy
 TINY_CONFIG = {

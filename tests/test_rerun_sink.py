@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from casml.plugins.manager import PluginManager
-from casml.runner import RERUN_PLUGIN_NAME, run
+from casml.hooks.manager import PluginManager
+from casml.runs.runner import RERUN_PLUGIN_NAME, run
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
-from casml.plugins import rerun_sink  # noqa: E402
-from casml.plugins.rerun_sink import RerunSink, RerunStreamWarning, nao_arm_links  # noqa: E402
+from casml.plugins.sinks import rerun as rerun_sink  # noqa: E402
+from casml.plugins.sinks.rerun import RerunSink, RerunStreamWarning, nao_arm_links  # noqa: E402
 
 N_TRAIN = 6
 NAO = SimpleNamespace(  # the Nao arm's spaces, as its backend declares them
@@ -414,7 +414,7 @@ def test_a_seven_dimensional_state_is_seven_time_series(tmp_path: Path, rng) -> 
     from casml import SuccessorsBatch
 
     names = ["q0", "q1", "q2", "q3", "q4", "grip", "load"]
-    units = ["rad"] * 5 + ["m", ""]  # "" is no unit, as casml.protocols.SpaceInfo writes it
+    units = ["rad"] * 5 + ["m", ""]  # "" is no unit, as casml.learner.protocols.SpaceInfo writes it
     metadata = {"state_names": names, "state_units": units, "action_names": ["u", "v"]}
     states = rng.normal(size=(4, 9, 7))  # an approximation and 3 sampled, 8 steps
     counts = np.array([2, 1, 3, 1, 1, 2, 1, 1])

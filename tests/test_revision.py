@@ -6,15 +6,21 @@ import numpy as np
 import pytest
 
 import casml
-from casml.case_base import CaseBase
 from casml.datasets import synthetic_benchmark
-from casml.plugins.revision import (
-    BUILTIN_REVISIONS,
+from casml.learner.case_base import CaseBase
+from casml.learner.strategies import (
+    CaseEdit,
+    Experiences,
+    RevisionContext,
+    RevisionSequence,
+    Strategy,
+)
+from casml.plugins.strategies import BUILTIN_REVISIONS
+from casml.plugins.strategies.revision import (
     CompetenceRevision,
     MergeRevision,
     ReplaceRevision,
 )
-from casml.strategies import CaseEdit, Experiences, RevisionContext, RevisionSequence, Strategy
 from casml.testing import parametrize_with_checks
 
 SEED = 0

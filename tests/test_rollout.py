@@ -11,7 +11,7 @@ import pytest
 import casml
 from casml.errors import BackendUnavailable
 from casml.policies import scripted
-from casml.rollout import episode_seeds, policy_rng, rollout, sample_trajectories
+from casml.sources.simulation import episode_seeds, policy_rng, rollout, sample_trajectories
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_sample_trajectories_validates_before_any_episode(arm) -> None:
 
 def test_rollout_module_is_a_plain_module() -> None:
     """casml.rollout is the function; the submodule is an ordinary, non-callable module."""
-    module = sys.modules["casml.rollout"]
+    module = sys.modules["casml.sources.simulation"]
     assert type(module) is types.ModuleType
     assert not callable(module)
     assert casml.rollout is module.rollout is rollout

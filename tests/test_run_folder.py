@@ -27,9 +27,9 @@ import yaml
 
 import casml
 from casml.errors import CasmlError, ConfigError
-from casml.plugins.manager import PluginManager
-from casml.runner import run
-from casml.storage import LOCK_NAME, FolderLock, UnitStore
+from casml.hooks.manager import PluginManager
+from casml.runs.runner import run
+from casml.runs.storage import LOCK_NAME, FolderLock, UnitStore
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "smoke.yaml"
@@ -179,7 +179,7 @@ def test_the_planned_size_is_checked_before_any_work(tmp_path: Path, seed: int) 
 
 
 def test_planned_bytes_counts_units_trajectories_states_and_dimensions() -> None:
-    from casml.runner import planned_bytes
+    from casml.runs.runner import planned_bytes
 
     config = tiny_config(0, experiment__n_reference=5)
     total, formula = planned_bytes(config, 3, state_dim=3)
@@ -202,7 +202,7 @@ HOLDER = r"""
 import json, sys, time
 from pathlib import Path
 import casml
-from casml.plugins.manager import PluginManager
+from casml.hooks.manager import PluginManager
 
 config, out, gate = json.loads(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
 
@@ -318,7 +318,7 @@ def test_run_json_is_created_exclusively(tmp_path: Path) -> None:
         store.close()
     assert manifest["format"] == "casml-run" and manifest["format_version"] == 1
     assert manifest["config_hash"] == "0123456789abcdef"
-    from casml.storage import _create_json
+    from casml.runs.storage import _create_json
 
     with pytest.raises(FileExistsError):
         _create_json(tmp_path / "run.json", {"config_hash": "other"})
@@ -592,7 +592,7 @@ def start_loky_run(tmp_path: Path, seed: int) -> tuple[subprocess.Popen, Path, d
     config["policies"]["policy"]["n_steps"] = 200
     path, out = tmp_path / "run.yaml", tmp_path / "out"
     path.write_text(yaml.safe_dump(config))
-    command = "from casml.cli import main; raise SystemExit(main())"
+    command = "from casml.runs.cli import main; raise SystemExit(main())"
     process = subprocess.Popen(
         [sys.executable, "-c", command, "run", str(path), "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE,

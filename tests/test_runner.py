@@ -18,7 +18,7 @@ from casml.errors import CasmlError
 from casml.experiments import unit_seed
 from casml.metrics import METRICS
 from casml.registry import builtin_registry
-from casml.runner import run
+from casml.runs.runner import run
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

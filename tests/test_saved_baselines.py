@@ -17,10 +17,10 @@ from threadpoolctl import threadpool_limits
 
 import casml
 from casml.errors import ModelFileError
-from casml.persistence import read_header
-from casml.plugins.gp import GaussianProcess
-from casml.plugins.knn_gaussian import KNNGaussian
-from casml.plugins.mlp_ensemble import MLPEnsemble
+from casml.learner.model_file import read_header
+from casml.plugins.models.gp import GaussianProcess
+from casml.plugins.models.knn_gaussian import KNNGaussian
+from casml.plugins.models.mlp_ensemble import MLPEnsemble
 from casml.protocol_checks import toy_trajectories
 
 MODELS = {
@@ -156,7 +156,7 @@ def test_local_linear_reuse_keeps_its_fitted_jacobians(tmp_path):
     _same_answers(model, loaded, S, A)
     # fitted from scratch on the loaded case base, the Jacobians would differ: the saved
     # ones were fitted in steps, the last with the standardisation of an earlier full fit
-    from casml.plugins.local_reuse import LocalLinearReuse
+    from casml.plugins.strategies.local_reuse import LocalLinearReuse
 
     scratch = LocalLinearReuse(refresh=0.5).jacobians(loaded.case_base)
     assert not np.array_equal(scratch, reuse2.jacobians(loaded.case_base))

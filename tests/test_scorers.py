@@ -12,7 +12,7 @@ import pytest
 import casml
 from casml.datasets import synthetic_benchmark
 from casml.errors import ConfigError, NotFittedError
-from casml.plugins.scorers import DeltaKDEScorer, JointHMMScorer, UniformScorer
+from casml.plugins.strategies.scorers import DeltaKDEScorer, JointHMMScorer, UniformScorer
 
 SEED = 0
 SCORINGS = {

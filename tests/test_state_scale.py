@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import casml
-from casml.case_base import CaseBase
 from casml.datasets import synthetic_benchmark
 from casml.errors import ConfigError
-from casml.neighbors import NeighborIndex
-from casml.plugins import KNNRetrieval, RadiusRetrieval
+from casml.learner.case_base import CaseBase
+from casml.learner.neighbors import NeighborIndex
+from casml.plugins.strategies import KNNRetrieval, RadiusRetrieval
 
 KEEP_ALL = {"name": "casml", "tau": 0.0, "sigma": 0.0}
 ANY_ACTION = {"name": "cosine", "rho": -1.0}

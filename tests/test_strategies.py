@@ -8,11 +8,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from casml.case_base import CaseBase
 from casml.errors import ConfigError
-from casml.neighbors import NeighborIndex
-from casml.plugins import CASMLRetention, CosineReuse, HMMScorer, KNNRetrieval, RadiusRetrieval
-from casml.plugins import reuse as reuse_module
+from casml.learner.case_base import CaseBase
+from casml.learner.neighbors import NeighborIndex
+from casml.plugins.strategies import (
+    CASMLRetention,
+    CosineReuse,
+    HMMScorer,
+    KNNRetrieval,
+    RadiusRetrieval,
+)
+from casml.plugins.strategies import reuse as reuse_module
 
 
 def make_case_base(states, actions=None, deltas=None, threshold=16384):

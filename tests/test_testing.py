@@ -12,11 +12,11 @@ from pydantic import BaseModel, Field
 
 import casml
 from casml.errors import ConfigError, ConfigIssue
-from casml.plugins import BUILTIN_STRATEGIES
-from casml.plugins.retrieval import KNNRetrieval, RadiusRetrieval
-from casml.plugins.reuse import CosineReuse
-from casml.plugins.scoring import HMMScorer
-from casml.strategies import Params, Strategy
+from casml.learner.strategies import Params, Strategy
+from casml.plugins.strategies import BUILTIN_STRATEGIES
+from casml.plugins.strategies.hmm_scoring import HMMScorer
+from casml.plugins.strategies.retrieval import KNNRetrieval, RadiusRetrieval
+from casml.plugins.strategies.reuse import CosineReuse
 from casml.testing import (
     Check,
     StrategyTags,
@@ -85,7 +85,7 @@ class Methodless(Strategy):
         (Unfrozen, "check_params_model", "must be frozen"),
         (Undocumented, "check_params_model", "needs a description"),
         (NoDefault, "check_params_model", "needs a default"),
-        (Methodless, "check_protocol", "casml.strategies.Reuse"),
+        (Methodless, "check_protocol", "casml.learner.strategies.Reuse"),
     ],
     ids=["unfrozen", "undocumented", "no-default", "no-methods"],
 )

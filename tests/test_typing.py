@@ -12,9 +12,9 @@ import casml
 import casml.backends
 import casml.plugins
 import casml.schemas
-from casml.model import CASML
+from casml.learner.model import CASML
 from casml.backends import Backend
-from casml.plugins.retrieval import RadiusRetrieval
+from casml.plugins.strategies.retrieval import RadiusRetrieval
 model: CASML = CASML(retrieval=RadiusRetrieval(radius=0.01))
 """
 

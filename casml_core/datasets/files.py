@@ -45,9 +45,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.errors import CasmlError
-from casml.protocols import SpaceInfo
-from casml.storage import atomic_write_bytes
-from casml.trajectory import Trajectory
+from casml.learner.protocols import SpaceInfo
+from casml.learner.trajectory import Trajectory
+from casml.runs.storage import atomic_write_bytes
 
 __all__ = [
     "FORMAT_VERSION",

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from casml.datasets.files import Dataset, DatasetError
-from casml.protocols import SpaceInfo
-from casml.trajectory import Trajectory
+from casml.learner.protocols import SpaceInfo
+from casml.learner.trajectory import Trajectory
 
 __all__ = ["MINARI_PREFIX", "data_folder", "load_minari", "minari_root"]
 

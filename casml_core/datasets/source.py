@@ -7,8 +7,8 @@ import os
 import numpy as np
 
 from casml.datasets.files import Dataset, load
-from casml.protocols import SpaceInfo
-from casml.trajectory import Trajectory
+from casml.learner.protocols import SpaceInfo
+from casml.learner.trajectory import Trajectory
 
 __all__ = ["DatasetSource"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from casml.trajectory import Trajectory
+from casml.learner.trajectory import Trajectory
 
 __all__ = ["smooth_actions", "synthetic_benchmark"]
 

@@ -28,7 +28,6 @@ from casml.experiments.base import (
 from casml.experiments.paper import PaperExperiment, load_unit_arrays, resolve_policy, space_of
 
 __all__ = [
-    "BUILTIN_EXPERIMENTS",
     "ExperimentKind",
     "OutputContext",
     "PaperExperiment",
@@ -42,13 +41,3 @@ __all__ = [
     "space_of",
     "unit_seed",
 ]
-
-BUILTIN_EXPERIMENTS = (
-    ("approximation", "casml.experiments.approximation:Approximation"),
-    ("radius_sweep", "casml.experiments.radius_sweep:RadiusSweep"),
-    ("generalization", "casml.experiments.generalization:Generalization"),
-    ("compare", "casml.experiments.compare:Compare"),
-    ("dataset", "casml.experiments.dataset:DatasetExperiment"),
-    ("planning", "casml.experiments.planning:Planning"),
-)
-"""(name, ``"module:Class"``) of the built-in experiment kinds."""

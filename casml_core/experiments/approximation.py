@@ -97,7 +97,7 @@ class Approximation(PaperExperiment):
         list of pathlib.Path
             The files written.
         """
-        from casml import figures
+        from casml.runs import figures
 
         references, approximations = [], []
         for unit, record in zip(context.units, context.records, strict=True):
@@ -169,7 +169,7 @@ def paper_figures(
     -------
     list of pathlib.Path
     """
-    from casml import figures
+    from casml.runs import figures
 
     fig_dir = context.output_dir / "figures"
     backend = context.config["backend"]["name"]

@@ -13,7 +13,7 @@ An experiment kind is a class registered under the kind ``"experiment"``
 * what a finished unit tells the observer plugins (:meth:`ExperimentKind.replay`),
   its summary, its CSV columns and its figures.
 
-The runner (:mod:`casml.runner`) asks the registry for the kind and never
+The runner (:mod:`casml.runs.runner`) asks the registry for the kind and never
 looks inside a unit; adding a kind is a new module and one registration.
 
 Seeding rule
@@ -332,7 +332,7 @@ class ExperimentKind:
             Its record.
         arrays : mapping of str to ndarray
             Its arrays.
-        observers : casml.plugins.manager.PluginManager
+        observers : casml.hooks.manager.PluginManager
             The hook facade (``trajectory``, ``prediction_failure``,
             ``unit_finished``).
         """
@@ -350,9 +350,9 @@ class ExperimentKind:
         -------
         dict
             ``{"all": summary, "groups": {label: summary}}``
-            (:func:`casml.reporting.summarize`).
+            (:func:`casml.runs.reporting.summarize`).
         """
-        from casml.reporting import summarize
+        from casml.runs.reporting import summarize
 
         return summarize(records)
 

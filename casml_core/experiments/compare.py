@@ -397,7 +397,7 @@ class Compare(PaperExperiment):
                 raise
 
     def _run_compare(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
-        from casml.approximate import approximate_many
+        from casml.learner.approximate import approximate_many
         from casml.metrics import (
             coverage_batch,
             energy_score_batch,
@@ -531,7 +531,7 @@ class Compare(PaperExperiment):
             Its record.
         arrays : mapping of str to ndarray
             Its arrays.
-        observers : casml.plugins.manager.PluginManager
+        observers : casml.hooks.manager.PluginManager
             The hook facade.
         """
         approx = arrays.get("approximated")
@@ -547,7 +547,7 @@ class Compare(PaperExperiment):
         observers.unit_finished(unit=unit, record=dict(record))
 
     def summarize(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-        """The summary of :func:`casml.reporting.summarize`, each group with its model and costs.
+        """:func:`casml.runs.reporting.summarize`'s summary, each group with its model and costs.
 
         Parameters
         ----------
@@ -561,7 +561,7 @@ class Compare(PaperExperiment):
             holds ``model``, ``budget``, ``n_approximated``, ``n_parameters``
             and ``timings`` (``{"mean", "std"}`` of each phase, seconds).
         """
-        from casml.reporting import summarize
+        from casml.runs.reporting import summarize
 
         summary = summarize(records)
         for label, group in summary["groups"].items():
@@ -608,7 +608,7 @@ class Compare(PaperExperiment):
             ``figures/compare_vs_budget.png`` (and the other formats asked
             for) and ``figures/compare_table.md``.
         """
-        from casml.storage import atomic_write_text
+        from casml.runs.storage import atomic_write_text
 
         common = common_energy(context)
         fig_dir = context.output_dir / "figures"
@@ -729,7 +729,7 @@ def budget_curves(context: OutputContext, common: Mapping[str, float], path: Pat
     pathlib.Path
         The first file written.
     """
-    from casml import figures
+    from casml.runs import figures
 
     plt = figures._pyplot()
     by_model = _by_model(context.records)

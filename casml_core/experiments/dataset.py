@@ -255,7 +255,7 @@ def load_dataset_unit(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
         None; ``candidates``: :class:`casml.SuccessorsBatch` or None;
         ``failures``: list of (step, state).
     """
-    from casml.successors import SuccessorsBatch
+    from casml.learner.successors import SuccessorsBatch
 
     lengths = arrays["reference_lengths"]
     reference = np.split(arrays["reference_states"], np.cumsum(lengths)[:-1])
@@ -456,8 +456,8 @@ class DatasetExperiment(ExperimentKind):
         return model, pool, False
 
     def _run_unit(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
-        from casml.approximate import approximate_many
         from casml.experiments.paper import _n_cases
+        from casml.learner.approximate import approximate_many
         from casml.metrics import evaluate
 
         t0 = time.perf_counter()
@@ -582,7 +582,7 @@ class DatasetExperiment(ExperimentKind):
             Its record.
         arrays : mapping of str to ndarray
             Its arrays (:func:`load_dataset_unit`).
-        observers : casml.plugins.manager.PluginManager
+        observers : casml.hooks.manager.PluginManager
             The hook facade.
         """
         data = load_dataset_unit(arrays)
@@ -632,7 +632,7 @@ class DatasetExperiment(ExperimentKind):
         list of pathlib.Path
             The files written (none for a run without units).
         """
-        from casml import figures
+        from casml.runs import figures
 
         if not context.records:
             return []

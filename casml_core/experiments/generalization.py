@@ -166,8 +166,8 @@ class Generalization(PaperExperiment):
         list of pathlib.Path
             The files written.
         """
-        from casml import figures
         from casml.experiments.approximation import paper_figures
+        from casml.runs import figures
 
         references: list[NDArray] = []
         approximations = []

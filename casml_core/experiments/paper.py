@@ -197,7 +197,7 @@ def space_of(backend: Any) -> dict[str, Any]:
         ``step_seconds`` attribute; None when it has none).  An infinite
         bound is None (JSON has no infinity).
     """
-    from casml.protocols import SpaceInfo
+    from casml.learner.protocols import SpaceInfo
 
     meta = getattr(backend, "metadata", None)
     if not isinstance(meta, SpaceInfo):
@@ -224,7 +224,7 @@ def _sample(backend: Any, section: Mapping[str, Any], actions: NDArray, n: int, 
     the very trajectories a fresh sampling would (the backend is seeded), so
     it changes timings, never results.
     """
-    from casml.rollout import sample_trajectories
+    from casml.sources.simulation import sample_trajectories
 
     key = (repr(sorted(section.items())), actions.shape, actions.tobytes(), int(n), int(seed))
     if key in _sample_cache:
@@ -282,7 +282,7 @@ def load_unit_arrays(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
         :class:`casml.SuccessorsBatch` or None; ``failures``: list of (step,
         state); ``actions``.
     """
-    from casml.successors import SuccessorsBatch
+    from casml.learner.successors import SuccessorsBatch
 
     train = _split(arrays["train_actions"], arrays["train_lengths"])
     states = _split(arrays["sampled_states"], arrays["sampled_lengths"])
@@ -329,7 +329,7 @@ def replay_approximation(
     data : mapping
         ``failures`` (list of (step, state)), ``approximated`` (ndarray or
         None), ``actions`` and ``candidates``, as :func:`load_unit_arrays` gives.
-    observers : casml.plugins.manager.PluginManager
+    observers : casml.hooks.manager.PluginManager
         The hook facade.
     """
     for attempt, (step, state) in enumerate(data["failures"]):
@@ -607,7 +607,7 @@ class PaperExperiment(ExperimentKind):
                 raise
 
     def _run_unit(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
-        from casml.approximate import approximate_many
+        from casml.learner.approximate import approximate_many
         from casml.metrics import evaluate, heldout_scores
 
         t0 = time.perf_counter()
@@ -724,7 +724,7 @@ class PaperExperiment(ExperimentKind):
             },
         }
         if data.get("save_models"):  # the fitted model, in the unit's .npz (casml.load_model)
-            from casml.persistence import UNIT_PREFIX, model_arrays
+            from casml.learner.model_file import UNIT_PREFIX, model_arrays
 
             arrays.update(model_arrays(model, metadata=space, prefix=UNIT_PREFIX))
         return UnitOutcome(record, arrays)
@@ -743,7 +743,7 @@ class PaperExperiment(ExperimentKind):
             Its record.
         arrays : mapping of str to ndarray
             Its arrays (:func:`load_unit_arrays`).
-        observers : casml.plugins.manager.PluginManager
+        observers : casml.hooks.manager.PluginManager
             The hook facade.
         """
         data = load_unit_arrays(arrays)

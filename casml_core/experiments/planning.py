@@ -606,7 +606,7 @@ class Planning(ExperimentKind):
         """Send the executed episodes (role ``sampled``), the kept plans and the record.
 
         Each episode whose plans were kept (``experiment.record_plans``) is
-        also sent to :func:`~casml.plugins.hookspecs.casml_plans`: its
+        also sent to :func:`~casml.hooks.specs.casml_plans`: its
         executed states and, per control step, the candidate rollouts.
 
         Parameters
@@ -617,7 +617,7 @@ class Planning(ExperimentKind):
             Its record.
         arrays : mapping of str to ndarray
             Its arrays (:func:`load_planning_unit`).
-        observers : casml.plugins.manager.PluginManager
+        observers : casml.hooks.manager.PluginManager
             The hook facade.
         """
         data = load_planning_unit(arrays)
@@ -737,7 +737,7 @@ class _UnitRun:
                 explored = [self._explore(backend, task, e) for e in range(n_explore)]
                 t_explore = time.perf_counter() - t0
             if self.on == "model":
-                from casml.trajectory import Trajectory
+                from casml.learner.trajectory import Trajectory
 
                 random_state = int_seed(unit_seed(unit.seed, STREAM_MODEL, self.k))
                 kwargs: dict[str, Any] = {"random_state": random_state}
@@ -996,7 +996,7 @@ def _save(fig: Any, path: Path, formats: Sequence[str]) -> Path:
 
     import matplotlib.pyplot as plt
 
-    from casml.storage import atomic_write_bytes
+    from casml.runs.storage import atomic_write_bytes
 
     first: Path | None = None
     for fmt in formats:

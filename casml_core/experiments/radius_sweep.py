@@ -162,8 +162,8 @@ class RadiusSweep(PaperExperiment):
         list of pathlib.Path
             The files written.
         """
-        from casml import figures
         from casml.experiments.approximation import figure_space, policy_label
+        from casml.runs import figures
 
         fig_dir = context.output_dir / "figures"
         backend = context.config["backend"]["name"]

@@ -26,9 +26,6 @@ from casml.planning.tasks import GymTask, ReachTask, Task, TaskParams
 from casml.planning.value_iteration import ValueIterationPlanner
 
 __all__ = [
-    "BUILTIN_PLANNERS",
-    "BUILTIN_PLANNING",
-    "BUILTIN_TASKS",
     "CEMPlanner",
     "Dynamics",
     "GymTask",
@@ -49,20 +46,3 @@ __all__ = [
     "make_oracle",
     "rollout_returns",
 ]
-
-BUILTIN_PLANNERS = (
-    CEMPlanner,
-    MPPIPlanner,
-    ValueIterationPlanner,
-    RandomPlanner,
-    StraightLinePlanner,
-)
-"""The built-in planners, registered under their ``name``."""
-
-BUILTIN_TASKS = (ReachTask, GymTask)
-"""The built-in tasks, registered under their ``name``."""
-
-BUILTIN_PLANNING = tuple(("planner", cls.name, cls) for cls in BUILTIN_PLANNERS) + tuple(
-    ("task", cls.name, cls) for cls in BUILTIN_TASKS
-)
-"""(kind, name, class) of every built-in planner and task, as ``casml_register`` adds them."""

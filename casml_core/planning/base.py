@@ -49,11 +49,11 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from casml.errors import ConfigError
-from casml.validation import issues_from_validation_error, numbers_only
+from casml.utils.validation import issues_from_validation_error, numbers_only
 
 if TYPE_CHECKING:
+    from casml.learner.protocols import SpaceInfo
     from casml.planning.tasks import Task
-    from casml.protocols import SpaceInfo
 
 __all__ = [
     "Dynamics",

@@ -25,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, Field
 
+from casml.learner.protocols import SpaceInfo
 from casml.planning.base import MarkovDynamics, Planner, Successor
 from casml.planning.tasks import Task, TaskParams
-from casml.protocols import SpaceInfo
 
 __all__ = [
     "GridMDP",

@@ -37,7 +37,7 @@ from casml.planning.base import MarkovDynamics, Successor
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from casml.protocols import SpaceInfo
+    from casml.learner.protocols import SpaceInfo
 
 __all__ = ["GymStateOracle", "NaoSnapshotOracle", "PendulumDynamics", "make_oracle"]
 

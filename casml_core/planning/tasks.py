@@ -35,7 +35,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from casml.errors import ConfigError
 from casml.planning.base import PlannerParams
-from casml.validation import issues_from_validation_error
+from casml.utils.validation import issues_from_validation_error
 
 __all__ = [
     "GYM_REWARDS",

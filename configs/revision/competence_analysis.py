@@ -29,9 +29,9 @@ import argparse
 import numpy as np
 
 import casml
-from casml.case_base import CaseBase
+from casml.learner.case_base import CaseBase
 from casml.policies import scripted
-from casml.rollout import sample_trajectories
+from casml.sources.simulation import sample_trajectories
 
 
 def solves(model: casml.CASML, cb: CaseBase, S, A, D, tolerance: float):

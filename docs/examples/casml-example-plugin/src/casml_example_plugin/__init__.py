@@ -35,7 +35,7 @@ from scipy.special import logsumexp
 
 import casml
 from casml.errors import NotFittedError
-from casml.strategies import Params, Strategy
+from casml.learner.strategies import Params, Strategy
 
 __all__ = ["KernelDensityScorer", "casml_register"]
 

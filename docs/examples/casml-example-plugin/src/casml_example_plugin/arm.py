@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from pydantic import Field, model_validator
 
 from casml.backends import BaseBackend, BaseParams
-from casml.protocols import SpaceInfo
+from casml.learner.protocols import SpaceInfo
 
 __all__ = ["JOINT_HIGH", "JOINT_LOW", "TwoLinkArm", "TwoLinkArmParams"]
 
@@ -121,7 +121,7 @@ class TwoLinkArm(BaseBackend):
 
     Attributes
     ----------
-    metadata : casml.protocols.SpaceInfo
+    metadata : casml.learner.protocols.SpaceInfo
         State ``q_shoulder, q_elbow`` (rad), ``dq_shoulder, dq_elbow``
         (rad/s), ``hand_x, hand_y, reach`` (m), bounded by the joint limits
         and the arm's length; action ``tau_shoulder, tau_elbow`` (N m) in

@@ -1,0 +1,879 @@
+"""CASML, the Continuous Action and State Model Learner (paper §3, Algorithm 1)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from hmmlearn.hmm import GaussianHMM
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel
+from sklearn.base import BaseEstimator
+from sklearn.utils.validation import check_is_fitted
+
+from casml.errors import ConfigError, ConfigIssue
+from casml.learner.case_base import CaseBase
+from casml.learner.strategies import (
+    ALL_STRATEGY_KINDS,
+    STRATEGY_KINDS,
+    CaseEdit,
+    Experiences,
+    RevisionContext,
+    RevisionSequence,
+    Strategy,
+)
+from casml.learner.successors import Successors, SuccessorsBatch, normalize_log_likelihoods
+from casml.learner.trajectory import MAX_MAGNITUDE, Trajectory, as_finite_array
+from casml.utils.validation import check_generator
+
+if TYPE_CHECKING:
+    from casml.learner.protocols import SpaceInfo
+
+__all__ = ["CASML"]
+
+_EMPTY_INDEX = np.empty(0, dtype=np.intp)
+# (query, case) pairs retrieved at once by successors_batch above the scan (KD-tree)
+_BATCH_PAIRS = 1 << 20
+
+
+class CASML(BaseEstimator):
+    """Learn a successor-state distribution from experiences ``⟨s, a, s'⟩``.
+
+    A case base keeps the experiences it cannot yet predict (retention); a
+    query ``(s, a)`` retrieves the cases near ``s``, reuses those whose action
+    is similar to ``a``, and proposes ``s + Δs_c`` for each; a scorer (by
+    default a Gaussian HMM over states) weighs the candidates.
+
+    Each strategy is given as a registered name (``"radius"``), a config
+    section (``{"name": "radius", "radius": 0.001}``) or a strategy object;
+    it is resolved and validated on the first :meth:`fit` or :meth:`observe`,
+    so :func:`sklearn.base.clone` and ``set_params`` work as for any
+    estimator.  The defaults are the paper's Figure-4 settings.
+
+    Parameters
+    ----------
+    retrieval : str, mapping or Strategy, default="radius"
+        Finds cases near a state: ``radius`` (radius 1 mm) or ``knn``.
+    reuse : str, mapping or Strategy, default="cosine"
+        Keeps cases with similar actions: ``cosine`` (rho 0.97).
+    retention : str, mapping or Strategy, default="casml"
+        Decides what to keep: ``casml`` (tau 5 mm, sigma 1 mm).
+    scoring : str, mapping or Strategy, default="hmm"
+        Weighs candidates: ``hmm`` (2 states, full covariances).
+    revision : None, str, mapping, Strategy or list of them, default=None
+        Revises the case base after retention, once per learned batch
+        (``competence``, ``merge``, ``replace``; ``docs/revision.md``); a list
+        runs its strategies in order.  None: no revision, the paper's learner.
+    random_state : int, default=0
+        Seed of every random choice made while fitting (the HMM's mixture
+        initialisation).  Sampling takes its own ``rng`` argument.
+    brute_force_threshold : int, default=16384
+        Case count below which retrieval scans all cases instead of a KD-tree.
+    registry : casml.registry.Registry or None, default=None
+        Where strategy names are looked up; None: the built-in strategies
+        (:func:`casml.registry.builtin_registry`; no plugin is loaded).  A run
+        passes the registry its plugin manager filled.
+
+    Attributes
+    ----------
+    case_base : CaseBase
+        The retained cases (read-only property over ``case_base_``).
+    hmm : hmmlearn.hmm.GaussianHMM
+        The fitted HMM of the ``hmm`` scorer, refitted here if experiences
+        arrived since the last fit.
+    initial_states : ndarray of shape (n_episodes, state_dim)
+        ``D``, the first state of every observed episode.
+    n_observations_ : int
+        Experiences observed (retained or not).
+    n_revisions_ : int
+        Revisions run (batches revised); 0 without a revision strategy.
+    state_dim_, action_dim_ : int
+        Dimensions fixed by the first experience.
+
+    See Also
+    --------
+    casml.approximate : roll a policy out through the model.
+
+    Examples
+    --------
+    >>> import numpy as np, casml
+    >>> actions = np.full((20, 3), 0.002)
+    >>> states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
+    >>> model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(
+    ...     [casml.Trajectory(states, actions)])
+    >>> model.successors(states[3], actions[3]).states.round(3)
+    array([[0.008, 0.008, 0.008]])
+    """
+
+    revision: Any = None  # the default of the parameter of that name (see __init__)
+
+    def __init__(
+        self,
+        *,
+        retrieval: Any = "radius",
+        reuse: Any = "cosine",
+        retention: Any = "casml",
+        scoring: Any = "hmm",
+        revision: Any = None,
+        random_state: int = 0,
+        brute_force_threshold: int = 16384,
+        registry: Any = None,
+    ) -> None:
+        self.retrieval = retrieval
+        self.reuse = reuse
+        self.retention = retention
+        self.scoring = scoring
+        if revision is not None:
+            # at its default, the class attribute answers: a subclass whose __init__
+            # predates the parameter (and clone or get_params on it) sees no new attribute
+            self.revision = revision
+        self.random_state = random_state
+        self.brute_force_threshold = brute_force_threshold
+        self.registry = registry
+
+    # -- construction ------------------------------------------------------------
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any] | BaseModel, **kwargs: Any) -> CASML:
+        """Build a model from the ``model`` section of a run config.
+
+        Parameters
+        ----------
+        config : mapping or pydantic model
+            ``{retrieval: {name, ...}, reuse: ..., retention: ..., scoring: ...,
+            revision: ...}``; missing sections take the defaults (no revision).
+        **kwargs
+            Further constructor arguments (``random_state``, ``registry``, ...).
+        """
+        if isinstance(config, BaseModel):
+            config = config.model_dump()
+        if isinstance(config, Mapping) and config.get("name", "casml") == "casml":
+            config = {k: v for k, v in config.items() if k != "name"}
+        if not isinstance(config, Mapping):
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        "model", f"expected a mapping of sections, got {type(config).__name__}"
+                    )
+                ]
+            )
+        unknown = set(config) - set(ALL_STRATEGY_KINDS)
+        if unknown:
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        f"model.{k}",
+                        "unknown section; expected retrieval, reuse, retention, scoring or "
+                        "revision",
+                    )
+                    for k in sorted(unknown)
+                ]
+            )
+        model = cls(**dict(config), **kwargs)
+        model._resolve_strategies(prefix="model.")
+        return model
+
+    def _resolve_strategies(self, prefix: str = "") -> dict[str, Strategy]:
+        """Validate every parameter and build fresh strategy objects; raise one ConfigError.
+
+        The optional kinds (``revision``) appear only when set (not None).
+        """
+        from casml.registry import Registry, builtin_registry
+
+        registry = self.registry if self.registry is not None else builtin_registry()
+        issues: list[ConfigIssue] = []
+        if not isinstance(registry, Registry):
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        prefix + "registry",
+                        "expected a casml.registry.Registry or None, got "
+                        f"{type(registry).__name__}",
+                    )
+                ]
+            )
+        built: dict[str, Strategy] = {}
+        for kind in STRATEGY_KINDS:
+            try:
+                spec = getattr(self, kind)
+                built[kind] = registry.create_strategy(kind, spec, path=prefix + kind)
+            except ConfigError as exc:
+                issues.extend(exc.errors)
+        revision = getattr(self, "revision", None)
+        if isinstance(revision, list | tuple):  # a sequence of revision strategies
+            steps = []
+            for i, step in enumerate(revision):
+                try:
+                    steps.append(
+                        registry.create_strategy("revision", step, path=f"{prefix}revision[{i}]")
+                    )
+                except ConfigError as exc:
+                    issues.extend(exc.errors)
+            if not revision:
+                issues.append(ConfigIssue(prefix + "revision", "an empty list; use null for none"))
+            built["revision"] = RevisionSequence(steps)  # type: ignore[assignment]
+        elif revision is not None:
+            try:
+                built["revision"] = registry.create_strategy(
+                    "revision", revision, path=prefix + "revision"
+                )
+            except ConfigError as exc:
+                issues.extend(exc.errors)
+        for name in ("random_state", "brute_force_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                issues.append(
+                    ConfigIssue(prefix + name, f"expected an integer >= 0, got {value!r}")
+                )
+        if issues:
+            raise ConfigError(issues)
+        return built
+
+    def get_config(self) -> dict[str, Any]:
+        """The resolved model section: every strategy with all its parameters.
+
+        ``revision`` is present only when the model has a revision strategy.
+        """
+        return {k: s.get_config() for k, s in self._resolve_strategies().items()}
+
+    def _initialize(self, state_dim: int, action_dim: int) -> None:
+        strategies = self._resolve_strategies()
+        for strategy in strategies.values():  # before any assignment: a rejection changes nothing
+            check = getattr(strategy, "validate_dimensions", None)
+            if check is not None:
+                check(state_dim, action_dim)
+        self.retrieval_ = strategies["retrieval"]
+        self.reuse_ = strategies["reuse"]
+        self.retention_ = strategies["retention"]
+        self.scoring_ = strategies["scoring"]
+        self.revision_ = strategies.get("revision")
+        self.state_dim_ = state_dim
+        self.action_dim_ = action_dim
+        self.case_base_ = CaseBase(
+            state_dim, action_dim, brute_force_threshold=self.brute_force_threshold
+        )
+        self.n_observations_ = 0
+        self._observed = np.empty((256, state_dim))  # every observed state, for the scorer
+        self._n_observed = 0
+        self._lengths: list[int] = []
+        self._last_next: NDArray | None = None
+        self._scorer_stale = True
+        self.n_revisions_ = 0
+        self._pending = None if self.revision_ is None else _PendingBatch(state_dim, action_dim)
+
+    # -- learning ------------------------------------------------------------------
+    def fit(self, trajectories: Iterable[Trajectory]) -> CASML:
+        """Learn from whole episodes, discarding anything learned before.
+
+        Parameters
+        ----------
+        trajectories : iterable of Trajectory
+            One episode each; all of one state and action dimension.
+
+        Returns
+        -------
+        self
+        """
+        if isinstance(trajectories, Trajectory):
+            raise ValueError("trajectories must be an iterable of Trajectory; wrap one in a list")
+        try:
+            episodes = list(trajectories)
+        except TypeError:
+            raise ValueError(
+                "trajectories must be an iterable of casml.Trajectory, "
+                f"got {type(trajectories).__name__}"
+            ) from None
+        if not episodes:
+            raise ValueError("trajectories must hold at least one Trajectory, got none")
+        for i, episode in enumerate(episodes):
+            if not isinstance(episode, Trajectory):
+                raise ValueError(
+                    f"trajectories[{i}] must be a casml.Trajectory, got {type(episode).__name__}"
+                )
+            if (episode.state_dim, episode.action_dim) != (
+                episodes[0].state_dim,
+                episodes[0].action_dim,
+            ):
+                raise ValueError(
+                    f"trajectories[{i}] has state/action dimensions "
+                    f"({episode.state_dim}, {episode.action_dim}); trajectories[0] has "
+                    f"({episodes[0].state_dim}, {episodes[0].action_dim})"
+                )
+        self._initialize(episodes[0].state_dim, episodes[0].action_dim)
+        if self.case_base_.state_scale_pending:
+            # a scale estimated from the data ("standardize") is fixed from every state
+            # of the fit before any is learned, so retention sees the final distances
+            every = np.concatenate([episode.states for episode in episodes])
+            self.case_base_.update_state_scale(self.retrieval_, every, final=True)
+        for episode in episodes:
+            self._learn_episode(episode.states, episode.actions)
+        return self
+
+    def observe(
+        self,
+        state: ArrayLike,
+        action: ArrayLike,
+        next_state: ArrayLike,
+        *,
+        new_episode: bool | None = None,
+    ) -> CASML:
+        """Learn one experience ``⟨s, a, s'⟩`` (online; casml's ``partial_fit``).
+
+        Parameters
+        ----------
+        state : array-like of shape (state_dim,)
+            The state ``s`` the action was taken in (metres for the Nao arm).
+        action : array-like of shape (action_dim,)
+            The action ``a``.
+        next_state : array-like of shape (state_dim,)
+            The state ``s'`` the action led to.
+        new_episode : bool or None, default=None
+            Whether ``state`` starts an episode (and joins ``D``).  None: it
+            does when it is the first experience or differs from the previous
+            experience's ``next_state``.  True starts one even where the state
+            continues the last episode; False continues the last episode and
+            requires ``state`` to equal the previous ``next_state`` (the first
+            experience always starts an episode).
+
+        Returns
+        -------
+        CASML
+            ``self``, so calls chain.
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape or a non-finite value, or ``new_episode=False``
+            with a ``state`` that does not continue the episode; the model is
+            unchanged.
+        """
+        first = not hasattr(self, "case_base_")
+        s = as_finite_array(state, "state", 1, None if first else self.state_dim_)
+        a = as_finite_array(action, "action", 1, None if first else self.action_dim_)
+        s_next = as_finite_array(next_state, "next_state", 1, len(s))
+        if new_episode is not None and not isinstance(new_episode, bool | np.bool_):
+            raise ValueError(f"new_episode must be True, False or None, got {new_episode!r}")
+        continues = not first and self._last_next is not None and np.array_equal(s, self._last_next)
+        if new_episode is False and not first and not continues:
+            raise ValueError(
+                "new_episode=False, but state does not continue the episode: it differs from "
+                "the previous experience's next_state; pass new_episode=True or None"
+            )
+        if first:
+            self._initialize(len(s), len(a))
+        starts = first or (not continues if new_episode is None else bool(new_episode))
+        if starts:
+            if self._pending is not None and len(self._pending):
+                self._revise()  # the previous episode ended: revise its batch
+            self._start_episode(s)
+        self._learn(s, a, s_next)
+        return self
+
+    def _start_episode(self, state: NDArray) -> None:
+        self._append_observed(state[None])
+        self._lengths.append(1)
+
+    def _append_observed(self, states: NDArray) -> None:
+        n = self._n_observed + len(states)
+        if n > len(self._observed):
+            grown = np.empty((max(n, 2 * len(self._observed)), self.state_dim_))
+            grown[: self._n_observed] = self._observed[: self._n_observed]
+            self._observed = grown
+        self._observed[self._n_observed : n] = states
+        self._n_observed = n
+
+    def _learn_episode(self, states: NDArray, actions: NDArray) -> None:
+        self._start_episode(states[0])
+        self._append_observed(states[1:])
+        self._lengths[-1] += len(actions)
+        deltas = np.diff(states, axis=0)
+        for t in range(len(actions)):  # sequential: each retention decision sees the last
+            self._retain(states[t], actions[t], deltas[t])
+        self.n_observations_ += len(actions)
+        self._last_next = states[-1].copy()
+        self._scorer_stale = True
+        if self._pending is not None:
+            self._revise()
+
+    def _learn(self, s: NDArray, a: NDArray, s_next: NDArray) -> None:
+        self._append_observed(s_next[None])
+        self._lengths[-1] += 1
+        self._retain(s, a, s_next - s)
+        self.n_observations_ += 1
+        self._last_next = s_next.copy()  # the caller may reuse its array
+        self._scorer_stale = True
+
+    def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
+        cb = self.case_base_
+        pending = self._pending  # None without a revision strategy
+        if len(cb):
+            reused = self._reused(s, a)
+            predicted = self._predicted_deltas(reused, a, s)
+            if pending is not None:
+                pending.add_pairs(reused, predicted - delta)
+            if not self.retention_.should_retain(cb, reused, s, delta, predicted):
+                if pending is not None:
+                    pending.add(s, a, delta, -1)
+                return
+        row = cb.append(s, a, delta)
+        if pending is not None:
+            pending.add(s, a, delta, row)
+
+    # -- revision ------------------------------------------------------------------
+    def revise(self) -> CASML:
+        """Revise the case base with the experiences learned since the last revision.
+
+        :meth:`fit` revises after each episode and :meth:`observe` when an
+        episode starts, so this is needed only to revise the experiences of an
+        :meth:`observe` stream's current episode now.  Without a revision
+        strategy, or with nothing new, it changes nothing.
+
+        Returns
+        -------
+        CASML
+            ``self``.
+        """
+        check_is_fitted(self, "case_base_")
+        if self._pending is not None and len(self._pending):
+            self._revise()
+        return self
+
+    def _revise(self) -> None:
+        """Hand the pending batch to the revision strategy and apply its edit."""
+        assert self._pending is not None and self.revision_ is not None
+        batch = self._pending.take()
+        seed = np.random.SeedSequence([int(self.random_state), 1, self.n_revisions_])
+        context = RevisionContext(
+            reused=self._revision_reused,
+            predict=self._predicted_deltas,
+            rng=np.random.default_rng(seed),
+            n_observations=int(self.n_observations_),
+        )
+        edit = self.revision_.revise(self.case_base_, batch, context)
+        self.n_revisions_ += 1
+        if edit is None:
+            return
+        if not isinstance(edit, CaseEdit):
+            raise TypeError(
+                f"the revision strategy {self.revision_.name!r} returned "
+                f"{type(edit).__name__}; expected a casml.learner.strategies.CaseEdit or None"
+            )
+        if not edit.is_empty:
+            self.case_base_.edit(edit.keep, edit.rows, edit.states, edit.actions, edit.deltas)
+
+    def _revision_reused(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
+        """C_A of many queries for a revision strategy (retrieval's scale kept as it is)."""
+        if len(self.case_base_) == 0 or len(S) == 0:
+            return _EMPTY_INDEX, _EMPTY_INDEX
+        return self._reused_batch(S, A)
+
+    def _reused(self, s: NDArray, a: NDArray) -> NDArray:
+        """C_A: retrieved cases near ``s`` whose action is similar to ``a``."""
+        cb = self.case_base_
+        if cb.state_scale_pending:  # retrieval's state_scale, provisional while learning
+            cb.update_state_scale(self.retrieval_, self._observed[: self._n_observed])
+        retrieved = self.retrieval_.retrieve(cb, s)
+        if len(retrieved) == 0:
+            return _EMPTY_INDEX
+        return retrieved[self.reuse_.similar(cb, retrieved, a)]
+
+    def _predicted_deltas(
+        self, cases: NDArray, actions: NDArray, states: NDArray | None = None
+    ) -> NDArray:
+        """The state changes the reused ``cases`` predict for ``actions`` (at ``states``).
+
+        The cases' own ``Δs`` (the paper), unless the reuse strategy adapts
+        them: ``adapt_at(case_base, cases, states, actions)`` when it has it
+        and the query states are given, else ``adapt(case_base, cases,
+        actions)``; ``actions`` and ``states`` are one row or one row per case.
+        """
+        reuse = self.reuse_
+        if states is not None:
+            adapt_at = getattr(reuse, "adapt_at", None)
+            if adapt_at is not None:
+                return adapt_at(self.case_base_, cases, states, actions)
+        adapt = getattr(reuse, "adapt", None)
+        if adapt is None:
+            return self.case_base_.take("deltas", cases)
+        return adapt(self.case_base_, cases, actions)
+
+    def _reused_batch(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
+        """C_A of many queries as (query, case) pairs sorted by query.
+
+        When both strategies offer dense masks (``retrieve_mask``,
+        ``similar_mask``) and the case base is small enough to be scanned
+        (no KD-tree), they are combined block by block before any pair is
+        formed, so pairs rejected by reuse are never materialised; otherwise
+        retrieval's pairs (from the tree, for a large case base) are filtered
+        by reuse, in blocks of queries whose retrieved pairs stay near
+        ``_BATCH_PAIRS`` (memory bounded whatever the radius).
+        """
+        cb = self.case_base_
+        if len(cb) == 0 or len(S) == 0:
+            return _EMPTY_INDEX, _EMPTY_INDEX
+        if cb.state_scale_pending:
+            cb.update_state_scale(self.retrieval_, self._observed[: self._n_observed])
+        dense = hasattr(self.retrieval_, "retrieve_mask") and hasattr(self.reuse_, "similar_mask")
+        if dense and not cb.index.uses_tree:
+            rows = cb.index.block_rows
+            qi_parts, ci_parts = [], []
+            for start in range(0, len(S), rows):
+                mask = self.retrieval_.retrieve_mask(cb, S[start : start + rows])
+                mask &= self.reuse_.similar_mask(cb, A[start : start + rows])
+                qi, ci = np.nonzero(mask)
+                qi_parts.append(qi + start)
+                ci_parts.append(ci)
+            return np.concatenate(qi_parts), np.concatenate(ci_parts)
+        # Blocks of queries whose retrieved pairs stay near _BATCH_PAIRS: the first block
+        # cannot exceed it (a query retrieves at most every case); the next ones are sized
+        # from the pairs per query seen so far, growing at most twofold per block.
+        rows = max(1, _BATCH_PAIRS // len(cb))
+        if len(S) <= rows:
+            return self._reused_pairs(S, A)[:2]
+        qi_parts, ci_parts = [_EMPTY_INDEX], [_EMPTY_INDEX]
+        start = retrieved = 0
+        while start < len(S):
+            stop = min(start + rows, len(S))
+            qi, ci, n_retrieved = self._reused_pairs(S[start:stop], A[start:stop])
+            qi_parts.append(qi + start)
+            ci_parts.append(ci)
+            retrieved += n_retrieved
+            per_query = max(retrieved / stop, 1.0)
+            rows = max(1, min(2 * (stop - start), int(_BATCH_PAIRS / per_query)))
+            start = stop
+        return np.concatenate(qi_parts), np.concatenate(ci_parts)
+
+    def _reused_pairs(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray, int]:
+        """Retrieval's pairs of ``S`` filtered by reuse, and how many retrieval found."""
+        qi, ci = self.retrieval_.retrieve_batch(self.case_base_, S)
+        n_retrieved = len(ci)
+        if n_retrieved:
+            keep = self.reuse_.similar(self.case_base_, ci, A[qi])
+            qi, ci = qi[keep], ci[keep]
+        return qi, ci, n_retrieved
+
+    # -- fitted state ------------------------------------------------------------
+    @property
+    def case_base(self) -> CaseBase:
+        """The case base of retained cases."""
+        check_is_fitted(self, "case_base_")
+        return self.case_base_
+
+    @property
+    def initial_states(self) -> NDArray:
+        """``D``: the first state of each episode, shape (n_episodes, state_dim)."""
+        check_is_fitted(self, "case_base_")
+        ends = np.cumsum(self._lengths)
+        firsts = self._observed[ends - np.asarray(self._lengths)]
+        firsts.flags.writeable = False
+        return firsts
+
+    def _fitted_scorer(self) -> Strategy:
+        if "case_base_" not in self.__dict__:
+            check_is_fitted(self, "case_base_")  # raises NotFittedError with sklearn's message
+        if self._scorer_stale:
+            rng = np.random.default_rng(self.random_state)
+            self.scoring_.fit(self._observed[: self._n_observed], np.asarray(self._lengths), rng)
+            self._scorer_stale = False
+        return self.scoring_
+
+    @property
+    def hmm(self) -> GaussianHMM:
+        """The fitted :class:`hmmlearn.hmm.GaussianHMM` (refitted lazily when stale)."""
+        scorer = self._fitted_scorer()
+        if not hasattr(scorer, "hmm"):
+            raise AttributeError(f"the {scorer.name!r} scorer has no HMM")
+        return scorer.hmm
+
+    # -- prediction ----------------------------------------------------------------
+    def successors(self, state: ArrayLike, action: ArrayLike) -> Successors:
+        """The successor distribution of ``(state, action)`` (Algorithm 1).
+
+        Parameters
+        ----------
+        state : array-like of shape (state_dim,)
+            The query state.
+        action : array-like of shape (action_dim,)
+            The query action.
+
+        Returns
+        -------
+        Successors
+            ``states`` of shape (n_candidates, state_dim) and ``probs`` summing
+            to 1; empty (n_candidates = 0) when no case is similar, which is a
+            prediction failure.
+        """
+        scorer = self._fitted_scorer()
+        # A float64 vector of the right length whose norm is at most MAX_MAGNITUDE passes
+        # a cheap check (hypot is NaN or inf for a NaN or inf term, and at least every
+        # term's magnitude); anything else, the full conversion.
+        s, a = state, action
+        if not (
+            type(s) is np.ndarray
+            and s.dtype == np.float64
+            and s.shape == (self.state_dim_,)
+            and math.hypot(*s.tolist()) <= MAX_MAGNITUDE
+        ):
+            s = as_finite_array(state, "state", 1, self.state_dim_)
+        if not (
+            type(a) is np.ndarray
+            and a.dtype == np.float64
+            and a.shape == (self.action_dim_,)
+            and math.hypot(*a.tolist()) <= MAX_MAGNITUDE
+        ):
+            a = as_finite_array(action, "action", 1, self.action_dim_)
+        if self.case_base_.state_scale_pending:  # the first query fixes retrieval's scale
+            self.case_base_.update_state_scale(
+                self.retrieval_, self._observed[: self._n_observed], final=True
+            )
+        cases = self._reused(s, a)
+        if len(cases) == 0:
+            return Successors(np.empty((0, self.state_dim_)), np.empty(0), np.empty(0), cases)
+        candidates = s + self._predicted_deltas(cases, a, s)
+        ll = scorer.log_likelihood(s[None], candidates)
+        return Successors(candidates, normalize_log_likelihoods(ll), ll, cases)
+
+    def successors_batch(self, states: ArrayLike, actions: ArrayLike) -> SuccessorsBatch:
+        """Successor distributions of many queries at once, vectorised.
+
+        Parameters
+        ----------
+        states : array-like of shape (n_queries, state_dim)
+        actions : array-like of shape (n_queries, action_dim)
+
+        Returns
+        -------
+        SuccessorsBatch
+            ``batch[q]`` equals ``successors(states[q], actions[q])``.
+        """
+        scorer = self._fitted_scorer()
+        S = as_finite_array(states, "states", 2, self.state_dim_)
+        A = as_finite_array(actions, "actions", 2, self.action_dim_)
+        if len(S) != len(A):
+            raise ValueError(
+                f"states and actions must have the same number of rows, got {len(S)} and {len(A)}"
+            )
+        if self.case_base_.state_scale_pending:  # the first query fixes retrieval's scale
+            self.case_base_.update_state_scale(
+                self.retrieval_, self._observed[: self._n_observed], final=True
+            )
+        qi, ci = self._reused_batch(S, A)
+        offsets = np.zeros(len(S) + 1, dtype=np.intp)
+        np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
+        candidates = S[qi] + self._predicted_deltas(ci, A[qi], S[qi])
+        ll = scorer.log_likelihood(S, candidates, qi) if len(ci) else np.empty(0)
+        probs = normalize_log_likelihoods(ll, offsets)
+        return SuccessorsBatch(candidates, probs, ll, ci, offsets)
+
+    def sample(self, state: ArrayLike, action: ArrayLike, rng: np.random.Generator) -> NDArray:
+        """Draw a next state from the successor distribution.
+
+        Parameters
+        ----------
+        state : array-like of shape (state_dim,)
+            The current state.
+        action : array-like of shape (action_dim,)
+            The action taken in it.
+        rng : numpy.random.Generator
+            Source of the draw; pass one generator through a whole rollout so
+            that a seed reproduces it.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            One of the candidate successors, drawn with its probability.
+
+        Raises
+        ------
+        casml.NoPrediction
+            When there is no candidate.
+
+        See Also
+        --------
+        successors : The whole distribution the draw comes from.
+        """
+        return self.successors(state, action).sample(rng)
+
+    def sample_initial(self, rng: np.random.Generator) -> NDArray:
+        """Draw a start state uniformly from the episodes' start states ``D``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the draw.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,)
+            A copy of one row of :attr:`initial_states`, so the caller may modify it.
+        """
+        initial = self.initial_states
+        check_generator(rng)
+        return initial[int(rng.integers(len(initial)))].copy()
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "case_base_")
+
+    # -- saving ----------------------------------------------------------------------
+    def save(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        metadata: SpaceInfo | None = None,
+        info: Mapping[str, Any] | None = None,
+    ) -> Path:
+        """Write the fitted model to one ``.npz`` file, atomically (no pickle).
+
+        :func:`casml.load_model` reads it back into a model that answers
+        :meth:`successors`, :meth:`successors_batch` and
+        :func:`casml.approximate` bit for bit as this one, and learns on
+        (:meth:`observe`) alike.  The layout is in :mod:`casml.learner.model_file`.
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file (``.npz``); its folder is created if missing.
+        metadata : casml.SpaceInfo, optional
+            Names, units and bounds of the states and actions, kept in the
+            file's header (``casml inspect`` shows them, ``casml sample``
+            writes them into its samples).
+        info : mapping, optional
+            JSON-able provenance kept in the header (``casml fit`` records
+            its data there).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+
+        Raises
+        ------
+        casml.NotFittedError
+            Before :meth:`fit` or :meth:`observe`.
+        casml.ModelFileError
+            For a strategy whose state cannot be saved (a plugin's strategy
+            with fitted state and no ``get_state``), naming it.
+        """
+        from casml.learner.model_file import save_model
+
+        return save_model(self, path, name="casml", metadata=metadata, info=info)
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
+        """The fitted model as plain data: a JSON-able dict and named arrays.
+
+        What :meth:`save` writes (:func:`casml.learner.model_file.casml_state`); a
+        scorer fitted lazily is fitted now, as the next query would.
+
+        Returns
+        -------
+        meta : dict
+            Strategies with their parameters, counts, the state scale's
+            status, each strategy's own state.
+        arrays : dict of str to ndarray
+            The case base, the observed states and their episode lengths,
+            the state scale, the strategies' arrays.
+        """
+        from casml.learner.model_file import casml_state
+
+        return casml_state(self)
+
+    @classmethod
+    def from_state(cls, state: Any) -> CASML:
+        """Rebuild a fitted model from a saved one (the hook of :func:`casml.load_model`).
+
+        Parameters
+        ----------
+        state : casml.learner.model_file.SavedState
+            The file's header and arrays, checked against each other.
+
+        Returns
+        -------
+        CASML
+            The fitted model.
+
+        Raises
+        ------
+        casml.ModelFileError
+            For a state whose arrays disagree with it, or strategies the
+            registry does not know.
+        """
+        from casml.learner.model_file import casml_from_state
+
+        return casml_from_state(cls, state)
+
+
+class _PendingBatch:
+    """The experiences learned since the last revision, with retention's reused pairs.
+
+    Grows by appending to Python lists (one small array per experience, as
+    retention computes them anyway) and is turned into one
+    :class:`casml.learner.strategies.Experiences` by :meth:`take`.
+    """
+
+    def __init__(self, state_dim: int, action_dim: int) -> None:
+        self.state_dim = state_dim
+        self.action_dim = action_dim
+        self._clear()
+
+    def _clear(self) -> None:
+        self.states: list[NDArray] = []
+        self.actions: list[NDArray] = []
+        self.deltas: list[NDArray] = []
+        self.retained: list[int] = []
+        self.pair_cases: list[NDArray] = []
+        self.pair_errors: list[NDArray] = []
+        self.pair_counts: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def add_pairs(self, cases: NDArray, errors: NDArray) -> None:
+        """Record the reused cases of the next experience and their prediction errors."""
+        self.pair_cases.append(cases)
+        self.pair_errors.append(np.sqrt(np.einsum("ij,ij->i", errors, errors)))
+        self.pair_counts.append(len(cases))
+
+    def add(self, state: NDArray, action: NDArray, delta: NDArray, row: int) -> None:
+        """Record one experience and the case row it became (-1: not retained)."""
+        if len(self.pair_counts) == len(self.states):  # no pairs: the case base was empty
+            self.pair_cases.append(_EMPTY_INDEX)
+            self.pair_errors.append(np.empty(0))
+            self.pair_counts.append(0)
+        self.states.append(np.array(state, dtype=float))
+        self.actions.append(np.array(action, dtype=float))
+        self.deltas.append(np.array(delta, dtype=float))
+        self.retained.append(int(row))
+
+    def take(self) -> Experiences:
+        """The batch as arrays; the pending list is emptied."""
+        n = len(self.states)
+        d, da = self.state_dim, self.action_dim
+        batch = Experiences(
+            states=np.array(self.states).reshape(n, d),
+            actions=np.array(self.actions).reshape(n, da),
+            deltas=np.array(self.deltas).reshape(n, d),
+            retained=np.array(self.retained, dtype=np.intp),
+            pair_experience=np.repeat(np.arange(n, dtype=np.intp), self.pair_counts),
+            pair_case=np.concatenate([_EMPTY_INDEX, *self.pair_cases]).astype(np.intp),
+            pair_error=np.concatenate([np.empty(0), *self.pair_errors]),
+        )
+        self._clear()
+        return batch
+
+    def restore(self, batch: Experiences) -> None:
+        """Refill the pending list from a saved batch (:mod:`casml.learner.model_file`)."""
+        self._clear()
+        counts = np.bincount(batch.pair_experience, minlength=len(batch)).tolist()
+        bounds = np.cumsum([0, *counts])
+        for i in range(len(batch)):
+            lo, hi = bounds[i], bounds[i + 1]
+            self.pair_cases.append(batch.pair_case[lo:hi].copy())
+            self.pair_errors.append(batch.pair_error[lo:hi].copy())
+            self.pair_counts.append(int(counts[i]))
+            self.states.append(batch.states[i].copy())
+            self.actions.append(batch.actions[i].copy())
+            self.deltas.append(batch.deltas[i].copy())
+            self.retained.append(int(batch.retained[i]))

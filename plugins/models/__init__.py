@@ -1,0 +1,1 @@
+"""casml's built-in transition models beside CASML: knn_gaussian, gp, mlp_ensemble."""

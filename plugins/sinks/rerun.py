@@ -1,0 +1,1118 @@
+"""The built-in Rerun sink: a run as a ``.rrd`` recording (no viewer needed).
+
+The runner registers a :class:`RerunSink` on the plugin manager only when
+``logging.rerun.enabled`` is true (pytest's ``StepwisePlugin`` pattern), and
+removes it at the end of the run.  Its hooks write, with the Rerun SDK
+(imported lazily, when the run starts), every dimension of the state, named
+by the run's ``metadata`` (default ``x0`` .. ``x{d-1}``, actions ``a0`` ..):
+
+================================================  ========================================
+entity path                                       content
+================================================  ========================================
+``config``                                        the resolved run config (YAML), static
+``plan``                                          unit index -> unit name (markdown), static
+``units/<unit>/<role>/series/<dim>``              one time series per state dimension
+                                                  (timeline ``step``), one line per
+                                                  trajectory; ``<role>`` is ``sampled``,
+                                                  ``reference`` or ``approximated``
+``units/<unit>/<role>/actions/<dim>``             one time series per action dimension
+``units/<unit>/<role>``                           3-D line strips of the position dims (3-D)
+``units/<unit>/approximated/state``               the model's state at each step (3-D)
+``units/<unit>/<role>/arm``                       the arm's links at each step, with
+                                                  ``arm_links`` (3-D line strips)
+``units/<unit>/candidates``                       the candidate successors at each step,
+                                                  points whose radius grows with
+                                                  probability (3-D)
+``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points)
+``units/<unit>/plans/3d/e<k>/candidates``         planning: at each control step of a kept
+                                                  episode ``k``, the planner's candidate
+                                                  rollouts (3-D line strips; the best one
+                                                  green and wider)
+``units/<unit>/plans/3d/e<k>/executed``           the executed states up to that step (3-D)
+``units/<unit>/plans/series/<dim>/e<k>/...``      the same per dimension, 2-D line strips
+                                                  of (control step, value): ``candidates``
+                                                  start at the step they were planned at
+``units/<unit>/failures``                         states where an attempt found no
+                                                  candidate, labelled points (3-D)
+``units/<unit>/failures/series/<dim>``            the same states, per dimension (points)
+``units/<unit>/failures/log``                     one text log entry per failure
+``units/<unit>/record``                           the unit's record (JSON)
+``stats/n_cases``, ``stats/failures``             per-unit time series (timeline ``unit``)
+``metrics/<metric>``                              per-unit metric time series, state units
+``summary``                                       the run's metrics table (markdown)
+================================================  ========================================
+
+(3-D): only where three state dimensions are positions: dimensions named ``x``,
+``y`` and ``z`` in metres, or the metadata's ``position_dims``
+(:func:`casml.runs.figures.spatial_dims`); a state without them is recorded as
+time series only.  ``<dim>`` is the dimension's name, escaped for an entity
+path.
+
+Timelines: Rerun 0.41 has sequence, duration and timestamp timelines only, so
+a unit is named by its entity path (``units/<unit>``) and timeline ``unit``
+is its index in the run's plan (not the order units happen to finish in), so
+one seed gives one recording whatever the executor; ``plan`` maps one to the
+other.  Timeline ``step`` is the step within a trajectory; a unit's whole
+trajectories are logged at step 0, so they show on both timelines.
+
+A blueprint (``rerun.blueprint``) goes with the recording, sent once the
+first unit is logged: a tab per role (a 3-D view where there is one, and a
+time series view per dimension), a tab of the actions, and a tab of the run
+(cases retained and failures per unit, the metrics, the failure log, the
+config, the summary and the plan).  The time panel starts on ``step``; the
+run tab's series are on ``unit``.
+
+The file is written to a hidden temporary name and moved into place when
+the run ends (:meth:`RerunSink.close`), so it is always a whole recording.
+
+Replay with ``rerun recording.rrd``.  Setting ``logging.rerun.connect``
+(e.g. ``rerun+http://127.0.0.1:9876/proxy``) also streams the run to a
+running viewer; the ``.rrd`` file is written all the same.  A missing or
+failing viewer never fails a run: one that cannot be reached when the run
+starts (a TCP connection is tried first, ``connect_timeout`` seconds) is
+skipped, and one whose final flush fails or exceeds ``flush_timeout`` seconds
+is given up; both emit a :class:`RerunStreamWarning` naming
+``logging.rerun.connect`` and the address, and the results and the file
+stand.  Only a URL that is not a Rerun gRPC URL is an error, raised at run
+start.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from casml.hooks.specs import hookimpl
+from casml.runs.figures import spatial_dims
+from casml.runs.storage import TMP_MARKER
+
+__all__ = ["ROLES", "RerunSink", "RerunStreamWarning", "nao_arm_links"]
+
+ROLES = ("sampled", "reference", "approximated")
+"""The roles of a trajectory (:func:`casml.hooks.specs.casml_trajectory`), in tab order."""
+
+_COLORS = {
+    "sampled": (31, 119, 180, 110),
+    "reference": (148, 103, 189, 110),
+    "approximated": (214, 39, 40, 255),
+    "candidates": (255, 127, 14, 200),
+    "failures": (0, 0, 0, 255),
+    "plan": (255, 127, 14, 90),
+    "best": (44, 160, 44, 255),
+    "executed": (31, 119, 180, 255),
+}
+_ARM_COLORS = {
+    "sampled": (31, 119, 180, 60),
+    "reference": (148, 103, 189, 60),
+    "approximated": (214, 39, 40, 255),
+}
+_PLAN_RADII = {"plan": -0.75, "best": -2.5, "executed": -2.0}  # UI points (rr.Radius.ui_points)
+_MIN_RADIUS = 0.0002  # m, a candidate of probability 0
+_RADIUS_PER_PROB = 0.0018  # m added per unit of probability
+_DEFAULT_GRPC_PORT = 9876  # what rerun uses for a rerun+http:// URL without a port
+_METADATA_FIELDS = (
+    "state_names",
+    "state_units",
+    "action_names",
+    "action_units",
+    "action_is_displacement",
+    "position_dims",
+)
+
+
+class RerunStreamWarning(UserWarning):
+    """Streaming to the viewer of ``logging.rerun.connect`` failed; the ``.rrd`` file is whole."""
+
+
+def _unreachable(url: str, timeout: float) -> str | None:
+    """Why a TCP connection to the viewer of ``url`` failed, or None if it succeeded.
+
+    Rerun's gRPC client retries an absent viewer for seconds at every flush
+    and on shutdown; one plain connection attempt tells much sooner.  A URL
+    whose port cannot be known is not probed (None).
+    """
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        return None
+    if port is None and parts.scheme == "rerun+http":
+        port = _DEFAULT_GRPC_PORT
+    if parts.hostname is None or port is None:
+        return None
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=timeout):
+            return None
+    except OSError as exc:
+        return f"cannot connect to {parts.hostname}:{port} ({str(exc) or type(exc).__name__})"
+
+
+@dataclass(frozen=True)
+class _Spaces:
+    """The run's metadata as the sink uses it: every field optional."""
+
+    state_names: tuple[str, ...] | None = None
+    state_units: tuple[str | None, ...] | None = None
+    action_names: tuple[str, ...] | None = None
+    action_units: tuple[str | None, ...] | None = None
+    action_is_displacement: bool | None = None
+    position_dims: tuple[int, ...] | None = None
+
+
+def _spaces(metadata: Any) -> _Spaces:
+    """Read ``metadata`` (a mapping, or any object with the fields as attributes)."""
+    if metadata is None:
+        return _Spaces()
+    values: dict[str, Any] = {}
+    for name in _METADATA_FIELDS:
+        if isinstance(metadata, Mapping):
+            value = metadata.get(name)
+        else:
+            value = getattr(metadata, name, None)
+        if isinstance(value, str):
+            raise ValueError(f"metadata.{name} must be a sequence, one entry per dimension")
+        if value is None or (name != "action_is_displacement" and len(value) == 0):
+            continue  # absent or empty: the default
+        if name == "action_is_displacement":
+            values[name] = bool(value)
+        elif name == "position_dims":
+            values[name] = tuple(int(k) for k in value)
+        elif name.endswith("_units"):
+            values[name] = tuple(str(u) or None for u in value)
+        else:
+            values[name] = tuple(str(n) for n in value)
+    return _Spaces(**values)
+
+
+def _resolved(
+    names: tuple[str, ...] | None, units: tuple[str | None, ...] | None, d: int, what: str
+) -> tuple[tuple[str, ...], tuple[str | None, ...]]:
+    """Names and units of ``d`` dimensions: the metadata's, or ``x0``/``a0``.. and none."""
+    prefix = "x" if what == "state" else "a"
+    names = names if names is not None else tuple(f"{prefix}{k}" for k in range(d))
+    units = units if units is not None else (None,) * d
+    for field, values in ((f"{what}_names", names), (f"{what}_units", units)):
+        if len(values) != d:
+            raise ValueError(
+                f"RerunSink metadata.{field} has {len(values)} entries, the run's "
+                f"{what}s have {d} dimensions"
+            )
+    return names, units
+
+
+def _padded(arrays: Sequence[NDArray]) -> NDArray:
+    """Arrays of shape (n_i, d) as one array of shape (max n_i, len(arrays), d), NaN-padded."""
+    longest = max(len(a) for a in arrays)
+    out = np.full((longest, len(arrays), arrays[0].shape[1]), np.nan)
+    for i, a in enumerate(arrays):
+        out[: len(a), i] = a
+    return out
+
+
+def _plot_scales(states: NDArray, candidates: NDArray, width: int) -> NDArray:
+    """The y scale of each dimension's 2-D plan plot: values upwards, a quarter as tall as wide.
+
+    Rerun's 2-D views draw y downwards (their view coordinates are ignored,
+    rerun-io/rerun#1387) at one scale for both axes, so a dimension spanning
+    0.01 over 200 steps would be a flat line.  The plot's entity gets a
+    transform that scales y by ``-width / (4 * span)``: the logged strips keep
+    the true values.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n_steps + 1, state_dim)
+        The executed states.
+    candidates : ndarray of shape (n_shown_total, horizon + 1, state_dim)
+        Every shown candidate (no padding).
+    width : int
+        The plot's width, control steps.
+
+    Returns
+    -------
+    ndarray of shape (state_dim,)
+        Negative scales (a constant dimension gets -1).
+    """
+    values = np.concatenate([states, candidates.reshape(-1, states.shape[1])])
+    span = np.nanmax(values, axis=0) - np.nanmin(values, axis=0)
+    good = np.isfinite(span) & (span > 0)
+    return np.where(good, -width / (4.0 * np.where(good, span, 1.0)), -1.0)
+
+
+def nao_arm_links(joint_angles: ArrayLike) -> NDArray:
+    """The Nao's left arm as link endpoints, by the arm model's forward kinematics.
+
+    For ``RerunSink(arm_links=...)`` when the states (or a part of them) are
+    the five arm joint angles; the hand positions alone do not fix the arm.
+
+    Parameters
+    ----------
+    joint_angles : array-like of shape (n_steps + 1, 5)
+        LShoulderPitch, LShoulderRoll, LElbowYaw, LElbowRoll, LWristYaw, rad.
+
+    Returns
+    -------
+    ndarray of shape (n_steps + 1, 7, 3)
+        Per step, the torso frame's origin, the five joints' origins and the
+        end effector, metres in the torso frame: one line strip from the torso
+        to the hand (joints that share an origin repeat a point).
+    """
+    from casml.backends.nao_model import load_arm_model
+
+    model = load_arm_model()
+    q = np.atleast_2d(np.asarray(joint_angles, dtype=float))
+    if q.shape[1] != model.n_joints:
+        raise ValueError(
+            f"joint_angles must have shape (n_steps + 1, {model.n_joints}), got {q.shape}"
+        )
+    # the arm cut after joint k, with its "effector" at joint k+1's origin: forward()
+    # of that chain is joint k+1's position, so the model's own kinematics gives every link
+    chains = [
+        replace(model, joints=model.joints[:k], effector_origin=model.joints[k].origin)
+        for k in range(model.n_joints)
+    ]
+    out = np.zeros((len(q), model.n_joints + 2, 3))
+    for t, angles in enumerate(q):
+        for k, chain in enumerate(chains):
+            out[t, k + 1] = chain.forward(angles[:k])
+        out[t, -1] = model.forward(angles)
+    return out
+
+
+class RerunSink:
+    """Observer plugin writing the run to a Rerun recording.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The ``.rrd`` file to write.
+    connect : str, optional
+        gRPC URL of a running viewer to stream to as well as to ``path``.
+    application_id : str, default="casml"
+        The Rerun application id, which groups recordings in the viewer.
+    connect_timeout : float, default=2.0
+        Seconds to wait, when the run starts, for a TCP connection to the
+        viewer; without one the run is recorded to the file only.
+    flush_timeout : float, default=10.0
+        Seconds to wait, when the run ends, for the viewer to take the
+        streamed data.
+    metadata : object or mapping, optional
+        The run's spaces: ``state_names``, ``state_units``, ``action_names``,
+        ``action_units``, ``action_is_displacement`` and optionally
+        ``position_dims`` (three state indices), as attributes (e.g. a
+        ``casml.learner.protocols.SpaceInfo``) or keys; a missing or empty field
+        takes its default (names ``x0``.. and ``a0``.., no units, no
+        position dimensions).  Names head the time series' entity paths;
+        3-D entities are logged only for three position dimensions.
+    arm_links : callable, optional
+        ``arm_links(states)`` with ``states`` of shape ``(n_steps + 1,
+        state_dim)`` returns the robot's link endpoints, an array of shape
+        ``(n_steps + 1, n_points, 3)`` (metres, the 3-D view's frame), or
+        None when that trajectory does not fix them; each trajectory's arm is
+        then logged as a line strip per step under ``units/<unit>/<role>/arm``.
+        :func:`nao_arm_links` is the Nao arm's, for states that hold its
+        joint angles.
+
+    Attributes
+    ----------
+    recording : rerun.RecordingStream or None
+        The open stream, between run start and run end.
+    streaming : bool
+        Whether the open stream also goes to the viewer of ``connect``.
+
+    Raises
+    ------
+    ValueError
+        If a ``metadata`` field is a string rather than one entry per
+        dimension, or ``position_dims`` is not three distinct indices.
+
+    Warns
+    -----
+    RerunStreamWarning
+        When the viewer cannot be reached or does not take the data; the
+        run and its ``.rrd`` file go on regardless.
+
+    Notes
+    -----
+    The Nao backends' states are the hand's position only, which does not
+    fix the five joint angles, so runs on them today log no arm: that needs
+    the joint angles of every step in the trajectory hook (or states that
+    hold them), which ``nao_arm_links`` then turns into links.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        connect: str | None = None,
+        application_id: str = "casml",
+        connect_timeout: float = 2.0,
+        flush_timeout: float = 10.0,
+        metadata: Any = None,
+        arm_links: Callable[[NDArray], ArrayLike | None] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.connect = connect
+        self.application_id = application_id
+        self.connect_timeout = connect_timeout
+        self.flush_timeout = flush_timeout
+        self.metadata = metadata
+        self.arm_links = arm_links
+        self.recording: Any = None
+        self.streaming = False
+        self._spaces = _spaces(metadata)
+        dims = self._spaces.position_dims
+        if dims is not None and (len(dims) != 3 or len(set(dims)) != 3 or min(dims) < 0):
+            # their range is checked against the state, once its dimension is known
+            raise ValueError(f"metadata.position_dims must be three distinct indices, got {dims}")
+        self._index: dict[str, int] = {}
+        self._pending: dict[str, dict[str, list]] = {}
+        self._state: tuple[tuple[str, ...], tuple[str | None, ...]] | None = None
+        self._action: tuple[tuple[str, ...], tuple[str | None, ...]] | None = None
+        self._position: tuple[int, int, int] | None = None
+        self._roles: set[str] = set()
+        self._plans = False
+        self._blueprint_sent = False
+
+    # ------------------------------------------------------------------ helpers
+    def _rr(self) -> Any:
+        import rerun as rr
+
+        return rr
+
+    def _entity(self, unit: str, *parts: str) -> str:
+        return "/".join(["units", unit, *parts])
+
+    def _at_unit(self, unit: str, *, step: bool = True) -> None:
+        """Log at the unit's index; a unit's own entities also at step 0, its stats not."""
+        self.recording.set_time("unit", sequence=self._index.get(unit, 0))
+        if step:
+            self.recording.set_time("step", sequence=0)
+        else:
+            self.recording.disable_timeline("step")
+
+    def _times(self, unit: str, steps: ArrayLike) -> list[Any]:
+        rr = self._rr()
+        steps = np.asarray(steps, dtype=np.int64)
+        seq = self._index.get(unit, 0)
+        return [
+            rr.TimeColumn("unit", sequence=np.full(len(steps), seq)),
+            rr.TimeColumn("step", sequence=steps),
+        ]
+
+    def _warn_stream(self, message: str) -> None:
+        warnings.warn(f"logging.rerun.connect: {message}", RerunStreamWarning, stacklevel=2)
+
+    def _dims(self, state_dim: int | None = None, action_dim: int | None = None) -> None:
+        """Fix the state's (and the action's) names, units and position dims on first sight."""
+        sp = self._spaces
+        if self._state is None and (state_dim is not None or sp.state_names is not None):
+            d = state_dim if state_dim is not None else len(sp.state_names or ())
+            self._state = _resolved(sp.state_names, sp.state_units, d, "state")
+            self._position = spatial_dims(*self._state, sp.position_dims)
+        if self._state is not None and state_dim is not None and len(self._state[0]) != state_dim:
+            raise ValueError(
+                f"RerunSink: a trajectory has {state_dim} state dimensions, "
+                f"the run's metadata or first trajectory {len(self._state[0])}"
+            )
+        if self._action is None and (action_dim is not None or sp.action_names is not None):
+            d = action_dim if action_dim is not None else len(sp.action_names or ())
+            self._action = _resolved(sp.action_names, sp.action_units, d, "action")
+        if self._action is not None and action_dim not in (None, len(self._action[0])):
+            raise ValueError(
+                f"RerunSink: a trajectory has {action_dim} action dimensions, "
+                f"the run's metadata or first trajectory {len(self._action[0])}"
+            )
+
+    def _parts(self, names: Sequence[str]) -> list[str]:
+        rr = self._rr()
+        return [rr.escape_entity_path_part(n) for n in names]
+
+    def _log_series(
+        self,
+        unit: str,
+        base: str,
+        arrays: Sequence[NDArray],
+        names: Sequence[str],
+        color: tuple[int, ...],
+        label: str,
+    ) -> None:
+        """One time series entity per dimension under ``base``, one line per array."""
+        rr = self._rr()
+        data = _padded(arrays)  # (n_steps, n_arrays, d)
+        times = self._times(unit, np.arange(len(data)))
+        series = [f"{label} {i}" for i in range(len(arrays))] if len(arrays) > 1 else [label]
+        style = rr.SeriesLines(colors=[color] * len(arrays), names=series)
+        for k, part in enumerate(self._parts(names)):
+            path = f"{base}/{part}"
+            columns = rr.Scalars.columns(scalars=data[:, :, k])
+            self.recording.send_columns(path, indexes=times, columns=columns)
+            self.recording.log(path, style, static=True)
+
+    def _log_points_series(
+        self,
+        unit: str,
+        base: str,
+        steps: NDArray,
+        counts: NDArray,
+        states: NDArray,
+        color: tuple[int, ...],
+        label: str,
+    ) -> None:
+        """Per-dimension scatter series: ``counts[i]`` states at ``steps[i]``."""
+        rr = self._rr()
+        times = self._times(unit, steps)
+        width = int(counts.max()) if len(counts) else 0
+        style = rr.SeriesPoints(
+            colors=[color] * width, names=[label] * width, marker_sizes=[2.0] * width
+        )
+        for k, part in enumerate(self._parts(self._state_names())):
+            path = f"{base}/{part}"
+            columns = rr.Scalars.columns(scalars=states[:, k]).partition(counts)
+            self.recording.send_columns(path, indexes=times, columns=columns)
+            self.recording.log(path, style, static=True)
+
+    def _state_names(self) -> tuple[str, ...]:
+        assert self._state is not None  # set by _dims before any state is logged
+        return self._state[0]
+
+    def _log_role(
+        self, unit: str, role: str, states: Sequence[NDArray], actions: Sequence[NDArray]
+    ) -> None:
+        """Every dimension of a role's trajectories: time series, 3-D strips, the arm."""
+        rr = self._rr()
+        base = self._entity(unit, role)
+        color = _COLORS[role]
+        self._log_series(unit, f"{base}/series", states, self._state_names(), color, role)
+        actions = [a for a in actions if a.ndim == 2 and len(a) and a.shape[1]]
+        if actions:
+            self._dims(action_dim=actions[0].shape[1])
+            assert self._action is not None
+            self._log_series(unit, f"{base}/actions", actions, self._action[0], color, role)
+        if self._position is not None:
+            strips = [s[:, list(self._position)] for s in states]
+            self._at_unit(unit)
+            self.recording.log(base, rr.LineStrips3D(strips, colors=[color]))
+        self._log_arm(unit, role, states)
+
+    def _log_arm(self, unit: str, role: str, states: Sequence[NDArray]) -> None:
+        """The arm of each trajectory at each step, if ``arm_links`` gives it."""
+        if self.arm_links is None:
+            return
+        rr = self._rr()
+        links = []
+        for s in states:
+            value = self.arm_links(s)
+            if value is None:
+                continue
+            points = np.asarray(value, dtype=float)
+            if points.ndim != 3 or points.shape[0] != len(s) or points.shape[2] != 3:
+                raise ValueError(
+                    "arm_links must return an array of shape (n_steps + 1, n_points, 3) "
+                    f"for states of shape {s.shape}, got {points.shape}"
+                )
+            links.append(points)
+        if not links:
+            return
+        longest = max(len(p) for p in links)
+        strips = [p[t] for t in range(longest) for p in links if t < len(p)]
+        counts = [sum(t < len(p) for p in links) for t in range(longest)]
+        columns = rr.LineStrips3D.columns(
+            strips=strips, colors=[_ARM_COLORS[role]] * len(strips)
+        ).partition(counts)
+        self.recording.send_columns(
+            self._entity(unit, role, "arm"),
+            indexes=self._times(unit, range(longest)),
+            columns=columns,
+        )
+
+    def _send_blueprint(self) -> None:
+        """The viewer's layout, for the units of the plan and the dimensions seen."""
+        if self._blueprint_sent or self.recording is None:
+            return
+        self._blueprint_sent = True
+        self.recording.send_blueprint(self._blueprint(), make_active=True, make_default=True)
+
+    def _blueprint(self) -> Any:
+        import rerun.blueprint as rrb
+
+        units = [f"/units/{u}" for u in self._index]
+        legend = rrb.PlotLegend(visible=False)  # a line per trajectory: too many to list
+        roles = [r for r in ROLES if r in self._roles or r != "reference"]
+        tabs: list[Any] = []
+        state = self._state or ((), ())
+        for role in roles:
+            views: list[Any] = []
+            spatial = []
+            for u in units:
+                if self._position is not None:
+                    spatial.append(f"+ {u}/{role}")
+                    if role == "approximated":
+                        spatial += [f"+ {u}/approximated/state", f"+ {u}/candidates"]
+                        spatial.append(f"+ {u}/failures")
+                if self.arm_links is not None:
+                    spatial.append(f"+ {u}/{role}/arm")
+            if spatial:
+                views.append(rrb.Spatial3DView(name=f"{role}: 3-D", contents=spatial))
+            series = []
+            for name, unit, part in zip(*state, self._parts(state[0]), strict=True):
+                contents = [f"+ {u}/{role}/series/{part}" for u in units]
+                if role == "approximated":
+                    contents += [f"+ {u}/candidates/series/{part}" for u in units]
+                    contents += [f"+ {u}/failures/series/{part}" for u in units]
+                title = name if unit is None else f"{name} ({unit})"
+                series.append(
+                    rrb.TimeSeriesView(
+                        name=f"{role}: {title}", contents=contents, plot_legend=legend
+                    )
+                )
+            if series:
+                views.append(rrb.Grid(*series, name=f"{role}: per dimension"))
+            if views:
+                tabs.append(rrb.Horizontal(*views, name=role))
+        if self._plans:
+            tabs.append(self._plans_tab(units, state))
+        if self._action is not None:
+            actions = []
+            for name, unit, part in zip(*self._action, self._parts(self._action[0]), strict=True):
+                title = name if unit is None else f"{name} ({unit})"
+                contents = [f"+ {u}/{r}/actions/{part}" for u in units for r in roles]
+                actions.append(
+                    rrb.TimeSeriesView(
+                        name=f"action {title}", contents=contents, plot_legend=legend
+                    )
+                )
+            tabs.append(rrb.Grid(*actions, name="actions"))
+        run = rrb.Grid(
+            rrb.TimeSeriesView(name="cases retained", contents="+ /stats/n_cases"),
+            rrb.TimeSeriesView(name="failures", contents="+ /stats/failures"),
+            rrb.TimeSeriesView(name="metrics", contents="+ /metrics/**"),
+            rrb.TextLogView(name="failure log", contents=[f"+ {u}/failures/log" for u in units]),
+            rrb.TextDocumentView(name="config", contents="+ /config"),
+            rrb.TextDocumentView(name="summary", contents="+ /summary"),
+            rrb.TextDocumentView(name="plan", contents="+ /plan"),
+            name="run",
+        )
+        return rrb.Blueprint(rrb.Tabs(*tabs, run), rrb.TimePanel(timeline="step"))
+
+    def _plans_tab(self, units: Sequence[str], state: tuple[tuple[str, ...], tuple]) -> Any:
+        """The planning tab: the candidates and the executed path, 3-D and per dimension."""
+        import rerun.blueprint as rrb
+
+        views: list[Any] = []
+        if self._position is not None:
+            contents = [f"+ {u}/plans/3d/**" for u in units]
+            views.append(rrb.Spatial3DView(name="plans: 3-D", contents=contents))
+        series = []
+        for name, unit, part in zip(*state, self._parts(state[0]), strict=True):
+            title = name if unit is None else f"{name} ({unit})"
+            contents = [f"+ {u}/plans/series/{part}/**" for u in units]
+            series.append(rrb.Spatial2DView(name=f"plans: {title}", contents=contents))
+        if series:
+            views.append(rrb.Grid(*series, name="plans: per dimension"))
+        return rrb.Horizontal(*views, name="plans")
+
+    def close(self, *, publish: bool = True) -> None:
+        """Flush and close the recording, then move the file into place; idempotent.
+
+        ``publish=False`` (a run that did not end) discards the temporary
+        file instead, leaving any earlier recording at ``path`` as it was.
+
+        While streaming, the flush waits at most ``flush_timeout`` seconds
+        for the viewer, and a viewer that fails is reported with a
+        :class:`RerunStreamWarning`, not an exception: the file gets all the
+        data either way (closing the stream flushes it).
+
+        Parameters
+        ----------
+        publish : bool, default=True
+            Move the recording to ``path`` (a finished run), or discard it
+            (a run that failed or was interrupted).
+        """
+        rec, streaming = self.recording, self.streaming
+        self.recording, self.streaming = None, False
+        if rec is None:
+            return
+        if not streaming:
+            rec.flush()
+            rec.disconnect()
+            self._publish(publish)
+            return
+        problems = []
+        for step in (lambda: rec.flush(timeout_sec=self.flush_timeout), rec.disconnect):
+            try:
+                step()
+            except Exception as exc:  # rerun raises RuntimeError; any is the viewer's fault
+                problems.append(str(exc) or type(exc).__name__)
+        self._publish(publish)
+        if problems:
+            self._warn_stream(
+                f"streaming to the Rerun viewer at {self.connect} failed "
+                f"({'; '.join(problems)}); the recording {self.path} is complete and "
+                "the run's results are unaffected"
+            )
+
+    def _partial_path(self) -> Path:
+        """Where the recording is written until it is complete (a hidden temporary file)."""
+        return self.path.with_name(f".{self.path.name}{TMP_MARKER}{os.getpid()}")
+
+    def _publish(self, keep: bool) -> None:
+        """Move the closed recording into place (or discard it), so ``path`` is always whole.
+
+        A run killed before this leaves the previous recording (if any) and a
+        temporary file that the next run in the folder removes; resuming
+        replays every finished unit, so its recording is whole again.
+        """
+        partial = self._partial_path()
+        if not keep:
+            partial.unlink(missing_ok=True)
+        elif partial.exists():
+            os.replace(partial, self.path)
+
+    # ------------------------------------------------------------------ hooks
+    @hookimpl
+    def casml_run_start(self, config: Any, output_dir: Path, units: list[str]) -> None:
+        """Open the recording (the file, and the viewer of ``connect``) and log the config.
+
+        Any recording still open (of a run that never ended) is closed and
+        discarded first, so a sink reused for a second run starts a fresh
+        stream.  A viewer that does not accept a
+        TCP connection within ``connect_timeout`` seconds is skipped with a
+        :class:`RerunStreamWarning`; the file is written regardless.  See
+        :func:`casml.hooks.specs.casml_run_start`.
+
+        Parameters
+        ----------
+        config : casml.schemas.RunConfig or dict
+            The validated run configuration, logged as YAML under ``config``
+            (a pydantic model is dumped in JSON mode first).
+        output_dir : pathlib.Path
+            The run's output folder (the recording's path is fixed at
+            construction, so it is not used here).
+        units : list of str
+            The run's work units in plan order; a unit's position is its time
+            on the ``unit`` timeline, and ``plan`` lists them.
+
+        Raises
+        ------
+        ValueError
+            If ``connect`` is not a Rerun gRPC URL (``rerun+http://host:port/proxy``),
+            before any work is done.
+        """
+        import yaml
+
+        rr = self._rr()
+        self.close(publish=False)  # a run that never ended must not become the recording
+        self._index = {u: i for i, u in enumerate(units)}
+        self._pending = {}
+        self._state = self._action = self._position = None
+        self._roles = set()
+        self._blueprint_sent = False
+        dumped = config.model_dump(mode="json") if hasattr(config, "model_dump") else config
+        experiment = (dumped or {}).get("experiment") or {}
+        self._plans = int(experiment.get("record_plans") or 0) > 0  # a planning run keeps plans
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for stale in self.path.parent.glob(f".{self.path.name}{TMP_MARKER}*"):
+            stale.unlink(missing_ok=True)  # left by a killed run
+        rec = rr.RecordingStream(self.application_id)
+        rec.set_log_time_enabled(False)
+        sinks: list[Any] = [rr.FileSink(str(self._partial_path()))]
+        if self.connect:
+            try:
+                grpc = rr.GrpcSink(self.connect)
+            except (RuntimeError, ValueError) as exc:
+                raise ValueError(f"logging.rerun.connect: {exc}") from None
+            problem = _unreachable(self.connect, self.connect_timeout)
+            if problem is None:
+                sinks.append(grpc)
+            else:
+                self._warn_stream(
+                    f"no Rerun viewer at {self.connect} ({problem}); "
+                    f"the run is recorded to {self.path} only, its results are unaffected"
+                )
+        rec.set_sinks(*sinks)
+        self.recording = rec
+        self.streaming = len(sinks) > 1
+        self._dims()  # from the metadata, if it names the dimensions
+        text = yaml.safe_dump(dumped, sort_keys=False)
+        rec.log("config", rr.TextDocument(text, media_type="text/plain"), static=True)
+        plan = [
+            "| unit index | unit |",
+            "|---|---|",
+            *(f"| {i} | {u} |" for i, u in enumerate(units)),
+        ]
+        rec.log(
+            "plan", rr.TextDocument("\n".join(plan), media_type=rr.MediaType.MARKDOWN), static=True
+        )
+        rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    @hookimpl
+    def casml_trajectory(
+        self,
+        unit: str,
+        role: str,
+        index: int,
+        states: NDArray,
+        actions: NDArray,
+        candidates: Any,
+    ) -> None:
+        """Buffer a sampled/reference trajectory; log an approximated one with its candidates.
+
+        Sampled and reference trajectories are logged together when their
+        unit finishes (one batch per role); an approximated one is logged at
+        once.  Every state dimension becomes a time series on the ``step``
+        timeline, every action dimension too; with three position
+        dimensions the trajectory is also a 3-D line strip, and an
+        approximated one a point per step.  Does nothing outside a run.  See
+        :func:`casml.hooks.specs.casml_trajectory`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit, the entity path ``units/<unit>/...``.
+        role : {"sampled", "approximated", "reference"}
+            Which kind of trajectory it is.
+        index : int
+            Its index among its unit's trajectories of that role (unused:
+            the order of the calls keeps them apart).
+        states : ndarray of shape (n_steps + 1, state_dim)
+            The states, in the metadata's units.
+        actions : ndarray of shape (n_steps, action_dim)
+            The actions, logged as time series.
+        candidates : casml.SuccessorsBatch or None
+            For an approximated trajectory, the candidate successors at each
+            step: time series points per dimension and, in 3-D, points whose
+            radius grows with their probability (0.2 mm at probability 0, 2 mm
+            at 1).
+
+        Raises
+        ------
+        ValueError
+            If the metadata names a different number of dimensions than the
+            trajectory has, or ``arm_links`` returns a wrong shape.
+        """
+        if self.recording is None:
+            return
+        rr = self._rr()
+        states = np.asarray(states, dtype=float)
+        actions = np.asarray(actions, dtype=float)
+        self._dims(state_dim=states.shape[1])
+        self._roles.add(role)
+        if role != "approximated":
+            pending = self._pending.setdefault(unit, {}).setdefault(role, [])
+            pending.append((states, actions))
+            return
+        self._at_unit(unit)
+        self._log_role(unit, "approximated", [states], [actions])
+        base = self._entity(unit, "approximated")
+        steps = np.arange(len(states))
+        if self._position is not None:
+            self.recording.send_columns(
+                f"{base}/state",
+                indexes=self._times(unit, steps),
+                columns=rr.Points3D.columns(
+                    positions=states[:, list(self._position)], radii=np.full(len(states), 0.001)
+                ),
+            )
+        if candidates is not None and len(candidates):
+            counts = np.asarray(candidates.counts)
+            t = np.arange(len(counts))
+            cand = np.asarray(candidates.states, dtype=float)
+            self._log_points_series(
+                unit,
+                self._entity(unit, "candidates", "series"),
+                t,
+                counts,
+                cand,
+                _COLORS["candidates"],
+                "candidate",
+            )
+            if self._position is not None:
+                radii = _MIN_RADIUS + _RADIUS_PER_PROB * np.asarray(candidates.probs, dtype=float)
+                columns = rr.Points3D.columns(
+                    positions=cand[:, list(self._position)], radii=radii.astype(np.float32)
+                ).partition(counts)
+                self.recording.send_columns(
+                    self._entity(unit, "candidates"),
+                    indexes=self._times(unit, t),
+                    columns=columns,
+                )
+
+    @hookimpl
+    def casml_plans(
+        self,
+        unit: str,
+        episode: int,
+        states: NDArray,
+        candidates: NDArray,
+        returns: NDArray,
+        best: NDArray,
+    ) -> None:
+        """Log a planned episode's candidate rollouts and executed path, per control step.
+
+        On the ``step`` timeline, at control step ``t``: the candidate
+        rollouts planned from ``states[t]`` (one line strip each, orange; the
+        best one, ``best[t]``, green and wider) and the executed path
+        ``states[: t + 1]`` (blue), under ``units/<unit>/plans/3d/e<episode>``
+        with three position dimensions, and for every state dimension under
+        ``units/<unit>/plans/series/<dim>/e<episode>`` as 2-D strips of
+        (control step, value), a candidate's ``h``-th state at ``t + h``; that
+        entity's static ``Transform3D`` scales y to draw values upwards and
+        the plot four times as wide as tall (the strips keep the values).
+        At step ``n_steps`` the whole executed path is logged (no candidates).
+        NaN-padded candidates are left out.  Does nothing outside a run.  See
+        :func:`casml.hooks.specs.casml_plans`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit.
+        episode : int
+            The episode's index in its unit: the entity part ``e<episode>``.
+        states : ndarray of shape (n_steps + 1, state_dim)
+            The executed states.
+        candidates : ndarray of shape (n_steps, n_shown, horizon + 1, state_dim)
+            The candidate rollouts of each control step.
+        returns : ndarray of shape (n_steps, n_shown)
+            Their predicted returns: each strip's label.
+        best : ndarray of int, shape (n_steps,)
+            The highlighted candidate of each step.
+
+        Raises
+        ------
+        ValueError
+            If the shapes do not agree with each other or with the state's dimension.
+        """
+        if self.recording is None:
+            return
+        rr = self._rr()
+        states = np.asarray(states, dtype=float)
+        cand = np.asarray(candidates, dtype=float)
+        returns = np.asarray(returns, dtype=float)
+        best = np.asarray(best, dtype=np.int64)
+        n_steps = len(states) - 1
+        if (
+            cand.ndim != 4
+            or cand.shape[0] != n_steps
+            or cand.shape[3] != states.shape[1]
+            or returns.shape != cand.shape[:2]
+            or best.shape != (n_steps,)
+        ):
+            raise ValueError(
+                f"RerunSink.casml_plans: states {states.shape}, candidates {cand.shape}, "
+                f"returns {returns.shape} and best {best.shape} do not match (expected "
+                "(n_steps + 1, d), (n_steps, n_shown, horizon + 1, d), (n_steps, n_shown), "
+                "(n_steps,))"
+            )
+        self._dims(state_dim=states.shape[1])
+        self._plans = True
+        valid = ~np.isnan(cand).any(axis=(2, 3))  # (n_steps, n_shown)
+        highlighted = np.zeros_like(valid)
+        highlighted[np.arange(n_steps), best] = True
+        counts = valid.sum(axis=1)
+        kinds = np.where(highlighted, "best", "plan")[valid]  # step-major, like the strips
+        colors = [_COLORS[k] for k in kinds]
+        radii = np.array([_PLAN_RADII[k] for k in kinds], dtype=np.float32)
+        labels = [f"return {r:.4g}" for r in returns[valid]]
+        shown = cand[valid]  # (sum counts, horizon + 1, d)
+        times = self._times(unit, np.arange(n_steps))
+        path_times = self._times(unit, np.arange(n_steps + 1))
+        executed_style = {"colors": _COLORS["executed"], "radii": _PLAN_RADII["executed"]}
+        rec = self.recording
+        if self._position is not None:
+            base = self._entity(unit, "plans", "3d", f"e{episode}")
+            pos = list(self._position)
+            rec.send_columns(
+                f"{base}/candidates",
+                indexes=times,
+                columns=rr.LineStrips3D.columns(
+                    strips=list(shown[:, :, pos]), colors=colors, radii=radii, labels=labels
+                ).partition(counts),
+            )
+            rec.send_columns(
+                f"{base}/executed",
+                indexes=path_times,
+                columns=rr.LineStrips3D.columns(
+                    strips=[states[: t + 1, pos] for t in range(n_steps + 1)]
+                ),
+            )
+            rec.log(f"{base}/executed", rr.LineStrips3D.from_fields(**executed_style), static=True)
+        horizon = cand.shape[2]
+        starts = np.repeat(np.arange(n_steps), counts)  # the step each shown candidate began at
+        x = (starts[:, None] + np.arange(horizon)[None, :]).astype(float)
+        scales = _plot_scales(states, shown, n_steps + horizon)
+        for k, part in enumerate(self._parts(self._state_names())):
+            base = self._entity(unit, "plans", "series", part, f"e{episode}")
+            # the strips hold the true values; the transform only draws them y-up, 4:1
+            rec.log(base, rr.Transform3D(scale=[1.0, scales[k], 1.0]), static=True)
+            strips = list(np.stack([x, shown[:, :, k]], axis=-1))
+            rec.send_columns(
+                f"{base}/candidates",
+                indexes=times,
+                columns=rr.LineStrips2D.columns(
+                    strips=strips, colors=colors, radii=radii, labels=labels
+                ).partition(counts),
+            )
+            path = [
+                np.stack([np.arange(t + 1.0), states[: t + 1, k]], axis=1)
+                for t in range(n_steps + 1)
+            ]
+            rec.send_columns(
+                f"{base}/executed",
+                indexes=path_times,
+                columns=rr.LineStrips2D.columns(strips=path),
+            )
+            rec.log(f"{base}/executed", rr.LineStrips2D.from_fields(**executed_style), static=True)
+
+    @hookimpl
+    def casml_prediction_failure(self, unit: str, attempt: int, step: int, state: NDArray) -> None:
+        """Buffer a failure; logged with the unit.
+
+        The failures of a unit are logged when it finishes: a text log entry
+        each under ``units/<unit>/failures/log`` (timeline ``step``: the step
+        that failed), the state per dimension under
+        ``units/<unit>/failures/series/<dim>``, and, in 3-D, labelled points
+        under ``units/<unit>/failures``.  Does nothing outside a run.  See
+        :func:`casml.hooks.specs.casml_prediction_failure`.
+
+        Parameters
+        ----------
+        unit : str
+            The work unit whose model failed.
+        attempt : int
+            The 0-based attempt, shown in the label.
+        step : int
+            The 0-based index of the action without a prediction, shown in the label.
+        state : ndarray of shape (state_dim,)
+            Where the prediction failed.
+        """
+        if self.recording is None:
+            return
+        state = np.asarray(state, dtype=float)
+        self._dims(state_dim=len(state))
+        pending = self._pending.setdefault(unit, {}).setdefault("failures", [])
+        pending.append((int(attempt), int(step), state))
+
+    def _log_failures(self, unit: str, failures: list[tuple[int, int, NDArray]]) -> None:
+        rr = self._rr()
+        labels = [f"attempt {a}: no candidate at step {s}" for a, s, _ in failures]
+        states = np.stack([f[2] for f in failures])
+        steps = np.array([s for _, s, _ in failures])
+        log = rr.TextLog.columns(text=labels, level=["WARN"] * len(labels))
+        self.recording.send_columns(
+            self._entity(unit, "failures", "log"), indexes=self._times(unit, steps), columns=log
+        )
+        order = np.argsort(steps, kind="stable")
+        at, counts = np.unique(steps[order], return_counts=True)
+        self._log_points_series(
+            unit,
+            self._entity(unit, "failures", "series"),
+            at,
+            counts,
+            states[order],
+            _COLORS["failures"],
+            "failure",
+        )
+        if self._position is not None:
+            self._at_unit(unit)
+            self.recording.log(
+                self._entity(unit, "failures"),
+                rr.Points3D(
+                    states[:, list(self._position)],
+                    radii=0.0015,
+                    colors=[_COLORS["failures"]],
+                    labels=labels,
+                ),
+            )
+
+    @hookimpl
+    def casml_unit_finished(self, unit: str, record: dict[str, Any]) -> None:
+        """Log the unit's buffered trajectories and failures, its counts, metrics and record.
+
+        After the first unit, the blueprint is sent (it needs the
+        dimensions and the roles the run has).  Does nothing outside a run.
+        See :func:`casml.hooks.specs.casml_unit_finished`.
+
+        Parameters
+        ----------
+        unit : str
+            The finished work unit; its buffered trajectories and failures
+            are logged and dropped.
+        record : dict
+            The unit's JSON-able results: ``n_cases`` and ``failures`` become
+            ``stats/*`` scalars, each non-None entry of ``metrics`` (state
+            units) a ``metrics/<name>`` scalar, and the whole record a JSON
+            text document.
+        """
+        if self.recording is None:
+            return
+        rr = self._rr()
+        rec = self.recording
+        pending = self._pending.pop(unit, {})
+        for role in ("sampled", "reference"):
+            batch = pending.get(role)
+            if batch:
+                self._log_role(unit, role, [s for s, _ in batch], [a for _, a in batch])
+        failures = pending.get("failures")
+        if failures:
+            self._log_failures(unit, failures)
+        self._at_unit(unit)
+        text = json.dumps(record, indent=2)
+        rec.log(self._entity(unit, "record"), rr.TextDocument(text, media_type="text/plain"))
+        self._at_unit(unit, step=False)
+        rec.log("stats/n_cases", rr.Scalars(float(record.get("n_cases", 0))))
+        rec.log("stats/failures", rr.Scalars(float(record.get("failures", 0))))
+        for name, value in (record.get("metrics") or {}).items():
+            if value is not None:
+                rec.log(f"metrics/{name}", rr.Scalars(float(value)))
+        self._send_blueprint()
+
+    @hookimpl
+    def casml_run_end(self, result: Any) -> None:
+        """Log the run's summary table and close the recording.
+
+        Sends the blueprint if no unit did.  Closing never fails because of
+        the viewer: see :meth:`close`.  Does nothing outside a run.  See
+        :func:`casml.hooks.specs.casml_run_end`.
+
+        Parameters
+        ----------
+        result : casml.RunResult
+            The finished run: each group's metric means and standard
+            deviations make a markdown table under ``summary`` (metres shown
+            in millimetres when the state is in metres), followed by the
+            failure and incomplete-unit counts.
+        """
+        if self.recording is None:
+            return
+        rr = self._rr()
+        units = set(self._state[1]) if self._state is not None else {None}
+        mm = units == {"m"}
+        scale, shown = (1e3, "mm") if mm else (1.0, next(iter(units)) or "state units")
+        if len(units) > 1:
+            shown = "state units"
+        lines = [f"| group | metric | mean ({shown}) | std ({shown}) |", "|---|---|---|---|"]
+        for label, group in result.groups.items():
+            for name, stats in group["metrics"].items():
+                mean, std = stats["mean"], stats["std"]
+                cell = "—" if mean is None else f"{mean * scale:.4f}"
+                cell_std = "—" if std is None else f"{std * scale:.4f}"
+                lines.append(f"| {label} | {name} | {cell} | {cell_std} |")
+        lines.append("")
+        lines.append(f"failures: {result.failures}; incomplete units: {result.n_incomplete}")
+        self.recording.log(
+            "summary",
+            rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
+            static=True,
+        )
+        self._send_blueprint()
+        self.close()

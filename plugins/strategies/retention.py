@@ -1,0 +1,107 @@
+"""Built-in retention strategy: ``casml`` (the paper's τ/σ rule)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from casml.learner import strategies
+from casml.learner.case_base import CaseBase
+from casml.learner.strategies import Strategy
+
+__all__ = ["CASMLRetention"]
+
+
+class CASMLRetention(Strategy):
+    """Retain a new case unless the case base already predicts it.
+
+    With ``C_A`` the cases retrieved for the new case's state and reused for
+    its action, the case is *not* retained only when all of these hold:
+
+    * ``C_A`` is non-empty;
+    * the nearest state in ``C_A`` is within ``tau`` of the new state
+      (``min ‖s_c - s‖ <= tau``);
+    * some case in ``C_A`` predicts the change: ``‖Δs_c - Δs‖ <= sigma``,
+      with ``Δs_c`` the change the case predicts (its own, unless reuse
+      adapts it).
+
+    So a tie at exactly ``tau`` or ``sigma`` counts as predicted (not
+    retained), matching the paper's "retained if d > τ / d > σ".  An empty
+    case base always retains.
+
+    Parameters
+    ----------
+    params : CASMLRetention.Params, optional
+        The parameters as a ready model, positional only.  Another
+        model is re-validated from its fields; leave it out to pass the
+        parameters by keyword instead (not both: ``TypeError``).
+    **kwargs
+        The fields of ``CASMLRetention.Params``, validated at construction; an
+        invalid value raises ``casml.ConfigError`` naming ``retention.<field>``.
+
+        tau : float, default=0.005
+            State-distance threshold in metres, >= 0.
+        sigma : float, default=0.001
+            Transition-error threshold in metres, >= 0.
+    """
+
+    kind = "retention"
+    name = "casml"
+
+    class Params(strategies.Params):
+        tau: float = Field(
+            0.005,
+            ge=0,
+            allow_inf_nan=False,
+            description="Distance (metres) within which the nearest reused case counts as "
+            "the same state (>= 0).",
+        )
+        sigma: float = Field(
+            0.001,
+            ge=0,
+            allow_inf_nan=False,
+            description="Error (metres) within which a reused case's state change predicts "
+            "the new one (>= 0).",
+        )
+
+    params: Params  # the model above, so that type checkers know its fields
+
+    def should_retain(
+        self,
+        case_base: CaseBase,
+        reused: NDArray,
+        state: NDArray,
+        delta: NDArray,
+        predicted: NDArray,
+    ) -> bool:
+        """Return True unless ``C_A`` already predicts ``delta`` near ``state``.
+
+        Parameters
+        ----------
+        case_base : casml.learner.case_base.CaseBase
+            The cases before the new one.
+        reused : ndarray of intp, shape (n_reused,)
+            ``C_A``: the cases retrieved and reused for the new experience.
+        state : ndarray of shape (state_dim,)
+            The experience's state, metres for the Nao arm.
+        delta : ndarray of shape (state_dim,)
+            Its observed state change ``s' - s``.
+        predicted : ndarray of shape (n_reused, state_dim)
+            The state changes the reused cases predict for it (their own
+            ``Δs_c`` unless reuse adapts them).
+
+        Returns
+        -------
+        bool
+            True to add the experience as a new case.
+        """
+        if len(reused) == 0:
+            return True
+        gap = case_base.take("states", reused) - state
+        if math.sqrt(np.einsum("ij,ij->i", gap, gap).min()) > self.params.tau:
+            return True
+        error = predicted - delta
+        return math.sqrt(np.einsum("ij,ij->i", error, error).min()) > self.params.sigma
