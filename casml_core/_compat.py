@@ -36,7 +36,11 @@ MOVED: dict[str, tuple[str, ...]] = {
     "casml.model": ("casml.learner.model",),
     "casml.strategies": ("casml.learner.strategies",),
     "casml.protocols": ("casml.learner.protocols",),
-    "casml.persistence": ("casml.learner.model_file",),
+    "casml.persistence": (
+        "casml.learner.model_file",
+        "casml.learner.model_state",
+        "casml.learner.strategy_state",
+    ),
     "casml.plugins.hookspecs": ("casml.hooks.specs",),
     "casml.plugins.manager": ("casml.hooks.manager",),
     "casml.plugins.builtin": ("casml.plugins.table",),
@@ -53,11 +57,23 @@ MOVED: dict[str, tuple[str, ...]] = {
     "casml.plugins.rerun_sink": ("casml.plugins.sinks.rerun",),
     "casml.runner": ("casml.runs.runner",),
     "casml.executor": ("casml.runs.executor",),
-    "casml.storage": ("casml.runs.storage",),
+    "casml.storage": (
+        "casml.runs.storage",
+        "casml.utils.files",
+        "casml.utils.hashing",
+        "casml.runs.lock",
+    ),
     "casml.reporting": ("casml.runs.reporting",),
     "casml.figures": ("casml.runs.figures",),
     "casml.cli": ("casml.runs.cli",),
     "casml.backends.registry": ("casml.backends.factory",),
+    "casml.datasets.files": (
+        "casml.datasets.loading",
+        "casml.datasets.dataset",
+        "casml.datasets.fields",
+        "casml.datasets.npz_format",
+        "casml.datasets.csv_format",
+    ),
 }
 """Old dotted module name -> the module(s) that hold its names now."""
 

@@ -117,14 +117,17 @@ class RegistryConflict(CasmlError, ValueError):
         The plugin that tried to register it.
     owner : str
         The plugin that has it.
+    what : str, optional
+        How messages call one contribution of the kind (``"retrieval
+        strategy"``, :attr:`casml.registry.KindSpec.what`); default: ``kind``.
     """
 
-    def __init__(self, kind: str, name: str, plugin: str, owner: str) -> None:
-        from casml.registry import KINDS
-
-        what = KINDS[kind].what if kind in KINDS else kind
+    def __init__(
+        self, kind: str, name: str, plugin: str, owner: str, what: str | None = None
+    ) -> None:
         super().__init__(
-            f"{what} {name!r} from plugin {plugin!r} is already registered by plugin {owner!r}"
+            f"{what or kind} {name!r} from plugin {plugin!r} is already registered by plugin "
+            f"{owner!r}"
         )
         self.kind, self.name, self.plugin, self.owner = kind, name, plugin, owner
 

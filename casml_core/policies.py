@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.learner.trajectory import as_finite_array
-from casml.runs.storage import atomic_write_bytes
+from casml.utils.files import atomic_write_bytes
 from casml.utils.validation import check_generator
 
 if TYPE_CHECKING:

@@ -57,6 +57,7 @@ __all__ = [
     "Registry",
     "builtin_registry",
     "load_target",
+    "registry_of",
 ]
 
 BUILTIN_PLUGIN = "casml"
@@ -341,7 +342,7 @@ class Registry:
                 f"class, got {params!r}"
             )
         if name in table:
-            raise RegistryConflict(kind, name, plugin, table[name].plugin)
+            raise RegistryConflict(kind, name, plugin, table[name].plugin, spec.what)
         entry = Entry(kind, name, target, plugin, params)
         table[name] = entry
         self.generation += 1
@@ -695,9 +696,9 @@ class Registration:
         """
         resolved = name if name is not None else getattr(target, "name", None)
         if isinstance(resolved, str) and (kind, resolved) in self._registry:
-            raise RegistryConflict(
-                kind, resolved, self.plugin, self._registry.owner(kind, resolved)
-            )
+            owner = self._registry.owner(kind, resolved)
+            what = self._registry.kinds[kind].what
+            raise RegistryConflict(kind, resolved, self.plugin, owner, what)
         entry = self._staged.add(kind, resolved, target, plugin=self.plugin, params=params)
         self.entries.append(entry)
         return entry
@@ -796,3 +797,27 @@ def builtin_registry() -> Registry:
             registration.commit()
             _builtin = registry.freeze()
         return _builtin
+
+
+def registry_of(source: Any = None) -> Registry:
+    """The registry a schema is built from: given, a manager's, or the built-in one.
+
+    Parameters
+    ----------
+    source : casml.registry.Registry, casml.hooks.manager.PluginManager or None
+        None: :func:`casml.registry.builtin_registry` (no plugin loaded).
+
+    Returns
+    -------
+    casml.registry.Registry
+    """
+    if source is None:
+        return builtin_registry()
+    if isinstance(source, Registry):
+        return source
+    registry = getattr(source, "registry", None)
+    if not isinstance(registry, Registry):
+        raise TypeError(
+            f"expected a casml Registry, a PluginManager or None, got {type(source).__name__}"
+        )
+    return registry

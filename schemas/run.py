@@ -36,6 +36,7 @@ from pydantic_core import PydanticCustomError
 from typing_extensions import TypeAliasType
 
 from casml.learner.strategies import STRATEGY_KINDS, Strategy
+from casml.registry import registry_of
 from casml.schemas.sections import (
     ConfigBool,
     ConfigInt,
@@ -61,7 +62,6 @@ __all__ = [
     "default_strategy_names",
     "generated_class",
     "output_problem",
-    "registry_of",
     "strategy_section",
 ]
 
@@ -70,32 +70,6 @@ DEFAULT_BACKEND = "mujoco"
 
 DEFAULT_MODEL = "casml"
 """The model of a ``model`` section without ``name``."""
-
-
-def registry_of(source: Any = None) -> Registry:
-    """The registry a schema is built from: given, a manager's, or the built-in one.
-
-    Parameters
-    ----------
-    source : casml.registry.Registry, casml.hooks.manager.PluginManager or None
-        None: :func:`casml.registry.builtin_registry` (no plugin loaded).
-
-    Returns
-    -------
-    casml.registry.Registry
-    """
-    from casml.registry import Registry, builtin_registry
-
-    if source is None:
-        return builtin_registry()
-    if isinstance(source, Registry):
-        return source
-    registry = getattr(source, "registry", None)
-    if not isinstance(registry, Registry):
-        raise TypeError(
-            f"expected a casml Registry, a PluginManager or None, got {type(source).__name__}"
-        )
-    return registry
 
 
 PUBLIC_MODULE = "casml.schemas"

@@ -576,10 +576,10 @@ def test_the_synthetic_benchmark_keeps_its_names() -> None:
 
 
 def test_the_docstring_examples_run() -> None:
-    import casml.datasets.files
+    import casml.datasets.dataset
     import casml.datasets.source
 
-    for module in (casml.datasets, casml.datasets.files, casml.datasets.source):
+    for module in (casml.datasets, casml.datasets.dataset, casml.datasets.source):
         result = doctest.testmod(module, raise_on_error=False)
         assert result.failed == 0, module.__name__
         assert result.attempted > 0, module.__name__

@@ -366,7 +366,7 @@ def test_first_observation_starts_an_episode_even_when_told_to_continue():
     model.observe(np.zeros(3), a, a, new_episode=False)
     model.observe(a, a, 2 * a, new_episode=False)
     np.testing.assert_array_equal(model.initial_states, [np.zeros(3)])
-    assert model._lengths == [3]  # s0, s1, s2 in one episode for the HMM
+    assert model.episodes_.lengths.tolist() == [3]  # s0, s1, s2 in one episode for the HMM
     np.testing.assert_array_equal(model.successors(np.zeros(3), a).states, [a, a])  # s + Δs
 
 

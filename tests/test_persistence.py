@@ -222,7 +222,7 @@ def test_the_header(tmp_path):
     model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}, random_state=7)
     model.fit(episodes).save(tmp_path / "m.npz", metadata=space, info={"data": "bench"})
     header = read_header(tmp_path / "m.npz")
-    assert header["format"] == "casml.learner.model" and header["format_version"] == FORMAT_VERSION
+    assert header["format"] == "casml.model" and header["format_version"] == FORMAT_VERSION
     assert header["casml_version"] == casml.__version__ and header["model"] == "casml"
     assert (header["state_dim"], header["action_dim"]) == (3, 3)
     assert header["info"] == {"data": "bench"}
@@ -567,7 +567,7 @@ def test_plugin_strategies_without_state_or_with_the_methods(tmp_path):
         path = model.save(tmp_path / f"{retrieval}.npz")
         header = read_header(path)
         assert header["state"]["strategies"]["retrieval"] is None
-        assert header["state"]["strategies"]["scoring"] == {"count": model._n_observed}
+        assert header["state"]["strategies"]["scoring"] == {"count": len(model.episodes_)}
         assert "scoring.centre" in header["arrays"]
         loaded = casml.load_model(path, registry=registry)
         assert loaded.registry is registry

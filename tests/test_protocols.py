@@ -154,7 +154,7 @@ class _Shuffled(casml.CASML):
 
 class _Leaky(casml.CASML):
     def sample_initial(self, rng: np.random.Generator) -> Any:
-        return self._observed[0]  # the model's own storage, not a copy
+        return self.episodes_._states[0]  # the model's own storage, not a copy
 
 
 class _Unchecked(casml.CASML):

@@ -28,8 +28,9 @@ import yaml
 import casml
 from casml.errors import CasmlError, ConfigError
 from casml.hooks.manager import PluginManager
+from casml.runs.lock import LOCK_NAME, FolderLock
 from casml.runs.runner import run
-from casml.runs.storage import LOCK_NAME, FolderLock, UnitStore
+from casml.runs.storage import UnitStore
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "smoke.yaml"
@@ -318,10 +319,10 @@ def test_run_json_is_created_exclusively(tmp_path: Path) -> None:
         store.close()
     assert manifest["format"] == "casml-run" and manifest["format_version"] == 1
     assert manifest["config_hash"] == "0123456789abcdef"
-    from casml.runs.storage import _create_json
+    from casml.utils.files import create_json
 
     with pytest.raises(FileExistsError):
-        _create_json(tmp_path / "run.json", {"config_hash": "other"})
+        create_json(tmp_path / "run.json", {"config_hash": "other"})
     assert json.loads((tmp_path / "run.json").read_text()) == manifest
     assert not [p for p in tmp_path.iterdir() if "casml-tmp" in p.name]
 

@@ -3,7 +3,7 @@
 * :func:`load` / :func:`save`: episodes in an ``.npz`` or CSV file (the
   layouts of ``docs/datasets.md``), or a local Minari dataset
   (``load("minari:<dataset_id>")``, or its folder), as a :class:`Dataset`
-  (:mod:`casml.datasets.files`, :mod:`casml.datasets.minari`);
+  (:mod:`casml.datasets.loading`, :mod:`casml.datasets.minari`);
 * :class:`DatasetSource`: a data set as a :class:`casml.TrajectorySource`
   (registered as the source ``dataset``);
 * :func:`synthetic_benchmark`, :func:`smooth_actions`: a known-dynamics
@@ -23,7 +23,9 @@ Examples
 
 from __future__ import annotations
 
-from casml.datasets.files import FORMAT_VERSION, Dataset, DatasetError, load, save
+from casml.datasets.dataset import Dataset, DatasetError
+from casml.datasets.fields import FORMAT_VERSION
+from casml.datasets.loading import load, save
 from casml.datasets.source import DatasetSource
 from casml.datasets.synthetic import smooth_actions, synthetic_benchmark
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from casml.datasets.files import Dataset, DatasetError
+from casml.datasets.dataset import Dataset, DatasetError
 from casml.learner.protocols import SpaceInfo
 from casml.learner.trajectory import Trajectory
 

@@ -6,7 +6,8 @@ import os
 
 import numpy as np
 
-from casml.datasets.files import Dataset, load
+from casml.datasets.dataset import Dataset
+from casml.datasets.loading import load
 from casml.learner.protocols import SpaceInfo
 from casml.learner.trajectory import Trajectory
 

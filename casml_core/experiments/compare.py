@@ -608,7 +608,7 @@ class Compare(PaperExperiment):
             ``figures/compare_vs_budget.png`` (and the other formats asked
             for) and ``figures/compare_table.md``.
         """
-        from casml.runs.storage import atomic_write_text
+        from casml.utils.files import atomic_write_text
 
         common = common_energy(context)
         fig_dir = context.output_dir / "figures"

@@ -996,7 +996,7 @@ def _save(fig: Any, path: Path, formats: Sequence[str]) -> Path:
 
     import matplotlib.pyplot as plt
 
-    from casml.runs.storage import atomic_write_bytes
+    from casml.utils.files import atomic_write_bytes
 
     first: Path | None = None
     for fmt in formats:

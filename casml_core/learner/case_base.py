@@ -86,6 +86,75 @@ class CaseBase:
         self.state_scale_pending = True
         self._scale_count = 0  # observed states behind the current provisional scale
 
+    @classmethod
+    def from_arrays(
+        cls,
+        states: NDArray,
+        actions: NDArray,
+        deltas: NDArray,
+        *,
+        action_norms: NDArray | None = None,
+        state_scale: NDArray | None = None,
+        state_scale_pending: bool = False,
+        scale_count: int = 0,
+        brute_force_threshold: int = 16384,
+    ) -> CaseBase:
+        """A case base holding given cases, built in O(n_cases) vectorised work.
+
+        Equal to appending the cases one by one with :meth:`append` (same
+        rows, same unit actions), then setting the scale: what a saved model
+        restores.  Every query path is exact, so where the neighbour index's
+        KD-tree starts does not change an answer.
+
+        Parameters
+        ----------
+        states, deltas : ndarray of shape (n_cases, state_dim)
+        actions : ndarray of shape (n_cases, action_dim)
+        action_norms : ndarray of shape (n_cases,), optional
+            ``‖a‖`` of each case as it was computed when learned (so cosine
+            reuse is bit for bit the same on any machine); default: computed
+            here, vectorised (it may differ from :meth:`append`'s in the last bit).
+        state_scale : ndarray of shape (state_dim,), optional
+            Retrieval's per-dimension divisor of states (:attr:`state_scale`).
+        state_scale_pending : bool, default=False
+            Whether the scale may still change (:attr:`state_scale_pending`).
+        scale_count : int, default=0
+            The number of observed states behind a provisional scale
+            (:attr:`scale_count`).
+        brute_force_threshold : int, default=16384
+            As for the constructor.
+
+        Returns
+        -------
+        CaseBase
+        """
+        n, d = states.shape
+        cb = cls(
+            d, actions.shape[1], capacity=max(n, 256), brute_force_threshold=brute_force_threshold
+        )
+        rows = cb._rows
+        rows[:n, :d] = states
+        rows[:n, d : 2 * d] = deltas
+        rows[:n, 2 * d :] = actions
+        if action_norms is None:
+            action_norms = np.sqrt(np.einsum("ij,ij->i", actions, actions))
+        cb._action_norms[:n] = action_norms
+        units = cb._action_units[:n]
+        units[:] = 0.0
+        np.divide(actions, action_norms[:, None], out=units, where=action_norms[:, None] > 0)
+        cb._n = n
+        cb.index.rebuild(cb.states)
+        if state_scale is not None:
+            cb.index.set_scale(state_scale, cb.states)
+        cb.state_scale_pending = bool(state_scale_pending)
+        cb._scale_count = int(scale_count)
+        return cb
+
+    @property
+    def scale_count(self) -> int:
+        """The number of observed states behind the current provisional state scale."""
+        return self._scale_count
+
     def __len__(self) -> int:
         return self._n
 

@@ -17,6 +17,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from casml.errors import ConfigError, ConfigIssue
 from casml.learner.case_base import CaseBase
+from casml.learner.episodes import ObservedEpisodes
 from casml.learner.strategies import (
     ALL_STRATEGY_KINDS,
     STRATEGY_KINDS,
@@ -256,10 +257,7 @@ class CASML(BaseEstimator):
             state_dim, action_dim, brute_force_threshold=self.brute_force_threshold
         )
         self.n_observations_ = 0
-        self._observed = np.empty((256, state_dim))  # every observed state, for the scorer
-        self._n_observed = 0
-        self._lengths: list[int] = []
-        self._last_next: NDArray | None = None
+        self.episodes_ = ObservedEpisodes(state_dim)  # every observed state, for the scorer
         self._scorer_stale = True
         self.n_revisions_ = 0
         self._pending = None if self.revision_ is None else _PendingBatch(state_dim, action_dim)
@@ -307,7 +305,7 @@ class CASML(BaseEstimator):
             # a scale estimated from the data ("standardize") is fixed from every state
             # of the fit before any is learned, so retention sees the final distances
             every = np.concatenate([episode.states for episode in episodes])
-            self.case_base_.update_state_scale(self.retrieval_, every, final=True)
+            self._update_state_scale(final=True, states=every)
         for episode in episodes:
             self._learn_episode(episode.states, episode.actions)
         return self
@@ -356,7 +354,8 @@ class CASML(BaseEstimator):
         s_next = as_finite_array(next_state, "next_state", 1, len(s))
         if new_episode is not None and not isinstance(new_episode, bool | np.bool_):
             raise ValueError(f"new_episode must be True, False or None, got {new_episode!r}")
-        continues = not first and self._last_next is not None and np.array_equal(s, self._last_next)
+        last = None if first else self.episodes_.last
+        continues = last is not None and np.array_equal(s, last)
         if new_episode is False and not first and not continues:
             raise ValueError(
                 "new_episode=False, but state does not continue the episode: it differs from "
@@ -368,42 +367,25 @@ class CASML(BaseEstimator):
         if starts:
             if self._pending is not None and len(self._pending):
                 self._revise()  # the previous episode ended: revise its batch
-            self._start_episode(s)
+            self.episodes_.start(s)
         self._learn(s, a, s_next)
         return self
 
-    def _start_episode(self, state: NDArray) -> None:
-        self._append_observed(state[None])
-        self._lengths.append(1)
-
-    def _append_observed(self, states: NDArray) -> None:
-        n = self._n_observed + len(states)
-        if n > len(self._observed):
-            grown = np.empty((max(n, 2 * len(self._observed)), self.state_dim_))
-            grown[: self._n_observed] = self._observed[: self._n_observed]
-            self._observed = grown
-        self._observed[self._n_observed : n] = states
-        self._n_observed = n
-
     def _learn_episode(self, states: NDArray, actions: NDArray) -> None:
-        self._start_episode(states[0])
-        self._append_observed(states[1:])
-        self._lengths[-1] += len(actions)
+        self.episodes_.start(states[0])
+        self.episodes_.extend(states[1:])
         deltas = np.diff(states, axis=0)
         for t in range(len(actions)):  # sequential: each retention decision sees the last
             self._retain(states[t], actions[t], deltas[t])
         self.n_observations_ += len(actions)
-        self._last_next = states[-1].copy()
         self._scorer_stale = True
         if self._pending is not None:
             self._revise()
 
     def _learn(self, s: NDArray, a: NDArray, s_next: NDArray) -> None:
-        self._append_observed(s_next[None])
-        self._lengths[-1] += 1
+        self.episodes_.extend(s_next[None])  # a copy: the caller may reuse its array
         self._retain(s, a, s_next - s)
         self.n_observations_ += 1
-        self._last_next = s_next.copy()  # the caller may reuse its array
         self._scorer_stale = True
 
     def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
@@ -473,8 +455,7 @@ class CASML(BaseEstimator):
     def _reused(self, s: NDArray, a: NDArray) -> NDArray:
         """C_A: retrieved cases near ``s`` whose action is similar to ``a``."""
         cb = self.case_base_
-        if cb.state_scale_pending:  # retrieval's state_scale, provisional while learning
-            cb.update_state_scale(self.retrieval_, self._observed[: self._n_observed])
+        self._update_state_scale(final=False)  # provisional while learning
         retrieved = self.retrieval_.retrieve(cb, s)
         if len(retrieved) == 0:
             return _EMPTY_INDEX
@@ -514,8 +495,7 @@ class CASML(BaseEstimator):
         cb = self.case_base_
         if len(cb) == 0 or len(S) == 0:
             return _EMPTY_INDEX, _EMPTY_INDEX
-        if cb.state_scale_pending:
-            cb.update_state_scale(self.retrieval_, self._observed[: self._n_observed])
+        self._update_state_scale(final=False)
         dense = hasattr(self.retrieval_, "retrieve_mask") and hasattr(self.reuse_, "similar_mask")
         if dense and not cb.index.uses_tree:
             rows = cb.index.block_rows
@@ -555,6 +535,17 @@ class CASML(BaseEstimator):
             qi, ci = qi[keep], ci[keep]
         return qi, ci, n_retrieved
 
+    def _update_state_scale(self, *, final: bool, states: NDArray | None = None) -> None:
+        """Estimate retrieval's state scale while it is pending (``state_scale: standardize``).
+
+        From ``states`` (default: every observed state); ``final`` fixes it
+        (a fit's data, or the first query), else it stays provisional.
+        """
+        cb = self.case_base_
+        if cb.state_scale_pending:
+            every = self.episodes_.states if states is None else states
+            cb.update_state_scale(self.retrieval_, every, final=final)
+
     # -- fitted state ------------------------------------------------------------
     @property
     def case_base(self) -> CaseBase:
@@ -566,17 +557,14 @@ class CASML(BaseEstimator):
     def initial_states(self) -> NDArray:
         """``D``: the first state of each episode, shape (n_episodes, state_dim)."""
         check_is_fitted(self, "case_base_")
-        ends = np.cumsum(self._lengths)
-        firsts = self._observed[ends - np.asarray(self._lengths)]
-        firsts.flags.writeable = False
-        return firsts
+        return self.episodes_.initial_states()
 
     def _fitted_scorer(self) -> Strategy:
         if "case_base_" not in self.__dict__:
             check_is_fitted(self, "case_base_")  # raises NotFittedError with sklearn's message
         if self._scorer_stale:
             rng = np.random.default_rng(self.random_state)
-            self.scoring_.fit(self._observed[: self._n_observed], np.asarray(self._lengths), rng)
+            self.scoring_.fit(self.episodes_.states, self.episodes_.lengths, rng)
             self._scorer_stale = False
         return self.scoring_
 
@@ -625,10 +613,7 @@ class CASML(BaseEstimator):
             and math.hypot(*a.tolist()) <= MAX_MAGNITUDE
         ):
             a = as_finite_array(action, "action", 1, self.action_dim_)
-        if self.case_base_.state_scale_pending:  # the first query fixes retrieval's scale
-            self.case_base_.update_state_scale(
-                self.retrieval_, self._observed[: self._n_observed], final=True
-            )
+        self._update_state_scale(final=True)  # the first query fixes retrieval's scale
         cases = self._reused(s, a)
         if len(cases) == 0:
             return Successors(np.empty((0, self.state_dim_)), np.empty(0), np.empty(0), cases)
@@ -656,10 +641,7 @@ class CASML(BaseEstimator):
             raise ValueError(
                 f"states and actions must have the same number of rows, got {len(S)} and {len(A)}"
             )
-        if self.case_base_.state_scale_pending:  # the first query fixes retrieval's scale
-            self.case_base_.update_state_scale(
-                self.retrieval_, self._observed[: self._n_observed], final=True
-            )
+        self._update_state_scale(final=True)  # the first query fixes retrieval's scale
         qi, ci = self._reused_batch(S, A)
         offsets = np.zeros(len(S) + 1, dtype=np.intp)
         np.cumsum(np.bincount(qi, minlength=len(S)), out=offsets[1:])
@@ -764,7 +746,7 @@ class CASML(BaseEstimator):
     def get_state(self) -> tuple[dict[str, Any], dict[str, NDArray]]:
         """The fitted model as plain data: a JSON-able dict and named arrays.
 
-        What :meth:`save` writes (:func:`casml.learner.model_file.casml_state`); a
+        What :meth:`save` writes (:func:`casml.learner.model_state.casml_state`); a
         scorer fitted lazily is fitted now, as the next query would.
 
         Returns
@@ -776,7 +758,7 @@ class CASML(BaseEstimator):
             The case base, the observed states and their episode lengths,
             the state scale, the strategies' arrays.
         """
-        from casml.learner.model_file import casml_state
+        from casml.learner.model_state import casml_state
 
         return casml_state(self)
 
@@ -800,7 +782,7 @@ class CASML(BaseEstimator):
             For a state whose arrays disagree with it, or strategies the
             registry does not know.
         """
-        from casml.learner.model_file import casml_from_state
+        from casml.learner.model_state import casml_from_state
 
         return casml_from_state(cls, state)
 

@@ -555,7 +555,7 @@ class RevisionSequence:
         arrays : dict of str to ndarray
             Each step's arrays, prefixed by its position.
         """
-        from casml.learner.model_file import strategy_state
+        from casml.learner.strategy_state import strategy_state
 
         metas: list[Any] = []
         arrays: dict[str, NDArray] = {}

@@ -133,7 +133,7 @@ def _save(fig: Any, path: Path, formats: Sequence[str] = ("png",)) -> Path:
 
     import matplotlib
 
-    from casml.runs.storage import atomic_write_bytes
+    from casml.utils.files import atomic_write_bytes
 
     path = Path(path)
     written: list[tuple[Path, bytes]] = []

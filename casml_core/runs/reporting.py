@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from casml.metrics import METRICS
-from casml.runs.storage import atomic_write_json, atomic_write_text
+from casml.utils.files import atomic_write_json, atomic_write_text
 
 __all__ = [
     "TIMINGS",

@@ -38,7 +38,8 @@ from casml.errors import CasmlError
 from casml.experiments.base import ExperimentKind, OutputContext, WorkUnit
 from casml.runs.executor import PluginSpec, execute, uses_processes
 from casml.runs.reporting import summarize, write_csvs, write_results
-from casml.runs.storage import UnitStore, config_hash
+from casml.runs.storage import UnitStore
+from casml.utils.hashing import config_hash
 
 __all__ = [
     "PLANNED_BYTES_LIMIT",

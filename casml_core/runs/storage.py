@@ -32,16 +32,10 @@ and a warning on the ``casml`` logger names the file that was discarded.
 
 from __future__ import annotations
 
-import fcntl
-import hashlib
 import io
 import json
 import logging
-import os
-import socket
-import tempfile
-import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,40 +43,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.errors import CasmlError
+from casml.runs.lock import LOCK_NAME, FolderLock
+from casml.utils.files import TMP_MARKER, atomic_write_bytes, atomic_write_json, create_json
+from casml.utils.hashing import HASHES, array_digest, diff_keys, record_digest
 
-__all__ = [
-    "LOCK_NAME",
-    "MANIFEST",
-    "TMP_MARKER",
-    "FolderLock",
-    "UnitStore",
-    "array_digest",
-    "atomic_write_bytes",
-    "atomic_write_json",
-    "atomic_write_text",
-    "config_hash",
-    "diff_keys",
-    "record_digest",
-]
+__all__ = ["MANIFEST", "UnitStore"]
 
 logger = logging.getLogger("casml")
 
-TMP_MARKER = ".casml-tmp-"
-"""Infix of the temporary files written before an atomic rename.
-
-A temporary file is named ``.<name>.casml-tmp-<random>``: hidden, and
-distinct enough that cleaning up after a killed run never touches a user's
-own files."""
-
-
-def _file_mode() -> int:
-    """``0o666`` less the process umask: the mode ``open()`` would have given."""
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-_FILE_MODE = _file_mode()  # read once, at import (os.umask is process-wide)
 
 MANIFEST = "run.json"
 """The manifest's file name, in the output folder."""
@@ -91,11 +59,6 @@ MANIFEST_FORMAT = "casml-run"
 MANIFEST_VERSION = 1
 """``run.json``'s ``format`` and the newest ``format_version`` this casml reads."""
 
-LOCK_NAME = ".casml.lock"
-"""The lock file a run holds in its output folder (see :class:`FolderLock`)."""
-
-HASHES = "hashes"
-"""The record key of a unit's content hashes (:func:`record_digest`, :func:`array_digest`)."""
 
 RECORD_FIELDS: dict[str, tuple[type, ...]] = {
     "unit": (str,),
@@ -105,311 +68,6 @@ RECORD_FIELDS: dict[str, tuple[type, ...]] = {
     "timings": (dict,),
 }
 """Keys every unit record has, with their types: what the runner and the reports read."""
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename).
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Destination; its folder is created if missing.
-    data : bytes
-        The whole content.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)
-    try:
-        os.fchmod(fd, _FILE_MODE)  # mkstemp's 0600 would survive the rename
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write UTF-8 ``text`` to ``path`` atomically.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Destination; its folder is created if missing.
-    text : str
-        The whole content.
-
-    See Also
-    --------
-    atomic_write_bytes : How the write is made atomic.
-    """
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_json(path: Path, value: Any) -> None:
-    """Write ``value`` as indented JSON to ``path`` atomically.
-
-    NaN and infinities are refused (``allow_nan=False``): the records use
-    ``None`` for a missing value, so the files are standard JSON.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Destination; its folder is created if missing.
-    value : object
-        Anything :func:`json.dumps` accepts, without NaN or infinity.
-
-    Raises
-    ------
-    ValueError
-        For a NaN or infinite float; nothing is written then.
-    """
-    atomic_write_text(path, json.dumps(value, indent=2, sort_keys=False, allow_nan=False) + "\n")
-
-
-def config_hash(config: Mapping[str, Any], arrays: Iterable[NDArray] = ()) -> str:
-    """A stable digest of everything that determines a run's results.
-
-    Parameters
-    ----------
-    config : mapping
-        The result-relevant part of the resolved config (JSON-able).
-    arrays : iterable of ndarray
-        Inputs not spelled out in the config, e.g. the actions of the
-        policies read from files; hashed by dtype, shape and bytes.
-
-    Returns
-    -------
-    str
-        16 hexadecimal digits of SHA-256.
-    """
-    digest = hashlib.sha256(json.dumps(config, sort_keys=True, allow_nan=False).encode())
-    for array in arrays:
-        a = np.ascontiguousarray(array)
-        digest.update(f"{a.dtype.str}{a.shape}".encode())
-        digest.update(a.tobytes())
-    return digest.hexdigest()[:16]
-
-
-def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(value, Mapping):
-        out: dict[str, Any] = {}
-        for key, item in value.items():
-            out.update(_flatten(item, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: value}
-
-
-def diff_keys(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
-    """Dotted paths whose values differ between two nested mappings, sorted.
-
-    Explains why a stored run's config hash differs from the current one.
-
-    Parameters
-    ----------
-    old, new : mapping
-        Nested mappings, e.g. the stored and the current resolved config.
-
-    Returns
-    -------
-    list of str
-        Leaf paths such as ``"model.retrieval.radius"`` that differ, or exist
-        in only one of the mappings.
-    """
-    a, b = _flatten(old), _flatten(new)
-    return sorted(k for k in a.keys() | b.keys() if a.get(k, object()) != b.get(k, object()))
-
-
-def array_digest(array: NDArray) -> str:
-    """The SHA-256 of an array's dtype, shape and bytes (C order).
-
-    Parameters
-    ----------
-    array : ndarray
-
-    Returns
-    -------
-    str
-        64 hexadecimal digits.
-    """
-    a = np.asarray(array)
-    digest = hashlib.sha256(f"{a.dtype.descr}{a.shape}".encode())
-    digest.update(a.tobytes())
-    return digest.hexdigest()
-
-
-def _canonical(value: Any) -> bytes:
-    return json.dumps(
-        value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
-    ).encode()
-
-
-def record_digest(record: Mapping[str, Any]) -> str:
-    """The SHA-256 of a unit record's canonical JSON, without its ``hashes`` key.
-
-    Canonical: keys sorted, no whitespace, ASCII, no NaN; a record read back
-    from its file has the digest it was written with.
-
-    Parameters
-    ----------
-    record : mapping
-        JSON-able.
-
-    Returns
-    -------
-    str
-        64 hexadecimal digits.
-    """
-    return hashlib.sha256(_canonical({k: v for k, v in record.items() if k != HASHES})).hexdigest()
-
-
-def _create_json(path: Path, value: Any) -> None:
-    """Write ``value`` to ``path`` whole and exclusively: FileExistsError if it exists.
-
-    The content goes to a temporary file first, which is then hard-linked to
-    ``path`` (atomic and exclusive); a file system without hard links gets
-    an exclusive ``open(path, "x")`` instead.
-    """
-    data = (json.dumps(value, indent=2, allow_nan=False) + "\n").encode()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)
-    try:
-        os.fchmod(fd, _FILE_MODE)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        try:
-            os.link(tmp, path)
-        except FileExistsError:
-            raise  # the exclusive part: someone else made it
-        except OSError:  # no hard links here (FAT, some FUSE and network file systems)
-            with open(path, "xb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-
-
-class FolderLock:
-    """An exclusive lock on a run's output folder, for the whole run.
-
-    :func:`fcntl.flock` on ``<folder>/.casml.lock``, non-blocking: a second
-    run (another process, or another thread of this one) is refused at once.
-    The holder writes its PID, host and start time into the file, so the
-    refusal names them; the file is emptied on release and never deleted
-    (deleting a lock file lets two runs lock two different files).  The
-    kernel releases the lock when the holding process ends, even by SIGKILL.
-
-    Parameters
-    ----------
-    folder : pathlib.Path
-        The output folder; it must exist when :meth:`acquire` is called.
-
-    Notes
-    -----
-    ``flock`` locks work between processes of one machine and, on Linux, over
-    NFS (as ``fcntl`` byte-range locks); a file system that refuses locks
-    makes :meth:`acquire` raise rather than run unlocked.
-    """
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = Path(folder)
-        self.path = self.folder / LOCK_NAME
-        self._fd: int | None = None
-
-    @property
-    def held(self) -> bool:
-        """Whether this object holds the lock."""
-        return self._fd is not None
-
-    def acquire(self) -> None:
-        """Take the lock, or raise naming the process that holds it.
-
-        Raises
-        ------
-        casml.CasmlError
-            When another run holds it (the message names the folder, the
-            holder's PID, host and start time), or the lock cannot be taken.
-        """
-        if self._fd is not None:
-            return
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, _FILE_MODE)
-        except OSError as exc:
-            raise CasmlError(
-                f"cannot create the lock file {self.path} of output folder {self.folder}: {exc}"
-            ) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise CasmlError(self._held_message()) from None
-        except OSError as exc:
-            os.close(fd)
-            raise CasmlError(
-                f"cannot lock output folder {self.folder} ({self.path}: {exc}); casml runs "
-                "only in a folder it can lock, so that two runs never write to it at once"
-            ) from None
-        info = {
-            "pid": os.getpid(),
-            "host": socket.gethostname(),
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        }
-        try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
-            os.fsync(fd)
-        except OSError:
-            os.close(fd)  # closing drops the lock
-            raise
-        self._fd = fd
-
-    def release(self) -> None:
-        """Empty the lock file and release the lock; idempotent."""
-        fd, self._fd = self._fd, None
-        if fd is None:
-            return
-        try:
-            os.ftruncate(fd, 0)
-        except OSError:
-            pass  # the lock goes with the descriptor regardless
-        finally:
-            os.close(fd)
-
-    def _held_message(self) -> str:
-        holder = None
-        for _ in range(20):  # the holder writes its id just after locking
-            try:
-                holder = json.loads(self.path.read_text())
-            except (OSError, ValueError):
-                holder = None
-            if isinstance(holder, dict) and "pid" in holder:
-                break
-            time.sleep(0.025)
-        if isinstance(holder, dict) and "pid" in holder:
-            pid, host = holder.get("pid"), holder.get("host")
-            here = host == socket.gethostname()
-            who = f"process {pid}" + ("" if here else f" on host {host}")
-            if here and pid == os.getpid():
-                who += " (this process: a run in another thread)"
-            who += f", started {holder.get('started', 'at an unknown time')}"
-        else:
-            who = f"a process that has not written its id to {self.path} yet"
-        return (
-            f"output folder {self.folder} is in use by another casml run ({who}); two runs "
-            "in one folder would mix and delete each other's files. Wait for that run to "
-            "end, or choose another folder (casml run --out DIR)."
-        )
-
-    def __enter__(self) -> FolderLock:
-        self.acquire()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
 
 
 class UnitStore:
@@ -575,7 +233,7 @@ class UnitStore:
         }
         if state == "absent":
             try:
-                _create_json(manifest, document)
+                create_json(manifest, document)
             except FileExistsError:
                 raise CasmlError(
                     f"{manifest} appeared while this run held the lock of {self.root}: a "

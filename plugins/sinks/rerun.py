@@ -94,7 +94,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from casml.hooks.specs import hookimpl
 from casml.runs.figures import spatial_dims
-from casml.runs.storage import TMP_MARKER
+from casml.utils.files import TMP_MARKER
 
 __all__ = ["ROLES", "RerunSink", "RerunStreamWarning", "nao_arm_links"]
 

@@ -58,8 +58,8 @@ from casml.experiments.base import (
     unit_seed,
 )
 from casml.experiments.paper import resolve_policy, space_of
-from casml.runs.storage import atomic_write_bytes
 from casml.schemas.sections import ConfigFloat, ConfigInt, Section
+from casml.utils.files import atomic_write_bytes
 
 if TYPE_CHECKING:
     from casml.registry import Registry
