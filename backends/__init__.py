@@ -15,8 +15,10 @@ Examples
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 from .base import Backend, BaseBackend, BaseParams, SpaceInfo, clip_norm
-from .checks import check_backend
 from .factory import make_backend
 
 __all__ = [
@@ -24,7 +26,20 @@ __all__ = [
     "BaseBackend",
     "BaseParams",
     "SpaceInfo",
-    "check_backend",
     "clip_norm",
     "make_backend",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # casml 0.1 exported the backend checks here; they live with every other check now
+    if name == "check_backend":
+        warnings.warn(
+            "casml.backends.check_backend moved to casml.testing.check_backend in casml 0.2",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        from casml.testing.backends import check_backend
+
+        return check_backend
+    raise AttributeError(f"module 'casml.backends' has no attribute {name!r}")

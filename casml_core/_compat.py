@@ -67,6 +67,16 @@ MOVED: dict[str, tuple[str, ...]] = {
     "casml.figures": ("casml.runs.figures",),
     "casml.cli": ("casml.runs.cli",),
     "casml.backends.registry": ("casml.backends.factory",),
+    "casml.backends.checks": ("casml.testing.backends",),
+    "casml.planning.checks": ("casml.testing.planning",),
+    "casml.protocol_checks": (
+        "casml.testing.models",
+        "casml.testing.policies",
+        "casml.testing.sources",
+        "casml.testing.metadata",
+        "casml.testing.data",
+        "casml.testing.tags",
+    ),
     "casml.datasets.files": (
         "casml.datasets.loading",
         "casml.datasets.dataset",

@@ -18,7 +18,6 @@ from casml.backends import (
     Backend,
     BaseParams,
     SpaceInfo,
-    check_backend,
     clip_norm,
     make_backend,
 )
@@ -30,6 +29,7 @@ from casml.errors import BackendUnavailable, RegistryConflict
 from casml.policies import scripted
 from casml.registry import Registry, builtin_registry
 from casml.sources.simulation import rollout, sample_trajectories
+from casml.testing import check_backend
 
 # the Nao arm's backends; other built-in backends (gymnasium) have their own tests
 BACKENDS = [n for n in builtin_registry().names("backend") if n in ("mujoco", "pybullet")]

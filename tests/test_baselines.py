@@ -24,10 +24,11 @@ from casml.plugins.models.baseline import gaussian_offsets
 from casml.plugins.models.gp import GaussianProcess
 from casml.plugins.models.knn_gaussian import KNNGaussian
 from casml.plugins.models.mlp_ensemble import MLPEnsemble
-from casml.protocol_checks import check_model, toy_trajectories
 from casml.registry import builtin_registry
 from casml.schemas import RunConfig
 from casml.schemas.loading import validate_config
+from casml.testing.data import toy_trajectories
+from casml.testing.models import check_model
 
 # small settings: the conformance suite fits each model a dozen times
 FAST = {

@@ -23,8 +23,8 @@ from casml.experiments.compare import comparison_table, model_labels, model_size
 from casml.hooks.manager import PluginManager
 from casml.metrics import heldout_scores
 from casml.plugins.models.knn_gaussian import KNNGaussian
-from casml.protocol_checks import toy_trajectories
 from casml.schemas.loading import validate_config
+from casml.testing.data import toy_trajectories
 
 
 class Slider(BaseBackend):

@@ -17,8 +17,8 @@ from casml import datasets
 from casml.datasets import Dataset, DatasetError, DatasetSource
 from casml.errors import ConfigError
 from casml.experiments import unit_seed
-from casml.protocol_checks import check_source
 from casml.schemas.loading import validate_config
+from casml.testing.sources import check_source
 
 REPO = Path(__file__).resolve().parents[1]
 DATASETS_MD = REPO / "docs" / "datasets.md"

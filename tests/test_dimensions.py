@@ -21,10 +21,11 @@ from pydantic import Field
 
 import casml
 from casml import metrics
-from casml.backends import BaseBackend, BaseParams, SpaceInfo, check_backend
+from casml.backends import BaseBackend, BaseParams, SpaceInfo
 from casml.policies import ActionSequence, FunctionPolicy, load_actions, random_policy, save_actions
-from casml.protocol_checks import check_source
 from casml.sources.simulation import rollout, sample_trajectories
+from casml.testing import check_backend
+from casml.testing.sources import check_source
 
 EFFECT = np.linspace(-1.0, 1.0, 14).reshape(7, 2) * 0.01  # state change per unit action
 

@@ -35,11 +35,9 @@ ENFORCED_STRICT = {"PR07", "RT01", "RT02", "RT03"}
 
 
 def _modules() -> list[str]:
-    names = [f"casml.{m.name}" for m in pkgutil.iter_modules(casml.__path__)]
-    for sub in ("backends", "datasets", "experiments", "planning", "plugins", "schemas"):
-        package = importlib.import_module(f"casml.{sub}")
-        names += [f"casml.{sub}.{m.name}" for m in pkgutil.iter_modules(package.__path__)]
-    return sorted(n for n in names if not n.rsplit(".", 1)[1].startswith("_"))
+    # every module of every sub-package, whatever its depth (the layers are folders)
+    names = [m.name for m in pkgutil.walk_packages(casml.__path__, prefix="casml.")]
+    return sorted(n for n in names if not any(part.startswith("_") for part in n.split(".")))
 
 
 def _public_objects() -> list[str]:

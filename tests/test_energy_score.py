@@ -24,7 +24,7 @@ from casml.metrics import (
     energy_score_batch,
     heldout_scores,
 )
-from casml.protocol_checks import toy_trajectories
+from casml.testing.data import toy_trajectories
 
 
 def _batch(groups: list[tuple[list, list]], d: int) -> casml.SuccessorsBatch:

@@ -405,7 +405,8 @@ def test_the_model_follows_the_transition_model_rules(installed):
 def test_the_model_passes_check_model(manager):
     from casml_example_plugin.linear import LinearGaussian
 
-    from casml.protocol_checks import check_model, model_tags
+    from casml.testing.models import check_model
+    from casml.testing.tags import model_tags
 
     assert model_tags(LinearGaussian()) == model_tags(casml.CASML())  # every check applies
     on_the_arm = casml.sample_trajectories(arm(manager), TORQUES[:5].repeat(4, axis=0), 4, 0)

@@ -184,7 +184,7 @@ from casml.planning import (  # noqa: E402
     ValueIterationPlanner,
     rollout_returns,
 )
-from casml.planning.checks import (  # noqa: E402
+from casml.testing.planning import (  # noqa: E402
     ChainTask,
     GridMDP,
     IntegratorDynamics,
@@ -655,7 +655,7 @@ def test_planning_reach_with_value_iteration_and_baselines(tmp_path):
 
 
 def test_planner_policy_is_a_policy_and_learning_step_by_step(tmp_path):
-    from casml.protocol_checks import check_policy
+    from casml.testing.policies import check_policy
 
     policy = CEMPlanner(n_elites=4, **SMALL).policy(IntegratorDynamics(), TargetTask())
     for check in check_policy(policy):

@@ -14,15 +14,12 @@ import casml
 import casml.backends
 from casml.learner.protocols import SpaceInfo
 from casml.policies import ActionSequence, FunctionPolicy
-from casml.protocol_checks import (
-    ModelTags,
-    check_model,
-    check_policy,
-    check_source,
-    model_tags,
-    toy_trajectories,
-)
 from casml.testing import Check
+from casml.testing.data import toy_trajectories
+from casml.testing.models import check_model
+from casml.testing.policies import check_policy
+from casml.testing.sources import check_source
+from casml.testing.tags import ModelTags, model_tags
 
 # --------------------------------------------------------------------------- SpaceInfo
 

@@ -21,7 +21,7 @@ from casml.learner.model_file import read_header
 from casml.plugins.models.gp import GaussianProcess
 from casml.plugins.models.knn_gaussian import KNNGaussian
 from casml.plugins.models.mlp_ensemble import MLPEnsemble
-from casml.protocol_checks import toy_trajectories
+from casml.testing.data import toy_trajectories
 
 MODELS = {
     "knn_gaussian": lambda: KNNGaussian(k=5, n_candidates=8, random_state=0),

@@ -134,7 +134,7 @@ def test_parametrize_with_checks_refuses_other_objects():
 
 
 def test_check_backend_is_reexported():
-    from casml.backends.checks import check_backend as original
+    from casml.testing.backends import check_backend as original
 
     backend = casml.make_backend("mujoco")
     check_backend(backend, actions=np.full((3, 3), 0.001))
@@ -342,7 +342,7 @@ RULES = {
 
 
 def test_the_random_data_has_several_dimensions_and_reaches_every_path():
-    from casml import testing
+    from casml.testing import strategy_behaviour as testing
 
     dims = testing._DIMS
     assert {d for d, _ in dims} >= {1, 2, 3, 7}

@@ -100,12 +100,24 @@ class ObservedEpisodes:
         return firsts
 
     def start(self, state: NDArray) -> None:
-        """Begin an episode at ``state`` (shape (state_dim,))."""
+        """Begin an episode at a state.
+
+        Parameters
+        ----------
+        state : ndarray of shape (state_dim,)
+            Its first state (copied).
+        """
         self._append(state[None])
         self._lengths.append(1)
 
     def extend(self, states: NDArray) -> None:
-        """Continue the last episode with ``states`` (shape (n, state_dim))."""
+        """Continue the last episode with more states.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_states, state_dim)
+            The next states, in order (copied).
+        """
         self._append(states)
         self._lengths[-1] += len(states)
 

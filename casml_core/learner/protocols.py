@@ -8,7 +8,7 @@ metrics, policy files and figures read it instead of assuming three
 Cartesian axes.
 
 The protocols are structural (:class:`typing.Protocol`, checkable with
-``isinstance``); their conformance checks are in :mod:`casml.protocol_checks`:
+``isinstance``); their conformance checks are in :mod:`casml.testing`:
 
 * :class:`TransitionModel`: a learned dynamics model (``casml.CASML`` is one);
 * :class:`Policy`: chooses an action from a state, ``act(state, t, rng)``;
@@ -278,7 +278,7 @@ class TransitionModel(Protocol):
     learned before; fitted state ends in ``_``, so ``isinstance(model,
     TransitionModel)`` holds only once the model is fitted (``state_dim_`` and
     ``action_dim_`` exist from then on); before, every query raises
-    :class:`casml.NotFittedError`.  :func:`casml.protocol_checks.check_model`
+    :class:`casml.NotFittedError`.  :func:`casml.testing.check_model`
     checks these rules.
 
     Attributes
@@ -397,7 +397,7 @@ class Policy(Protocol):
     recognise and run without calling ``act`` (bit for bit what the array
     gives).  ``reset()`` is called at the start of every episode, before the
     first ``act``; a policy that keeps state between steps clears it there.
-    :func:`casml.protocol_checks.check_policy` checks these rules.
+    :func:`casml.testing.check_policy` checks these rules.
 
     Attributes
     ----------
@@ -450,7 +450,7 @@ class TrajectorySource(Protocol):
     ``sample(n, seed)`` returns ``n`` episodes, the same ones bit for bit for
     one seed; episodes may have different lengths (an environment may end
     one early).  ``close()`` releases what the source holds and is
-    idempotent.  :func:`casml.protocol_checks.check_source` checks these
+    idempotent.  :func:`casml.testing.check_source` checks these
     rules.
 
     Attributes

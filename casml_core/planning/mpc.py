@@ -190,7 +190,7 @@ class CEMPlanner(_SamplingMPC):
     --------
     >>> import numpy as np
     >>> from casml.planning import CEMPlanner
-    >>> from casml.planning.checks import IntegratorDynamics, TargetTask
+    >>> from casml.testing.planning import IntegratorDynamics, TargetTask
     >>> dyn, task = IntegratorDynamics(), TargetTask(target=(0.5, -0.3))
     >>> planner = CEMPlanner(n_candidates=64, horizon=5, iterations=3, n_elites=8)
     >>> state = np.zeros(2)

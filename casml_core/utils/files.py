@@ -108,6 +108,18 @@ def create_json(path: Path, value: Any) -> None:
     The content goes to a temporary file first, which is then hard-linked to
     ``path`` (atomic and exclusive); a file system without hard links gets
     an exclusive ``open(path, "x")`` instead.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file to create.
+    value : object
+        JSON-able (no NaN or infinity).
+
+    Raises
+    ------
+    FileExistsError
+        If ``path`` exists.
     """
     data = (json.dumps(value, indent=2, allow_nan=False) + "\n").encode()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)

@@ -150,7 +150,7 @@ class DeltaModel(BaseEstimator):
         return {"name": self.name, **self._params().model_dump(mode="json")}
 
     def __casml_tags__(self) -> dict[str, bool]:
-        """Tags for :func:`casml.protocol_checks.check_model` (a seed makes fits repeatable).
+        """Tags for :func:`casml.testing.check_model` (a seed makes fits repeatable).
 
         Returns
         -------

@@ -148,7 +148,7 @@ class GaussianProcess(DeltaModel):
     Examples
     --------
     >>> from casml.plugins.models.gp import GaussianProcess
-    >>> from casml.protocol_checks import toy_trajectories
+    >>> from casml.testing.data import toy_trajectories
     >>> episodes = toy_trajectories()
     >>> model = GaussianProcess(n_candidates=8).fit(episodes)
     >>> model.successors(episodes[0].states[3], episodes[0].actions[3]).states.shape

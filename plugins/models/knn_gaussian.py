@@ -105,7 +105,7 @@ class KNNGaussian(DeltaModel):
     --------
     >>> import numpy as np, casml
     >>> from casml.plugins.models.knn_gaussian import KNNGaussian
-    >>> from casml.protocol_checks import toy_trajectories
+    >>> from casml.testing.data import toy_trajectories
     >>> episodes = toy_trajectories()
     >>> model = KNNGaussian(k=5, n_candidates=8).fit(episodes)
     >>> model.successors(episodes[0].states[3], episodes[0].actions[3]).states.shape

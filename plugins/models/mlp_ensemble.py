@@ -147,7 +147,7 @@ class MLPEnsemble(DeltaModel):
     Examples
     --------
     >>> from casml.plugins.models.mlp_ensemble import MLPEnsemble
-    >>> from casml.protocol_checks import toy_trajectories
+    >>> from casml.testing.data import toy_trajectories
     >>> episodes = toy_trajectories()
     >>> model = MLPEnsemble(n_members=3, hidden_layer_sizes=(16,), max_iter=50).fit(episodes)
     >>> model.successors(episodes[0].states[3], episodes[0].actions[3]).states.shape

@@ -7,8 +7,8 @@ from casml_example_plugin.arm import TwoLinkArm
 from casml_example_plugin.linear import LinearGaussian
 
 import casml
-from casml.protocol_checks import check_model
 from casml.testing import check_backend, parametrize_with_checks
+from casml.testing.models import check_model
 
 TORQUES = np.array([[0.5, 0.0], [0.0, 0.5], [-0.5, 0.0], [0.0, -0.5], [0.3, 0.3]])  # N m
 

@@ -378,7 +378,7 @@ def check_planner(planner_cls: type[Planner], planner: Planner | None = None) ->
         ``n_candidates``, ``horizon`` and ``iterations``) and
         ``check_reaches_target``.
     """
-    from casml.testing import Check
+    from casml.testing.base import Check
 
     instance = planner if planner is not None else planner_cls()
     subject = planner_cls.__name__

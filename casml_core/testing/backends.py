@@ -14,9 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from casml.protocol_checks import check_metadata, check_states_in_bounds
-
-from .base import Backend
+from casml.backends.base import Backend
+from casml.testing.metadata import check_metadata, check_states_in_bounds
 
 __all__ = ["check_backend"]
 
@@ -77,7 +76,7 @@ def check_backend(
     """Check that a backend follows the :class:`~casml.backends.Backend` rules.
 
     Checked, in order: the protocol's attributes; the metadata is coherent
-    (:func:`casml.protocol_checks.check_metadata`: one name, unit and bound
+    (:func:`casml.testing.check_metadata`: one name, unit and bound
     per dimension, dimensions equal to ``state_dim`` and ``action_dim``,
     ``low <= high``, displacement actions only with ``action_dim ==
     state_dim``); ``reset`` returns a finite float array of shape
