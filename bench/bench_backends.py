@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import casml
-from casml.policies import scripted
+from casml.policies.nao import scripted
 
 TARGETS = {"mujoco": 0.5, "pybullet": 2.0}
 REPEATS = 5

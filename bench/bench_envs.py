@@ -42,7 +42,7 @@ import numpy as np
 import casml
 from casml.envs import ModelEnv, ModelVectorEnv
 from casml.learner import neighbors
-from casml.policies import random_policy
+from casml.policies.objects import random_policy
 
 STEP_TARGET_US = 100.0
 VECTOR_TARGET = 50_000.0

@@ -39,7 +39,7 @@ from casml.planning import (
     PendulumDynamics,
     ValueIterationPlanner,
 )
-from casml.policies import random_policy
+from casml.policies.objects import random_policy
 
 TARGET_MS = 100.0
 MODEL = {

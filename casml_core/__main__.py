@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from casml.runs.cli import main
+from casml.runs.cli.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -158,7 +158,7 @@ class ScriptedPolicy(Section):
     @field_validator("name")
     @classmethod
     def _known_policy(cls, name: str) -> str:
-        from casml.policies import SCRIPTED_POLICIES
+        from casml.policies.nao import SCRIPTED_POLICIES
 
         if name not in SCRIPTED_POLICIES:
             known = ", ".join(repr(n) for n in sorted(SCRIPTED_POLICIES))
@@ -195,7 +195,7 @@ class FilePolicy(Section):
             )
         # read it now, with the loader the run uses: a file the run cannot use is a
         # config error here rather than a failed run later
-        from casml.policies import load_actions
+        from casml.policies.files import load_actions
 
         try:
             load_actions(resolved.resolve())

@@ -26,7 +26,7 @@ from casml.backends.mujoco_nao import MujocoNaoBackend, MujocoNaoParams, mujoco_
 from casml.backends.nao_model import EFFECTOR
 from casml.backends.pybullet_nao import PybulletNaoBackend, PybulletNaoParams
 from casml.errors import BackendUnavailable, RegistryConflict
-from casml.policies import scripted
+from casml.policies.nao import scripted
 from casml.registry import Registry, builtin_registry
 from casml.sources.simulation import rollout, sample_trajectories
 from casml.testing import check_backend

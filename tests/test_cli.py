@@ -13,7 +13,7 @@ import yaml
 
 import casml
 import casml.runs.cli
-from casml.runs.cli import main
+from casml.runs.cli.app import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -366,7 +366,7 @@ def test_common_options_after_the_command(tiny, capsys, monkeypatch):
     def broken(args):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr("casml.runs.cli._cmd_schema", broken)
+    monkeypatch.setattr("casml.runs.cli.app._cmd_schema", broken)
     assert main(["schema", "--traceback"]) == 1
     err = capsys.readouterr().err
     assert "Traceback" in err and "RuntimeError: a bug" in err and "--traceback for" not in err
@@ -388,7 +388,7 @@ def test_only_unexpected_errors_suggest_the_traceback(raised, message, capsys, m
     def fail(args):
         raise raised
 
-    monkeypatch.setattr("casml.runs.cli._cmd_schema", fail)
+    monkeypatch.setattr("casml.runs.cli.app._cmd_schema", fail)
     assert main(["schema"]) == 1
     assert capsys.readouterr().err == f"casml schema: {message}\n"
 
@@ -402,7 +402,7 @@ def test_warnings_are_one_message_line(capsys, monkeypatch):
         warnings.warn("something foreign", UserWarning, stacklevel=1)
         return 0
 
-    monkeypatch.setattr("casml.runs.cli._cmd_schema", warn)
+    monkeypatch.setattr("casml.runs.cli.app._cmd_schema", warn)
     assert main(["schema"]) == 0
     assert capsys.readouterr().err == (
         "casml: warning: logging.rerun.connect: the viewer went away\n"
@@ -413,7 +413,7 @@ def test_warnings_are_one_message_line(capsys, monkeypatch):
     import logging
 
     assert not logging.getLogger("casml").handlers  # the command put everything back
-    assert warnings.showwarning is not casml.runs.cli._show_warning
+    assert warnings.showwarning is not casml.runs.cli.app._show_warning
 
 
 def test_plugins_prints_readable_types(capsys):

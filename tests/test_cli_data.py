@@ -20,7 +20,7 @@ import pytest
 import casml
 from casml import datasets
 from casml.learner.model_file import read_header
-from casml.runs.cli import main
+from casml.runs.cli.app import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "own-robot.md"

@@ -21,7 +21,7 @@ from casml.errors import ConfigError
 from casml.experiments import int_seed, unit_seed
 from casml.experiments.compare import comparison_table, model_labels, model_size
 from casml.hooks.manager import PluginManager
-from casml.metrics import heldout_scores
+from casml.metrics.scores import heldout_scores
 from casml.plugins.models.knn_gaussian import KNNGaussian
 from casml.schemas.loading import validate_config
 from casml.testing.data import toy_trajectories

@@ -491,7 +491,7 @@ def test_apply_overrides_does_not_mutate_its_input():
 
 
 def test_policy_file_is_read_relative_to_the_config(tmp_path, manager, monkeypatch):
-    from casml.policies import save_actions
+    from casml.policies.files import save_actions
 
     folder = tmp_path / "configs"
     (folder / "data").mkdir(parents=True)

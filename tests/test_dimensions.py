@@ -22,7 +22,8 @@ from pydantic import Field
 import casml
 from casml import metrics
 from casml.backends import BaseBackend, BaseParams, SpaceInfo
-from casml.policies import ActionSequence, FunctionPolicy, load_actions, random_policy, save_actions
+from casml.policies.files import load_actions, save_actions
+from casml.policies.objects import ActionSequence, FunctionPolicy, random_policy
 from casml.sources.simulation import rollout, sample_trajectories
 from casml.testing import check_backend
 from casml.testing.sources import check_source

@@ -16,7 +16,7 @@ from scipy.stats import norm
 
 import casml
 from casml import metrics
-from casml.metrics import (
+from casml.metrics.scores import (
     BatchScore,
     coverage,
     coverage_batch,
@@ -198,7 +198,7 @@ def test_large_candidate_sets_are_scored_in_blocks(monkeypatch):
         probs @ np.linalg.norm(cands - y, axis=1)
         - 0.5 * probs @ np.linalg.norm(cands[:, None] - cands[None], axis=2) @ probs
     )
-    monkeypatch.setattr(metrics, "_PAIR_BUDGET", 500)  # 40 · 40 · 3 = 4800 elements > 500
+    monkeypatch.setattr(metrics.scores, "_PAIR_BUDGET", 500)  # 40 · 40 · 3 = 4800 elements > 500
     small = _batch([(cands[:3], probs[:3]), (cands, probs), (cands[:2], probs[:2])], 3)
     result = energy_score_batch(small, np.stack([y, y, y]))
     assert result.values[1] == pytest.approx(direct, rel=1e-12)

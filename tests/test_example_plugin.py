@@ -27,7 +27,7 @@ import pytest
 import casml
 from casml.datasets import synthetic_benchmark
 from casml.hooks.manager import PluginManager
-from casml.runs.cli import main
+from casml.runs.cli.app import main
 from casml.testing import check_backend, check_strategy
 
 ROOT = Path(__file__).resolve().parents[1]

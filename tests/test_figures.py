@@ -11,7 +11,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from casml.metrics import METRICS
+from casml.metrics.paper import METRICS
 from casml.runs import figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -23,7 +23,7 @@ from casml.backends import BaseBackend, BaseParams  # noqa: E402
 from casml.backends.gymnasium_env import KNOWN_SPACES, GymnasiumBackend, SpaceNames  # noqa: E402
 from casml.envs import ModelEnv, ModelVectorEnv, data_bounds, spaces_from_metadata  # noqa: E402
 from casml.errors import BackendUnavailable  # noqa: E402
-from casml.policies import FunctionPolicy, random_policy  # noqa: E402
+from casml.policies.objects import FunctionPolicy, random_policy  # noqa: E402
 from casml.sources.simulation import rollout, sample_trajectories  # noqa: E402
 from casml.testing import check_backend  # noqa: E402
 

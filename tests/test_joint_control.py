@@ -25,7 +25,8 @@ from casml.backends.nao_arm import (
 )
 from casml.backends.nao_model import ARM_JOINTS, load_arm_model
 from casml.errors import BackendUnavailable
-from casml.policies import random_policy, scripted
+from casml.policies.nao import scripted
+from casml.policies.objects import random_policy
 from casml.testing import check_backend
 
 SIMULATORS = ("mujoco", "pybullet")

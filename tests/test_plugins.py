@@ -599,7 +599,7 @@ def distributions(tmp_path, monkeypatch):
 
 
 def test_entry_point_that_calls_sys_exit_is_reported_by_name(tmp_path, monkeypatch, capsys):
-    from casml.runs.cli import main
+    from casml.runs.cli.app import main
 
     make_distribution(
         tmp_path,

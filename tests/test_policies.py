@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 import casml
-from casml.policies import (
+from casml.policies.files import load_actions, save_actions
+from casml.policies.nao import (
     NAO_ACTION_NAMES,
     SCRIPTED_POLICIES,
-    load_actions,
-    save_actions,
     scripted,
     smooth_random,
     sticks_to_actions,

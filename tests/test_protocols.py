@@ -13,7 +13,7 @@ import pytest
 import casml
 import casml.backends
 from casml.learner.protocols import SpaceInfo
-from casml.policies import ActionSequence, FunctionPolicy
+from casml.policies.objects import ActionSequence, FunctionPolicy
 from casml.testing import Check
 from casml.testing.data import toy_trajectories
 from casml.testing.models import check_model

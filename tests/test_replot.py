@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from casml.runs.cli import main
+from casml.runs.cli.app import main
 from casml.runs.runner import NotARunFolder, replot, run
 
 # tests/test_runner.py's tiny_config: three model instances of a 20-step random policy

@@ -10,7 +10,7 @@ import pytest
 
 import casml
 from casml.errors import BackendUnavailable
-from casml.policies import scripted
+from casml.policies.nao import scripted
 from casml.sources.simulation import episode_seeds, policy_rng, rollout, sample_trajectories
 
 

@@ -16,7 +16,7 @@ import pytest
 import casml
 from casml.errors import CasmlError
 from casml.experiments import unit_seed
-from casml.metrics import METRICS
+from casml.metrics.paper import METRICS
 from casml.registry import builtin_registry
 from casml.runs.runner import run
 

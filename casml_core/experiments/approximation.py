@@ -184,7 +184,7 @@ def paper_figures(
     )
     if app.shape[1] < ref.shape[1]:
         ref = ref[:, : app.shape[1]]
-    from casml.metrics import FRACTION_METRICS
+    from casml.metrics.scores import FRACTION_METRICS
 
     per_unit: dict[str, Any] = {  # None where a unit has no value (incomplete)
         m: [(r["metrics"] or {}).get(m) for r in context.records]

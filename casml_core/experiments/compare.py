@@ -398,12 +398,8 @@ class Compare(PaperExperiment):
 
     def _run_compare(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
         from casml.learner.approximate import approximate_many
-        from casml.metrics import (
-            coverage_batch,
-            energy_score_batch,
-            evaluate,
-            heldout_transitions,
-        )
+        from casml.metrics.paper import evaluate
+        from casml.metrics.scores import coverage_batch, energy_score_batch, heldout_transitions
 
         t0 = time.perf_counter()
         exp, data = unit.sections["experiment"], unit.data

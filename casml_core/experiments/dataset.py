@@ -458,7 +458,7 @@ class DatasetExperiment(ExperimentKind):
     def _run_unit(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
         from casml.experiments.paper import _n_cases
         from casml.learner.approximate import approximate_many
-        from casml.metrics import evaluate
+        from casml.metrics.paper import evaluate
 
         t0 = time.perf_counter()
         exp, data = unit.sections["experiment"], unit.data

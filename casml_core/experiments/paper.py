@@ -606,9 +606,35 @@ class PaperExperiment(ExperimentKind):
                 exc.add_note(f"in casml work unit {unit.id!r} (experiment {unit.kind})")
                 raise
 
+    @staticmethod
+    def model_seeds(unit: WorkUnit) -> tuple[int, np.random.SeedSequence]:
+        """A unit's model seed and the seed sequence of its approximations.
+
+        Drawn from ``SeedSequence(seed, spawn_key=(STREAM_MODEL, group, instance))``,
+        never from the order of execution, so ``casml fit`` on a run config
+        learns exactly the model of the run's first unit.
+
+        Parameters
+        ----------
+        unit : WorkUnit
+            A unit this kind planned.
+
+        Returns
+        -------
+        random_state : int
+            The model's ``random_state``.
+        approximations : numpy.random.SeedSequence
+            The seed of its approximated trajectories.
+        """
+        data = unit.data
+        model_seq = unit_seed(unit.seed, STREAM_MODEL, data["group_index"], data["instance"])
+        random_state, approximations = model_seq.spawn(2)
+        return int_seed(random_state), approximations
+
     def _run_unit(self, unit: WorkUnit, registry: Registry) -> UnitOutcome:
         from casml.learner.approximate import approximate_many
-        from casml.metrics import evaluate, heldout_scores
+        from casml.metrics.paper import evaluate
+        from casml.metrics.scores import heldout_scores
 
         t0 = time.perf_counter()
         exp, data = unit.sections["experiment"], unit.data
@@ -621,9 +647,8 @@ class PaperExperiment(ExperimentKind):
             backend.close()
         t_sampled = time.perf_counter()
 
-        model_seq = unit_seed(unit.seed, STREAM_MODEL, data["group_index"], data["instance"])
-        random_state, approx_seq = model_seq.spawn(2)
-        model = build_model(unit.sections["model"], registry, random_state=int_seed(random_state))
+        random_state, approx_seq = self.model_seeds(unit)
+        model = build_model(unit.sections["model"], registry, random_state=random_state)
         model.fit(sampled)
         model.successors(sampled[0].states[0], actions[0])  # fits a lazy scorer now
         t_learned = time.perf_counter()

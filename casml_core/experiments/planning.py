@@ -805,7 +805,7 @@ class _UnitRun:
         return state
 
     def _explore(self, backend: Any, task: Any, e: int) -> tuple[NDArray, NDArray]:
-        from casml.policies import random_policy
+        from casml.policies.objects import random_policy
 
         state = self._start(backend, task, e)
         n = task.max_steps

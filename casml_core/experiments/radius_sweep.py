@@ -172,7 +172,7 @@ class RadiusSweep(PaperExperiment):
         labels = list(context.summary["groups"])
         radii = [context.summary["groups"][g]["radius"] for g in labels]
         members = {g: [r for r in context.records if r["group"] == g] for g in labels}
-        from casml.metrics import FRACTION_METRICS
+        from casml.metrics.scores import FRACTION_METRICS
 
         # the curves are distances, in the state's units
         names = [m for m in context.summary["all"]["metrics"] if m not in FRACTION_METRICS]

@@ -18,7 +18,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from casml.errors import NoPrediction
 from casml.learner.trajectory import Trajectory, as_finite_array
-from casml.policies import ActionSequence
+from casml.policies.objects import ActionSequence
 from casml.utils.validation import check_generator
 
 if TYPE_CHECKING:

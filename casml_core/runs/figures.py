@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from casml.metrics import METRICS
+from casml.metrics.paper import METRICS
 
 __all__ = [
     "BANDS",

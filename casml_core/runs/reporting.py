@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from casml.metrics import METRICS
+from casml.metrics.paper import METRICS
 from casml.utils.files import atomic_write_json, atomic_write_text
 
 __all__ = [

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.learner.trajectory import Trajectory, as_finite_array
-from casml.policies import ActionSequence, as_policy
+from casml.policies.objects import ActionSequence, as_policy
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -299,7 +299,7 @@ class BackendSource:
     Examples
     --------
     >>> import functools, casml
-    >>> from casml.policies import scripted
+    >>> from casml.policies.nao import scripted
     >>> with casml.BackendSource(functools.partial(casml.make_backend, "mujoco"),
     ...                          scripted("lift")) as source:
     ...     episodes = source.sample(2, seed=0)

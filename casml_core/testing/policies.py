@@ -42,7 +42,7 @@ def check_policy(policy: Policy, states: ArrayLike | None = None) -> Iterator[Ch
     Check
         One per rule that applies.
     """
-    from casml.policies import ActionSequence
+    from casml.policies.objects import ActionSequence
 
     subject = type(policy).__name__
     yield _check_instance(_check_policy_protocol, subject, policy)

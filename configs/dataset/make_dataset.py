@@ -21,7 +21,7 @@ from pathlib import Path
 
 import casml
 from casml.datasets import save
-from casml.policies import scripted
+from casml.policies.nao import scripted
 
 HERE = Path(__file__).resolve().parent
 SEQUENCES = ("reach_forward", "lift", "wave", "circle")

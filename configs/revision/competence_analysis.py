@@ -30,7 +30,7 @@ import numpy as np
 
 import casml
 from casml.learner.case_base import CaseBase
-from casml.policies import scripted
+from casml.policies.nao import scripted
 from casml.sources.simulation import sample_trajectories
 
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from casml.policies import NAO_ACTION_NAMES, save_actions, sticks_to_actions
+from casml.policies.files import save_actions
+from casml.policies.nao import NAO_ACTION_NAMES, sticks_to_actions
 
 HERE = Path(__file__).resolve().parent
 BASE = (  # (steps, stick vector): the "lift" motion

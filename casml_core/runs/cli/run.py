@@ -1,0 +1,112 @@
+"""``casml run``, ``validate``, ``schema`` and ``plot``: a run config's commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from casml.runs.cli.common import EXIT_OK, InputError, _manager
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from casml.errors import ConfigError, ConfigIssue
+    from casml.schemas.loading import load_config
+    from casml.schemas.run import output_problem
+
+    manager = _manager(args)
+    config = load_config(args.config, args.overrides, plugin_manager=manager)
+    output_dir = None
+    if args.out is not None:
+        output_dir = Path(args.out)
+        problem = output_problem(output_dir)
+        if problem is not None:
+            raise ConfigError(
+                [ConfigIssue("output", f"--out {args.out}: {problem[1]}")],
+                source="the command line",
+            )
+    from casml.runs.runner import run
+
+    result = run(
+        config,
+        output_dir=output_dir,
+        quiet=args.quiet,
+        plugin_manager=manager,
+        overwrite=args.overwrite,
+    )
+    if not args.no_summary:
+        _print_result(result, sys.stdout)
+    return EXIT_OK
+
+
+def _print_result(result: Any, out: TextIO) -> None:
+    print(f"results in {result.output_dir}", file=out)
+    units = set((result.space or {}).get("state_units") or ())
+    if units == {"m"}:  # the Nao arm: millimetres read best
+        scale, unit = 1000.0, " mm"
+    else:  # mixed or unknown units: the state's own, named where they agree
+        scale, unit = 1.0, (f" {units.pop()}" if len(units) == 1 else "")
+    # fractions (coverage, the share of held-out transitions predicted) have no unit
+    from casml.metrics.scores import FRACTION_METRICS as fractions
+
+    width = max((len(name) for name in result.metrics or {}), default=9)
+    for name, summary in (result.metrics or {}).items():
+        mean, std = summary.get("mean"), summary.get("std")
+        if mean is None:
+            print(f"  {name:<{width}} no complete approximation", file=out)
+        elif name in fractions:
+            print(f"  {name:<{width}} {mean:9.3f}  (std {std:.3f})", file=out)
+        else:
+            print(
+                f"  {name:<{width}} {mean * scale:9.3f}{unit}  (std {std * scale:.3f}{unit})",
+                file=out,
+            )
+    print(
+        f"  failures  {result.failures}  (units without a complete approximation: "
+        f"{result.n_incomplete} of {result.n_units})",
+        file=out,
+    )
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from casml.schemas.loading import load_config
+
+    config = load_config(args.config, args.overrides, plugin_manager=_manager(args))
+    if args.show:
+        import yaml
+
+        print(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False), end="")
+    elif not args.quiet:
+        model = config.model
+        # the strategies of a model (sections with a name); a model's scalars are not named
+        values = [getattr(model, k) for k in type(model).model_fields if k != "name"]
+        parts = [v.name for v in values if isinstance(getattr(v, "name", None), str)]
+        described = model.name + (f" ({', '.join(parts)})" if parts else "")
+        where = f" on {config.backend.name}" if config.backend is not None else ""
+        print(
+            f"{args.config}: valid ({config.experiment.kind} experiment{where}; "
+            f"model {described}; output {config.output})"
+        )
+    return EXIT_OK
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from casml.schemas.export import json_schema
+
+    print(json.dumps(json_schema(_manager(args)), indent=args.indent))
+    return EXIT_OK
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from casml.runs.runner import NotARunFolder, replot
+
+    try:
+        paths = replot(args.run_dir, formats=args.formats, plugin_manager=_manager(args))
+    except NotARunFolder as exc:
+        raise InputError(str(exc)) from None
+    if not args.quiet:
+        for path in paths:
+            print(path)
+    return EXIT_OK
