@@ -43,6 +43,7 @@ from __future__ import annotations
 import copy
 import math
 from abc import abstractmethod
+from collections.abc import Callable, Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
@@ -51,7 +52,7 @@ from pydantic import Field, field_validator, model_validator
 
 from .arm_control import CYCLE, CartesianIK, Kinematics, joint_step
 from .base import BaseBackend, BaseParams, SpaceInfo
-from .nao_model import ARM_JOINTS, ArmModel, load_arm_model
+from .nao_model import ARM_JOINTS, ArmModel, arm_link_points, load_arm_model
 from .noise import ArmNoise
 
 __all__ = [
@@ -269,6 +270,32 @@ class NaoArmBackend(BaseBackend):
     params: NaoArmParams
     _stability_params: ClassVar[tuple[str, ...]] = ("physics_timestep",)
     """The parameters a diverged simulation's message names, with their values."""
+
+    @classmethod
+    def link_points_for(
+        cls, space: Mapping[str, Any] | None
+    ) -> Callable[[NDArray], NDArray] | None:
+        """The arm's links for a recording of these states, or None when they do not fix a pose.
+
+        Joint control's states begin with the five joint angles, which fix the
+        arm's pose (:func:`casml.backends.nao_model.arm_link_points`); the hand
+        position alone (Cartesian control) does not.
+
+        Parameters
+        ----------
+        space : mapping or None
+            The run's space (``state_names``, ...), as :meth:`SpaceInfo.to_dict` gives it.
+
+        Returns
+        -------
+        callable or None
+            ``states (n_steps + 1, state_dim) -> (n_steps + 1, 7, 3)`` link points in metres.
+        """
+        names = tuple((space or {}).get("state_names") or ())
+        n = len(ARM_JOINTS)
+        if names[:n] != ARM_JOINTS:
+            return None
+        return lambda states: arm_link_points(np.asarray(states)[:, :n])
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)

@@ -20,14 +20,14 @@ checks that they equal the generator's output.  Regenerate them with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import yaml
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "ARM_JOINTS",
@@ -37,6 +37,7 @@ __all__ = [
     "ArmModel",
     "Joint",
     "Link",
+    "arm_link_points",
     "asset_path",
     "load_arm_model",
     "mjcf",
@@ -565,3 +566,43 @@ def write_assets(directory: Path | None = None) -> list[Path]:
 if __name__ == "__main__":
     for path in write_assets():
         print(f"wrote {path}")
+
+
+def arm_link_points(joint_angles: ArrayLike, model: ArmModel | None = None) -> NDArray:
+    """The Nao's left arm as link endpoints, by the arm model's forward kinematics.
+
+    What the Rerun recording draws when the states (or a part of them) are
+    the five arm joint angles; the hand positions alone do not fix the arm.
+
+    Parameters
+    ----------
+    joint_angles : array-like of shape (n_steps + 1, 5)
+        LShoulderPitch, LShoulderRoll, LElbowYaw, LElbowRoll, LWristYaw, rad.
+    model : ArmModel, optional
+        The arm (default: :func:`load_arm_model`, the reference file's).
+
+    Returns
+    -------
+    ndarray of shape (n_steps + 1, 7, 3)
+        Per step, the torso frame's origin, the five joints' origins and the
+        end effector, metres in the torso frame: one line strip from the torso
+        to the hand (joints that share an origin repeat a point).
+    """
+    model = load_arm_model() if model is None else model
+    q = np.atleast_2d(np.asarray(joint_angles, dtype=float))
+    if q.shape[1] != model.n_joints:
+        raise ValueError(
+            f"joint_angles must have shape (n_steps + 1, {model.n_joints}), got {q.shape}"
+        )
+    # the arm cut after joint k, with its "effector" at joint k+1's origin: forward()
+    # of that chain is joint k+1's position, so the model's own kinematics gives every link
+    chains = [
+        replace(model, joints=model.joints[:k], effector_origin=model.joints[k].origin)
+        for k in range(model.n_joints)
+    ]
+    out = np.zeros((len(q), model.n_joints + 2, 3))
+    for t, angles in enumerate(q):
+        for k, chain in enumerate(chains):
+            out[t, k + 1] = chain.forward(angles[:k])
+        out[t, -1] = model.forward(angles)
+    return out

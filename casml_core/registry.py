@@ -45,12 +45,12 @@ from typing import Any
 from pydantic import BaseModel
 
 from casml.errors import ConfigError, ConfigIssue, RegistryConflict
+from casml.learner.strategies import ALL_STRATEGY_KINDS
 
 __all__ = [
     "BUILTIN_PLUGIN",
     "BUILTIN_TABLE",
     "KINDS",
-    "STRATEGY_KIND_NAMES",
     "Entry",
     "KindSpec",
     "Registration",
@@ -100,11 +100,7 @@ class KindSpec:
 KINDS: dict[str, KindSpec] = {
     spec.name: spec
     for spec in (
-        KindSpec("retrieval", "retrieval strategy", strategy=True),
-        KindSpec("reuse", "reuse strategy", strategy=True),
-        KindSpec("retention", "retention strategy", strategy=True),
-        KindSpec("revision", "revision strategy", strategy=True),
-        KindSpec("scoring", "scoring strategy", strategy=True),
+        *(KindSpec(kind, f"{kind} strategy", strategy=True) for kind in ALL_STRATEGY_KINDS),
         KindSpec("backend", "backend"),
         KindSpec("model", "transition model"),
         KindSpec("experiment", "experiment kind", params_attribute="Section"),
@@ -114,9 +110,6 @@ KINDS: dict[str, KindSpec] = {
     )
 }
 """Every kind of contribution, by name: a new plugin kind is one entry here."""
-
-STRATEGY_KIND_NAMES = tuple(name for name, spec in KINDS.items() if spec.strategy)
-"""The strategy kinds, in table order."""
 
 
 def load_target(target: str) -> Any:
@@ -538,7 +531,7 @@ class Registry:
         Parameters
         ----------
         kind : str
-            A strategy kind (:data:`STRATEGY_KIND_NAMES`).
+            A strategy kind (:data:`casml.learner.strategies.ALL_STRATEGY_KINDS`).
         spec : str, mapping, pydantic.BaseModel or casml.learner.strategies.Strategy
             A name (default parameters), a ``{"name": ..., **params}`` mapping
             or model (a config section), or a strategy of this kind.
@@ -716,10 +709,10 @@ class Registration:
         Entry
         """
         kind = getattr(cls, "kind", None)
-        if kind not in STRATEGY_KIND_NAMES:
+        if kind not in ALL_STRATEGY_KINDS:
             raise ValueError(
                 f"strategy {getattr(cls, '__qualname__', cls)!r} from plugin {self.plugin!r} has "
-                f"kind {kind!r}; expected one of {', '.join(STRATEGY_KIND_NAMES)}"
+                f"kind {kind!r}; expected one of {', '.join(ALL_STRATEGY_KINDS)}"
             )
         return self.add(kind, cls)
 

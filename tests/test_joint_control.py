@@ -388,11 +388,11 @@ def test_cartesian_rollout_is_bit_for_bit_what_it_was(name: str, control: str | 
 
 
 def test_nao_arm_links_match_the_simulators_bodies(both_quiet) -> None:
-    """``casml.plugins.sinks.rerun.nao_arm_links`` on the joint part of the state."""
+    """``casml.backends.nao_model.arm_link_points`` on the joint part of the state."""
     pytest.importorskip("rerun")
     import mujoco
 
-    from casml.plugins.sinks.rerun import nao_arm_links
+    from casml.backends.nao_model import arm_link_points as nao_arm_links
 
     mj = both_quiet["mujoco"]
     actions = random_policy(mj.metadata, 20, np.random.default_rng(4), smoothness=0.9)

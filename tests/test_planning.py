@@ -182,7 +182,7 @@ from casml.planning import (  # noqa: E402
     ReachTask,
     StraightLinePlanner,
     ValueIterationPlanner,
-    rollout_returns,
+    unroll_returns,
 )
 from casml.testing.planning import (  # noqa: E402
     ChainTask,
@@ -247,7 +247,7 @@ def test_failed_rollouts_are_penalised_and_not_queried():
     dynamics = IntegratorDynamics(fail_outside=0.15)
     actions = np.zeros((2, 4, 2))
     actions[1] = 0.1  # leaves the predicted disc at the second step
-    returns, states, ok = rollout_returns(
+    returns, states, ok = unroll_returns(
         dynamics, TargetTask(target=(0.0, 0.0)), np.zeros(2), actions,
         np.random.default_rng(0), failure_penalty=10.0,
     )  # fmt: skip
@@ -426,7 +426,7 @@ def test_nao_oracle_plans_on_the_simulator(simulator, control):
         assert isinstance(oracle, NaoSnapshotOracle)
         oracle.sync(backend)
         actions = np.random.default_rng(SEED).uniform(-step, step, (3, 4, action_dim))
-        states, ok = oracle.rollout(state, actions, np.random.default_rng(0), "mean")
+        states, ok = oracle.unroll(state, actions, np.random.default_rng(0), "mean")
         assert ok.all() and states.shape == (3, 5, len(state))
         snapshot = backend.snapshot()
         truth = np.array([backend.step(a) for a in actions[1]])
@@ -496,7 +496,8 @@ def test_planning_kind_end_to_end(tmp_path):
 
 def test_planning_episodes_are_shared_and_reproducible(tmp_path):
     from casml.experiments.base import WorkUnit
-    from casml.experiments.planning import Planning, load_planning_unit
+    from casml.experiments.planning.kind import Planning
+    from casml.experiments.planning.records import load_planning_unit
     from casml.registry import builtin_registry
     from casml.schemas.loading import validate_config
 

@@ -21,8 +21,9 @@ from casml.runs.runner import RERUN_PLUGIN_NAME, run
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
+from casml.backends.nao_model import arm_link_points as nao_arm_links  # noqa: E402
 from casml.plugins.sinks import rerun as rerun_sink  # noqa: E402
-from casml.plugins.sinks.rerun import RerunSink, RerunStreamWarning, nao_arm_links  # noqa: E402
+from casml.plugins.sinks.rerun import RerunSink, RerunStreamWarning  # noqa: E402
 
 N_TRAIN = 6
 NAO = SimpleNamespace(  # the Nao arm's spaces, as its backend declares them

@@ -15,14 +15,17 @@ A plugin adds a kind with ``registry.add("experiment", "pkg.module:MyKind")``
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 from casml.experiments.base import (
     ExperimentKind,
     OutputContext,
     UnitOutcome,
     WorkUnit,
+    backend_from_section,
     build_model,
     int_seed,
-    make_backend,
     unit_seed,
 )
 from casml.experiments.paper import PaperExperiment, load_unit_arrays, resolve_policy, space_of
@@ -33,11 +36,24 @@ __all__ = [
     "PaperExperiment",
     "UnitOutcome",
     "WorkUnit",
+    "backend_from_section",
     "build_model",
     "int_seed",
     "load_unit_arrays",
-    "make_backend",
     "resolve_policy",
     "space_of",
     "unit_seed",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # casml 0.1 called backend_from_section make_backend, beside casml.make_backend(name)
+    if name == "make_backend":
+        warnings.warn(
+            "casml.experiments.make_backend(section, registry) is "
+            "casml.experiments.backend_from_section in casml 0.2",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return backend_from_section
+    raise AttributeError(f"module 'casml.experiments' has no attribute {name!r}")

@@ -45,9 +45,9 @@ __all__ = [
     "OutputContext",
     "UnitOutcome",
     "WorkUnit",
+    "backend_from_section",
     "build_model",
     "int_seed",
-    "make_backend",
     "unit_seed",
 ]
 
@@ -405,7 +405,7 @@ def build_model(section: Mapping[str, Any], registry: Registry, **kwargs: Any) -
     return cls(**params, **kwargs)
 
 
-def make_backend(section: Mapping[str, Any], registry: Registry) -> Any:
+def backend_from_section(section: Mapping[str, Any], registry: Registry) -> Any:
     """The backend a ``backend`` section ``{name: ..., **params}`` describes.
 
     Parameters

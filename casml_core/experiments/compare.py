@@ -72,9 +72,9 @@ from casml.experiments.base import (
     OutputContext,
     UnitOutcome,
     WorkUnit,
+    backend_from_section,
     build_model,
     int_seed,
-    make_backend,
     unit_seed,
 )
 from casml.experiments.paper import (
@@ -406,7 +406,7 @@ class Compare(PaperExperiment):
         actions = data["policy"]
         instance = int(data["instance"])
         section = unit.sections["backend"]
-        backend = make_backend(section, registry)
+        backend = backend_from_section(section, registry)
         try:
             space = space_of(backend)
             train_seed = int_seed(unit_seed(unit.seed, STREAM_TRAIN, instance))

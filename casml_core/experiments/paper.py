@@ -47,9 +47,9 @@ from casml.experiments.base import (
     ExperimentKind,
     UnitOutcome,
     WorkUnit,
+    backend_from_section,
     build_model,
     int_seed,
-    make_backend,
     unit_seed,
 )
 
@@ -428,7 +428,7 @@ class PaperExperiment(ExperimentKind):
         dict or None
             The robot's metadata (:func:`space_of`).
         """
-        backend = make_backend(config["backend"], registry)
+        backend = backend_from_section(config["backend"], registry)
         try:
             return space_of(backend)
         finally:
@@ -639,7 +639,7 @@ class PaperExperiment(ExperimentKind):
         t0 = time.perf_counter()
         exp, data = unit.sections["experiment"], unit.data
         actions = data["policy"]
-        backend = make_backend(unit.sections["backend"], registry)
+        backend = backend_from_section(unit.sections["backend"], registry)
         try:
             space = space_of(backend)
             policies, sampled, sampled_policy, reference = self.sample(unit, backend)
@@ -832,7 +832,7 @@ def backend_space(registry: Registry, section: Mapping[str, Any]) -> Any:
     )
     if key not in _SPACES:
         try:
-            backend = make_backend(section, registry)
+            backend = backend_from_section(section, registry)
         except Exception:  # reported, with its own message, when the run builds the backend
             return None
         try:
@@ -842,13 +842,6 @@ def backend_space(registry: Registry, section: Mapping[str, Any]) -> Any:
         while len(_SPACES) > 16:
             _SPACES.popitem(last=False)
     return _SPACES[key]
-
-
-def _backend_fields(section: Mapping[str, Any]) -> str:
-    """``backend.name`` (and ``backend.control`` where the section has one), for messages."""
-    if "control" in section:
-        return f"backend.name, backend.control={section['control']!r}"
-    return "backend.name"
 
 
 def _policy_columns(spec: Mapping[str, Any]) -> int | None:

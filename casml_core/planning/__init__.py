@@ -10,6 +10,9 @@ environment's own reward).  See ``docs/planning.md``.
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 from casml.planning.base import (
     Dynamics,
     MarkovDynamics,
@@ -18,7 +21,7 @@ from casml.planning.base import (
     PlannerParams,
     PlannerPolicy,
     PlanResult,
-    rollout_returns,
+    unroll_returns,
 )
 from casml.planning.mpc import CEMPlanner, MPPIPlanner, RandomPlanner, StraightLinePlanner
 from casml.planning.oracle import PendulumDynamics, make_oracle
@@ -44,5 +47,17 @@ __all__ = [
     "TaskParams",
     "ValueIterationPlanner",
     "make_oracle",
-    "rollout_returns",
+    "unroll_returns",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # casml 0.1's names
+    if name == "rollout_returns":
+        warnings.warn(
+            "casml.planning.rollout_returns is casml.planning.unroll_returns in casml 0.2",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return unroll_returns
+    raise AttributeError(f"module 'casml.planning' has no attribute {name!r}")

@@ -13,7 +13,7 @@ Dynamics
 Every dynamics has ``space`` (a :class:`casml.SpaceInfo`: dimensions and the
 action box the planners sample in), ``n_calls`` (batch queries so far) and
 
-``rollout(state, actions, rng, successor) -> (states, ok)``
+``unroll(state, actions, rng, successor) -> (states, ok)``
     ``actions`` of shape (n_sequences, horizon, action_dim) from the one
     start ``state``; ``states`` (n_sequences, horizon + 1, state_dim),
     ``ok`` (n_sequences, horizon) False from the first step with no
@@ -27,7 +27,7 @@ copies the simulator's current state there; a model does nothing.
 
 Rollout returns
 ---------------
-:func:`rollout_returns` scores sequences with a task: the discounted sum of
+:func:`unroll_returns` scores sequences with a task: the discounted sum of
 ``task.reward`` over the steps taken; a sequence stops at the step after
 which ``task.terminated`` holds (no reward after it), and one whose
 prediction fails at step ``t`` is charged ``failure_penalty`` for each of
@@ -40,7 +40,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, runtime_checkable
 
@@ -65,7 +66,7 @@ __all__ = [
     "PlannerPolicy",
     "Successor",
     "action_box",
-    "rollout_returns",
+    "unroll_returns",
 ]
 
 Successor = Literal["sample", "mean"]
@@ -122,7 +123,7 @@ class Dynamics(Protocol):
         """
         ...
 
-    def rollout(
+    def unroll(
         self,
         state: NDArray,
         actions: NDArray,
@@ -158,7 +159,7 @@ class Dynamics(Protocol):
 class MarkovDynamics:
     """Dynamics whose next state depends on the state and action only (one ``step`` per call).
 
-    Subclasses implement :meth:`step`; :meth:`rollout` calls it once per
+    Subclasses implement :meth:`step`; :meth:`unroll` calls it once per
     horizon step with every sequence still running.
 
     Parameters
@@ -221,7 +222,7 @@ class MarkovDynamics:
         """
         raise NotImplementedError(f"{type(self).__name__}.step is not implemented")
 
-    def rollout(
+    def unroll(
         self,
         state: NDArray,
         actions: NDArray,
@@ -364,7 +365,7 @@ def successor_means(batch: Any) -> NDArray:
     return out
 
 
-def rollout_returns(
+def unroll_returns(
     dynamics: Dynamics,
     task: Task,
     state: NDArray,
@@ -402,12 +403,20 @@ def rollout_returns(
     returns : ndarray of shape (n,)
         The discounted return of each sequence, in the task's reward units.
     states : ndarray of shape (n, horizon + 1, state_dim)
-        The states each sequence visited (see :meth:`Dynamics.rollout`).
+        The states each sequence visited (see :meth:`Dynamics.unroll`).
     ok : ndarray of bool, shape (n, horizon)
         False from a sequence's first failed prediction on.
     """
     n, horizon, _ = actions.shape
-    states, ok = dynamics.rollout(state, actions, rng, successor, task.terminated)
+    unroll = getattr(dynamics, "unroll", None)
+    if unroll is None:  # casml 0.1's name of the method
+        warnings.warn(
+            f"{type(dynamics).__name__}.rollout is Dynamics.unroll in casml 0.2; rename the method",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        unroll = dynamics.rollout  # type: ignore[attr-defined]
+    states, ok = unroll(state, actions, rng, successor, task.terminated)
     s0 = states[:, :-1].reshape(n * horizon, -1)
     s1 = states[:, 1:].reshape(n * horizon, -1)
     a = actions.reshape(n * horizon, -1)
@@ -673,29 +682,3 @@ class PlannerPolicy:
         self.last = self.planner.plan(np.asarray(state, dtype=float), self.dynamics, self.task, rng)
         self.plan_seconds.append(time.perf_counter() - start)
         return self.last.action
-
-
-def params_of(planner_cls: type[Planner], section: Mapping[str, Any]) -> PlannerParams:
-    """Validate a planner section's parameters (without ``name``) into its ``Params``.
-
-    Parameters
-    ----------
-    planner_cls : type of Planner
-    section : mapping
-        ``{name: ..., **params}``.
-
-    Returns
-    -------
-    PlannerParams
-        The validated parameters.
-
-    Raises
-    ------
-    casml.ConfigError
-        Naming ``planner.<field>``.
-    """
-    values = {k: v for k, v in section.items() if k != "name"}
-    try:
-        return planner_cls.Params(**values)
-    except ValidationError as exc:
-        raise ConfigError(issues_from_validation_error(exc, prefix="planner")) from None

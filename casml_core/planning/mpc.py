@@ -3,7 +3,7 @@
 Both MPC planners replan at every control step over a receding horizon:
 each iteration samples ``n_candidates`` action sequences around a mean plan,
 rolls all of them out through the dynamics together (one batch query per
-horizon step, :func:`casml.planning.base.rollout_returns`), scores them with
+horizon step, :func:`casml.planning.base.unroll_returns`), scores them with
 the task and moves the mean; the first action of the result is executed.
 The next step starts from the previous plan shifted by one step (warm
 start), its last action repeated.  The mean plan itself is always one of the
@@ -47,7 +47,7 @@ from casml.planning.base import (
     PlanResult,
     _CommonParams,
     action_box,
-    rollout_returns,
+    unroll_returns,
 )
 from casml.planning.base import Planner as _Planner
 
@@ -129,7 +129,7 @@ class _SamplingMPC(_Planner):
             noise = rng.standard_normal((p.n_candidates, p.horizon, len(low)))
             noise[0] = 0.0  # the mean plan itself
             candidates = np.clip(mean + std * noise, low, high)
-            returns, states, ok = rollout_returns(
+            returns, states, ok = unroll_returns(
                 dynamics,
                 task,
                 state,

@@ -27,7 +27,7 @@ a backend:
 from __future__ import annotations
 
 import copy
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 
     from casml.learner.protocols import SpaceInfo
 
-__all__ = ["GymStateOracle", "NaoSnapshotOracle", "PendulumDynamics", "make_oracle"]
+__all__ = ["CloneOracle", "GymStateOracle", "NaoSnapshotOracle", "PendulumDynamics", "make_oracle"]
 
 
 class PendulumDynamics(MarkovDynamics):
@@ -158,21 +158,114 @@ class PendulumDynamics(MarkovDynamics):
         return out, np.ones(len(states), dtype=bool)
 
 
-class GymStateOracle:
+class CloneOracle:
+    """Dynamics that step a clone of the simulator, restored to the episode's state.
+
+    What every oracle shares: :meth:`sync` keeps the episode's current state
+    (a subclass's :meth:`_capture`), and :meth:`unroll` restores it into the
+    clone before each action sequence (:meth:`_restore`) and steps the
+    clone through it (:meth:`_step`), until the sequence ends.
+
+    Attributes
+    ----------
+    space : casml.SpaceInfo
+        The simulator's spaces.
+    n_calls : int
+        Unroll calls (each steps every candidate through the horizon).
+    """
+
+    space: SpaceInfo
+    n_calls: int = 0
+    ends_at_until: ClassVar[bool] = True
+    """Whether ``until`` ends a sequence (else only the simulator's own end does)."""
+    _saved: Any = None
+
+    def _capture(self, backend: Any) -> Any:
+        raise NotImplementedError(f"{type(self).__name__}._capture")
+
+    def _restore(self, saved: Any) -> None:
+        raise NotImplementedError(f"{type(self).__name__}._restore")
+
+    def _step(self, action: NDArray) -> tuple[NDArray, bool]:
+        raise NotImplementedError(f"{type(self).__name__}._step")
+
+    def sync(self, backend: Any) -> None:
+        """Keep the episode's current state, which every sequence starts from.
+
+        Parameters
+        ----------
+        backend : casml.backends.Backend
+            The simulator the episode runs on.
+        """
+        self._saved = self._capture(backend)
+
+    def unroll(
+        self,
+        state: NDArray,
+        actions: NDArray,
+        rng: np.random.Generator,
+        successor: Successor,
+        until: Callable[[NDArray], NDArray] | None = None,
+    ) -> tuple[NDArray, NDArray]:
+        """Restore the synced state into the clone and step it through each sequence.
+
+        Parameters
+        ----------
+        state : ndarray of shape (state_dim,)
+            The current observation (the synced state is what starts each sequence).
+        actions : ndarray of shape (n, horizon, action_dim)
+            The candidate action sequences, one per row, in the actions' units.
+        rng : numpy.random.Generator
+            Unused (the clone's own noise, if any, continues its generator).
+        successor : {"sample", "mean"}
+            Unused.
+        until : callable, optional
+            ``until(states) -> bool``: a sequence ends there (not stepped
+            further), as it does where the simulator itself says it ended.
+
+        Returns
+        -------
+        states : ndarray of shape (n, horizon + 1, state_dim)
+            The states each sequence visited, the current one first; after its
+            end, the last one repeats.
+        ok : ndarray of bool, shape (n, horizon)
+            All True.
+        """
+        if self._saved is None:
+            raise RuntimeError(f"{type(self).__name__}.sync(backend) must come before unroll")
+        self.n_calls += 1
+        n, horizon, _ = actions.shape
+        out = np.empty((n, horizon + 1, len(state)))
+        out[:, 0] = state
+        for i in range(n):
+            self._restore(self._saved)
+            for t in range(horizon):
+                out[i, t + 1], ended = self._step(actions[i, t])
+                if ended or (
+                    self.ends_at_until and until is not None and until(out[i, t + 1][None])[0]
+                ):
+                    out[i, t + 2 :] = out[i, t + 1]
+                    break
+        return out, np.ones((n, horizon), dtype=bool)
+
+
+class GymStateOracle(CloneOracle):
     """A Gymnasium classic-control environment cloned through ``unwrapped.state``.
 
     Parameters
     ----------
     backend : casml.backends.gymnasium_env.GymnasiumBackend
         The episode's backend; a second environment of the same id and
-        ``kwargs`` is made for the rollouts.
+        ``kwargs`` is made for the unrolls.
 
     Attributes
     ----------
     space : casml.SpaceInfo
     n_calls : int
-        Rollout calls (each steps every candidate through the horizon).
+        Unroll calls (each steps every candidate through the horizon).
     """
+
+    ends_at_until = False  # the environment's own termination ends a sequence
 
     def __init__(self, backend: Any) -> None:
         import gymnasium
@@ -182,72 +275,21 @@ class GymStateOracle:
         params = backend.params
         self._env: Any = gymnasium.make(params.id, **params.kwargs).unwrapped
         self._env.reset(seed=0)
-        self._state: Any = None
         self._dtype = backend.env.action_space.dtype
         self._shape = backend.env.action_space.shape
 
-    def sync(self, backend: Any) -> None:
-        """Copy the episode's ``env.unwrapped.state``.
+    def _capture(self, backend: Any) -> Any:
+        return copy.deepcopy(backend.env.unwrapped.state)
 
-        Parameters
-        ----------
-        backend : casml.backends.gymnasium_env.GymnasiumBackend
-            The simulator the episode runs on.
-        """
-        self._state = copy.deepcopy(backend.env.unwrapped.state)
+    def _restore(self, saved: Any) -> None:
+        self._env.state = copy.deepcopy(saved)
 
-    def rollout(
-        self,
-        state: NDArray,
-        actions: NDArray,
-        rng: np.random.Generator,
-        successor: Successor,
-        until: Callable[[NDArray], NDArray] | None = None,
-    ) -> tuple[NDArray, NDArray]:
-        """Step a clone through each sequence from the synced state.
-
-        Parameters
-        ----------
-        state : ndarray of shape (state_dim,)
-            The current observation (the synced state is used to start).
-        actions : ndarray of shape (n, horizon, action_dim)
-            The candidate action sequences, one per row, in the actions' units.
-        rng : numpy.random.Generator
-            Unused.
-        successor : {"sample", "mean"}
-            Unused.
-        until : callable, optional
-            Unused: the environment's own termination ends a sequence.
-
-        Returns
-        -------
-        states : ndarray of shape (n, horizon + 1, state_dim)
-            The observations each sequence visited, the current one first.
-        ok : ndarray of bool, shape (n, horizon)
-            All True.
-        """
-        if self._state is None:
-            raise RuntimeError("GymStateOracle.sync(backend) must come before a rollout")
-        self.n_calls += 1
-        n, horizon, _ = actions.shape
-        out = np.empty((n, horizon + 1, len(state)))
-        out[:, 0] = state
-        env = self._env
-        for i in range(n):
-            env.state = copy.deepcopy(self._state)
-            ended = False
-            for t in range(horizon):
-                if ended:
-                    out[i, t + 1] = out[i, t]
-                    continue
-                command = actions[i, t].astype(self._dtype).reshape(self._shape)
-                obs, _, terminated, _, _ = env.step(command)
-                out[i, t + 1] = np.asarray(obs, dtype=float).reshape(-1)
-                ended = bool(terminated)
-        return out, np.ones((n, horizon), dtype=bool)
+    def _step(self, action: NDArray) -> tuple[NDArray, bool]:
+        obs, _, terminated, _, _ = self._env.step(action.astype(self._dtype).reshape(self._shape))
+        return np.asarray(obs, dtype=float).reshape(-1), bool(terminated)
 
 
-class NaoSnapshotOracle:
+class NaoSnapshotOracle(CloneOracle):
     """The Nao arm cloned by snapshots: a second backend, restored per sequence.
 
     Parameters
@@ -262,7 +304,7 @@ class NaoSnapshotOracle:
     ----------
     space : casml.SpaceInfo
     n_calls : int
-        Rollout calls (each steps every candidate through the horizon).
+        Unroll calls (each steps every candidate through the horizon).
     """
 
     def __init__(self, backend: Any, factory: Callable[[], Any]) -> None:
@@ -270,63 +312,15 @@ class NaoSnapshotOracle:
         self.n_calls = 0
         self._clone = factory()
         self._clone.reset(seed=0)
-        self._snapshot: Any = None
 
-    def sync(self, backend: Any) -> None:
-        """Take a snapshot of the episode's simulation.
+    def _capture(self, backend: Any) -> Any:
+        return backend.snapshot()
 
-        Parameters
-        ----------
-        backend : casml.backends.nao_arm.NaoArmBackend
-            The simulator the episode runs on.
-        """
-        self._snapshot = backend.snapshot()
+    def _restore(self, saved: Any) -> None:
+        self._clone.restore(saved)
 
-    def rollout(
-        self,
-        state: NDArray,
-        actions: NDArray,
-        rng: np.random.Generator,
-        successor: Successor,
-        until: Callable[[NDArray], NDArray] | None = None,
-    ) -> tuple[NDArray, NDArray]:
-        """Restore the snapshot into the clone and step it through each sequence.
-
-        Parameters
-        ----------
-        state : ndarray of shape (state_dim,)
-            The current state (the snapshot is what starts each sequence).
-        actions : ndarray of shape (n, horizon, action_dim)
-            The candidate action sequences, one per row, in the actions' units.
-        rng : numpy.random.Generator
-            Unused (the clone's servo noise continues the episode's generator).
-        successor : {"sample", "mean"}
-            Unused.
-        until : callable, optional
-            ``until(states) -> bool``: a sequence ends there (not stepped further).
-
-        Returns
-        -------
-        states : ndarray of shape (n, horizon + 1, state_dim)
-            The states each sequence visited, the current one first.
-        ok : ndarray of bool, shape (n, horizon)
-            All True.
-        """
-        if self._snapshot is None:
-            raise RuntimeError("NaoSnapshotOracle.sync(backend) must come before a rollout")
-        self.n_calls += 1
-        n, horizon, _ = actions.shape
-        out = np.empty((n, horizon + 1, len(state)))
-        out[:, 0] = state
-        clone = self._clone
-        for i in range(n):
-            clone.restore(self._snapshot)
-            for t in range(horizon):
-                out[i, t + 1] = clone.step(actions[i, t])
-                if until is not None and until(out[i, t + 1][None])[0]:
-                    out[i, t + 2 :] = out[i, t + 1]
-                    break
-        return out, np.ones((n, horizon), dtype=bool)
+    def _step(self, action: NDArray) -> tuple[NDArray, bool]:
+        return self._clone.step(action), False
 
     def close(self) -> None:
         """Close the clone."""

@@ -34,7 +34,7 @@ Conventions shared by every function:
   says which.
 * **3-D view**: only where three dimensions are positions, that is a
   ``position_dims`` triple given by the caller, or dimensions named ``x``,
-  ``y`` and ``z``, all three in metres (:func:`spatial_dims`).
+  ``y`` and ``z``, all three in metres (:func:`casml.utils.spaces.spatial_dims`).
 * **Time**: with ``step_seconds`` the step axis is in seconds (the Nao arm:
   0.02 s per step); without, in steps.
 * **Files**: ``formats=("png",)`` lists what to write, each beside ``path``
@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.metrics.paper import METRICS
+from casml.utils.spaces import spatial_dims
 
 __all__ = [
     "BANDS",
@@ -67,7 +68,6 @@ __all__ = [
     "failures_cases_vs_radius",
     "metrics_bar",
     "metrics_vs_radius",
-    "spatial_dims",
     "trajectory_comparison",
 ]
 
@@ -169,51 +169,6 @@ def _names_units(
                 f"{what} must have one entry per state dimension ({d}), got {len(values)}"
             )
     return names, units
-
-
-def spatial_dims(
-    state_names: Sequence[str],
-    state_units: Sequence[str | None] | None = None,
-    position_dims: Sequence[int] | None = None,
-) -> tuple[int, int, int] | None:
-    """The indices of the three position dimensions, or None when there are none.
-
-    Parameters
-    ----------
-    state_names : sequence of str
-        One name per state dimension.
-    state_units : sequence of str or None, optional
-        One unit per state dimension.
-    position_dims : sequence of 3 int, optional
-        The caller's choice, returned as given once checked.
-
-    Returns
-    -------
-    tuple of 3 int or None
-        ``position_dims`` if given; otherwise the indices of the dimensions
-        named ``x``, ``y`` and ``z`` when all three exist and are in metres;
-        otherwise None (no 3-D view).
-
-    Raises
-    ------
-    ValueError
-        If ``position_dims`` is not three distinct indices of state dimensions.
-    """
-    d = len(state_names)
-    if position_dims is not None:
-        dims = tuple(int(k) for k in position_dims)
-        if len(dims) != 3 or len(set(dims)) != 3 or not all(0 <= k < d for k in dims):
-            raise ValueError(
-                f"position_dims must be three distinct indices in [0, {d}), got {position_dims!r}"
-            )
-        return dims[0], dims[1], dims[2]
-    names = list(state_names)
-    units = list(state_units) if state_units is not None else [None] * d
-    if all(names.count(axis) == 1 for axis in "xyz"):
-        x, y, z = (names.index(axis) for axis in "xyz")
-        if all(units[k] == "m" for k in (x, y, z)):
-            return x, y, z
-    return None
 
 
 def _display(unit: str | None, table: Mapping[str, tuple[str, float]]) -> tuple[str | None, float]:
@@ -743,7 +698,7 @@ def trajectory_comparison(
         One unit per dimension; default none.  Metres are drawn in mm.
     position_dims : sequence of 3 int, optional
         The dimensions of the 3-D view; default: ``x``, ``y``, ``z`` in
-        metres if the names have them, else no 3-D view (:func:`spatial_dims`).
+        metres if the names have them, else no 3-D view (:func:`casml.utils.spaces.spatial_dims`).
     step_seconds : float, optional
         Seconds per step: the step axis is then in seconds.
     band : {"percentile", "minmax"}, default="percentile"

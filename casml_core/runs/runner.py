@@ -356,7 +356,7 @@ def _run_locked(
             recording,
             connect=rerun_cfg.get("connect"),
             metadata=space,
-            arm_links=_arm_links(space),
+            arm_links=_arm_links(resolved, pm.registry, space),
         )
         registered = pm.register(sink, RERUN_PLUGIN_NAME)
     try:
@@ -593,17 +593,21 @@ def _check_planned_size(
     raise ConfigError([ConfigIssue("experiment", message)], source="casml.run")
 
 
-def _arm_links(space: Mapping[str, Any] | None) -> Any:
-    """The Nao arm's links for the recording, when the states begin with its five joints."""
-    from casml.backends.nao_model import ARM_JOINTS
+def _arm_links(resolved: Mapping[str, Any], registry: Any, space: Any) -> Any:
+    """The robot's links for the recording, from the backend's own kinematics, or None.
 
-    names = tuple((space or {}).get("state_names") or ())
-    if names[: len(ARM_JOINTS)] != ARM_JOINTS:
-        return None  # hand positions alone do not fix the arm's pose
-    from casml.plugins.sinks.rerun import nao_arm_links
-
-    n = len(ARM_JOINTS)
-    return lambda states: nao_arm_links(np.asarray(states)[:, :n])
+    A backend class with ``link_points_for(space)`` (the Nao arm's) says
+    whether its states fix a pose; other runs record no links.
+    """
+    name = (resolved.get("backend") or {}).get("name")
+    if name is None:
+        return None
+    try:
+        cls = registry.load("backend", name, "backend.name")
+    except Exception:  # an unavailable simulator is reported when the backend is built
+        return None
+    link_points_for = getattr(cls, "link_points_for", None)
+    return link_points_for(space) if callable(link_points_for) else None
 
 
 def _files(result: RunResult) -> dict[str, Any]:

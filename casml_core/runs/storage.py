@@ -430,10 +430,6 @@ class UnitStore:
         _, npz_path = self._paths(unit)
         return self._load_npz(npz_path)
 
-    def finished_ids(self) -> list[str]:
-        """Ids of every unit with a sound record of this run's config, sorted."""
-        return self._finished(self.config_hash)
-
     def _finished(self, config_hash: str) -> list[str]:
         """Ids of the units whose records are sound under ``config_hash``, sorted."""
         if not self.units_dir.is_dir():

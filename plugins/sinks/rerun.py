@@ -44,7 +44,7 @@ entity path                                       content
 
 (3-D): only where three state dimensions are positions: dimensions named ``x``,
 ``y`` and ``z`` in metres, or the metadata's ``position_dims``
-(:func:`casml.runs.figures.spatial_dims`); a state without them is recorded as
+(:func:`casml.utils.spaces.spatial_dims`); a state without them is recorded as
 time series only.  ``<dim>`` is the dimension's name, escaped for an entity
 path.
 
@@ -84,7 +84,7 @@ import os
 import socket
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -93,10 +93,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casml.hooks.specs import hookimpl
-from casml.runs.figures import spatial_dims
 from casml.utils.files import TMP_MARKER
+from casml.utils.spaces import spatial_dims
 
-__all__ = ["ROLES", "RerunSink", "RerunStreamWarning", "nao_arm_links"]
+__all__ = ["ROLES", "RerunSink", "RerunStreamWarning"]
 
 ROLES = ("sampled", "reference", "approximated")
 """The roles of a trajectory (:func:`casml.hooks.specs.casml_trajectory`), in tab order."""
@@ -246,46 +246,6 @@ def _plot_scales(states: NDArray, candidates: NDArray, width: int) -> NDArray:
     span = np.nanmax(values, axis=0) - np.nanmin(values, axis=0)
     good = np.isfinite(span) & (span > 0)
     return np.where(good, -width / (4.0 * np.where(good, span, 1.0)), -1.0)
-
-
-def nao_arm_links(joint_angles: ArrayLike) -> NDArray:
-    """The Nao's left arm as link endpoints, by the arm model's forward kinematics.
-
-    For ``RerunSink(arm_links=...)`` when the states (or a part of them) are
-    the five arm joint angles; the hand positions alone do not fix the arm.
-
-    Parameters
-    ----------
-    joint_angles : array-like of shape (n_steps + 1, 5)
-        LShoulderPitch, LShoulderRoll, LElbowYaw, LElbowRoll, LWristYaw, rad.
-
-    Returns
-    -------
-    ndarray of shape (n_steps + 1, 7, 3)
-        Per step, the torso frame's origin, the five joints' origins and the
-        end effector, metres in the torso frame: one line strip from the torso
-        to the hand (joints that share an origin repeat a point).
-    """
-    from casml.backends.nao_model import load_arm_model
-
-    model = load_arm_model()
-    q = np.atleast_2d(np.asarray(joint_angles, dtype=float))
-    if q.shape[1] != model.n_joints:
-        raise ValueError(
-            f"joint_angles must have shape (n_steps + 1, {model.n_joints}), got {q.shape}"
-        )
-    # the arm cut after joint k, with its "effector" at joint k+1's origin: forward()
-    # of that chain is joint k+1's position, so the model's own kinematics gives every link
-    chains = [
-        replace(model, joints=model.joints[:k], effector_origin=model.joints[k].origin)
-        for k in range(model.n_joints)
-    ]
-    out = np.zeros((len(q), model.n_joints + 2, 3))
-    for t, angles in enumerate(q):
-        for k, chain in enumerate(chains):
-            out[t, k + 1] = chain.forward(angles[:k])
-        out[t, -1] = model.forward(angles)
-    return out
 
 
 class RerunSink:

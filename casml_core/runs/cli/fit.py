@@ -76,7 +76,7 @@ def _fit_run_config(
 ) -> tuple[list[Any], dict[str, Any], tuple[dict[str, Any], int], dict[str, Any]]:
     """Sample a run config's training data as its first unit does; its model section and seed."""
     from casml.errors import ConfigError, ConfigIssue
-    from casml.experiments.base import make_backend
+    from casml.experiments.base import backend_from_section
     from casml.experiments.paper import space_of
     from casml.schemas.loading import load_config
 
@@ -110,7 +110,7 @@ def _fit_run_config(
     _log.info("sampling the training data of unit %s of %s", unit.id, args.data)
     from threadpoolctl import threadpool_limits
 
-    backend = make_backend(unit.sections["backend"], registry)
+    backend = backend_from_section(unit.sections["backend"], registry)
     try:
         space = space_of(backend)
         with threadpool_limits(limits=1):

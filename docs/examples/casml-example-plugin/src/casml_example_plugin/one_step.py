@@ -52,9 +52,9 @@ from casml.experiments.base import (
     OutputContext,
     UnitOutcome,
     WorkUnit,
+    backend_from_section,
     build_model,
     int_seed,
-    make_backend,
     unit_seed,
 )
 from casml.experiments.paper import resolve_policy, space_of
@@ -163,7 +163,7 @@ class OneStep(ExperimentKind):
         super().check_units(units, registry)
         if not units:
             return
-        backend = make_backend(units[0].sections["backend"], registry)
+        backend = backend_from_section(units[0].sections["backend"], registry)
         try:
             action_dim = int(backend.action_dim)
             names = list(space_of(backend)["action_names"])
@@ -194,7 +194,7 @@ class OneStep(ExperimentKind):
         exp, instance = unit.sections["experiment"], int(unit.data["instance"])
         actions = np.asarray(unit.data["policy"], dtype=np.float64)
         noise = float(exp["action_noise"])
-        backend = make_backend(unit.sections["backend"], registry)
+        backend = backend_from_section(unit.sections["backend"], registry)
         try:
             space = space_of(backend)
             train_seq = unit_seed(unit.seed, STREAM_TRAIN, instance)
