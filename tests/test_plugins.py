@@ -331,8 +331,9 @@ def test_a_bare_model_loads_no_plugin(distributions, tmp_path):
         [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    n_cases, manager_imported, _ = done.stdout.split()
-    assert int(n_cases) >= 1 and manager_imported == "False"
+    n_cases, manager_imported, pluggy_imported = done.stdout.split()
+    assert int(n_cases) >= 1
+    assert manager_imported == "False" and pluggy_imported == "False"
 
 
 def test_duplicate_strategy_names_both_plugins(manager):
