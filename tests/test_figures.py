@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from casml.metrics.paper import METRICS
-from casml.runs import figures
+from casml.reports import figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NAO = {"state_names": ("x", "y", "z"), "state_units": ("m", "m", "m")}

@@ -43,7 +43,7 @@ DEPRECATED_ALIASES = {
 FORBIDDEN_EXTERNAL = {
     "casml.learner": ("pluggy", "mujoco", "pybullet", "rerun", "gymnasium"),
     "casml.registry": ("pluggy",),
-    "casml.utils": ("pluggy", "pydantic"),
+    "casml.utils": ("pluggy", "mujoco", "pybullet", "rerun"),
     "casml.errors": ("pluggy",),
 }
 """Third-party packages a part of casml never imports (at any depth of its own code)."""

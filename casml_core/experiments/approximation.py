@@ -19,11 +19,12 @@ from pydantic import Field
 from casml.experiments.base import OutputContext, WorkUnit
 from casml.experiments.paper import (
     MAX_ATTEMPTS,
-    N_INSTANCES_LIMIT,
     N_REFERENCE,
+    N_TRAIN,
     PaperExperiment,
     common_length,
     load_unit_arrays,
+    n_instances_field,
     width,
 )
 from casml.schemas.sections import ConfigInt, ConfigIntOrNone, Section
@@ -38,19 +39,10 @@ class ApproximationSection(Section):
     """Learn a policy's trajectories, approximate it, measure the error (paper, Figure 4)."""
 
     kind: Literal["approximation"] = Field(description="Experiment type: 'approximation'.")
-    n_instances: ConfigInt = Field(
-        50,
-        ge=1,
-        le=N_INSTANCES_LIMIT,
-        description="Model instances, each trained on its own simulator samples "
-        f"(1 to {N_INSTANCES_LIMIT:,}).",
+    n_instances: ConfigInt = n_instances_field(
+        "Model instances, each trained on its own simulator samples"
     )
-    n_train: ConfigInt = Field(
-        50,
-        ge=1,
-        le=100_000,
-        description="Simulator trajectories of the policy each instance learns (1 to 100,000).",
-    )
+    n_train: ConfigInt = N_TRAIN
     n_reference: ConfigIntOrNone = N_REFERENCE
     max_attempts: ConfigInt = MAX_ATTEMPTS
 
@@ -97,7 +89,7 @@ class Approximation(PaperExperiment):
         list of pathlib.Path
             The files written.
         """
-        from casml.runs import figures
+        from casml.reports import figures
 
         references, approximations = [], []
         for unit, record in zip(context.units, context.records, strict=True):
@@ -169,7 +161,7 @@ def paper_figures(
     -------
     list of pathlib.Path
     """
-    from casml.runs import figures
+    from casml.reports import figures
 
     fig_dir = context.output_dir / "figures"
     backend = context.config["backend"]["name"]

@@ -28,7 +28,7 @@ libraries single-threaded (:func:`threadpoolctl.threadpool_limits`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -48,6 +48,7 @@ __all__ = [
     "backend_from_section",
     "build_model",
     "int_seed",
+    "replay_trajectories",
     "unit_seed",
 ]
 
@@ -187,6 +188,11 @@ class ExperimentKind:
     name: ClassVar[str] = ""
     Section: ClassVar[type[BaseModel]] = BaseModel
     sections: ClassVar[tuple[str, ...]] = ("backend", "policies", "model")
+    unit_count_fields: ClassVar[tuple[str, ...]] = ()
+    """Section fields whose product is the number of units (a list counts its length):
+    how the runner sizes a plan before the kind makes it (see ``casml.runs.runner``)."""
+    trajectory_count_fields: ClassVar[tuple[str, ...]] = ()
+    """Section fields whose sum is the number of trajectories a unit holds."""
 
     # -- configuration ---------------------------------------------------------------
     def section(self, registry: Registry) -> type[BaseModel]:
@@ -352,7 +358,7 @@ class ExperimentKind:
             ``{"all": summary, "groups": {label: summary}}``
             (:func:`casml.runs.reporting.summarize`).
         """
-        from casml.runs.reporting import summarize
+        from casml.reports.summaries import summarize
 
         return summarize(records)
 
@@ -403,6 +409,34 @@ def build_model(section: Mapping[str, Any], registry: Registry, **kwargs: Any) -
         return from_config(section, registry=registry, **kwargs)
     params = {k: v for k, v in section.items() if k != "name"}
     return cls(**params, **kwargs)
+
+
+def replay_trajectories(
+    observers: Any, unit: str, role: str, trajectories: Iterable[tuple[NDArray, NDArray]]
+) -> None:
+    """Send a finished unit's trajectories of one role to the observers, in order.
+
+    What every kind's :meth:`ExperimentKind.replay` does with its sampled,
+    reference or planned trajectories (``candidates`` None: those are the
+    approximation's).
+
+    Parameters
+    ----------
+    observers : casml.hooks.manager.PluginManager
+        The hook facade.
+    unit : str
+        The unit's id.
+    role : str
+        ``"sampled"``, ``"reference"``, ``"approximated"`` (see
+        :data:`casml.plugins.sinks.rerun.ROLES`).
+    trajectories : iterable of (ndarray, ndarray)
+        ``(states, actions)`` of each, shapes (n_steps + 1, state_dim) and
+        (n_steps, action_dim); the ``index`` sent is its position.
+    """
+    for index, (states, actions) in enumerate(trajectories):
+        observers.trajectory(
+            unit=unit, role=role, index=index, states=states, actions=actions, candidates=None
+        )
 
 
 def backend_from_section(section: Mapping[str, Any], registry: Registry) -> Any:

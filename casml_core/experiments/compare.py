@@ -75,6 +75,7 @@ from casml.experiments.base import (
     backend_from_section,
     build_model,
     int_seed,
+    replay_trajectories,
     unit_seed,
 )
 from casml.experiments.paper import (
@@ -532,14 +533,7 @@ class Compare(PaperExperiment):
         """
         approx = arrays.get("approximated")
         if approx is not None and len(approx):
-            observers.trajectory(
-                unit=unit,
-                role="approximated",
-                index=0,
-                states=approx,
-                actions=arrays["actions"],
-                candidates=None,
-            )
+            replay_trajectories(observers, unit, "approximated", [(approx, arrays["actions"])])
         observers.unit_finished(unit=unit, record=dict(record))
 
     def summarize(self, records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -557,7 +551,7 @@ class Compare(PaperExperiment):
             holds ``model``, ``budget``, ``n_approximated``, ``n_parameters``
             and ``timings`` (``{"mean", "std"}`` of each phase, seconds).
         """
-        from casml.runs.reporting import summarize
+        from casml.reports.summaries import summarize
 
         summary = summarize(records)
         for label, group in summary["groups"].items():
@@ -725,7 +719,7 @@ def budget_curves(context: OutputContext, common: Mapping[str, float], path: Pat
     pathlib.Path
         The first file written.
     """
-    from casml.runs import figures
+    from casml.reports import figures
 
     plt = figures._pyplot()
     by_model = _by_model(context.records)

@@ -56,6 +56,7 @@ from casml.experiments.base import (
     WorkUnit,
     build_model,
     int_seed,
+    replay_trajectories,
     unit_seed,
 )
 from casml.experiments.paper import (
@@ -281,6 +282,9 @@ def load_dataset_unit(arrays: Mapping[str, NDArray]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- the kind
 class DatasetExperiment(ExperimentKind):
     """Learn from a recorded data set, approximate its held-out action sequences, measure."""
+
+    unit_count_fields = ("n_instances",)
+    trajectory_count_fields = ("n_train", "max_attempts")
 
     name = "dataset"
     Section = DatasetSection
@@ -586,15 +590,8 @@ class DatasetExperiment(ExperimentKind):
             The hook facade.
         """
         data = load_dataset_unit(arrays)
-        for k, states in enumerate(data["reference"]):
-            observers.trajectory(
-                unit=unit,
-                role="reference",
-                index=k,
-                states=states,
-                actions=data["actions"][: len(states) - 1],
-                candidates=None,
-            )
+        reference = ((s, data["actions"][: len(s) - 1]) for s in data["reference"])
+        replay_trajectories(observers, unit, "reference", reference)
         replay_approximation(unit, record, data, observers)
 
     def csv_columns(self) -> tuple[str, ...]:
@@ -632,7 +629,7 @@ class DatasetExperiment(ExperimentKind):
         list of pathlib.Path
             The files written (none for a run without units).
         """
-        from casml.runs import figures
+        from casml.reports import figures
 
         if not context.records:
             return []

@@ -167,7 +167,7 @@ class Generalization(PaperExperiment):
             The files written.
         """
         from casml.experiments.approximation import paper_figures
-        from casml.runs import figures
+        from casml.reports import figures
 
         references: list[NDArray] = []
         approximations = []

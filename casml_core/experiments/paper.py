@@ -50,6 +50,7 @@ from casml.experiments.base import (
     backend_from_section,
     build_model,
     int_seed,
+    replay_trajectories,
     unit_seed,
 )
 
@@ -60,9 +61,11 @@ __all__ = [
     "MAX_ATTEMPTS",
     "N_INSTANCES_LIMIT",
     "N_REFERENCE",
+    "N_TRAIN",
     "PaperExperiment",
     "common_length",
     "load_unit_arrays",
+    "n_instances_field",
     "replay_approximation",
     "resolve_policy",
     "space_of",
@@ -86,6 +89,33 @@ N_REFERENCE: Any = Field(
 )
 N_INSTANCES_LIMIT = 100_000
 """Upper bound of ``n_instances`` / ``n_approximations``: a plan stays listable."""
+
+N_TRAIN: Any = Field(
+    50,
+    ge=1,
+    le=100_000,
+    description="Simulator trajectories of the policy each instance learns (1 to 100,000).",
+)
+
+
+def n_instances_field(description: str) -> Any:
+    """The ``n_instances`` field of a paper kind's section: 50 by default, 1 to the limit.
+
+    Parameters
+    ----------
+    description : str
+        What an instance is in the kind, without the range (appended here).
+
+    Returns
+    -------
+    pydantic.fields.FieldInfo
+    """
+    return Field(
+        50,
+        ge=1,
+        le=N_INSTANCES_LIMIT,
+        description=f"{description} (1 to {N_INSTANCES_LIMIT:,}).",
+    )
 
 
 def width(n: int) -> int:
@@ -355,6 +385,9 @@ class PaperExperiment(ExperimentKind):
     (n_steps, action_dim)) and ``train_policies`` (a tuple of action
     sequences; empty when the unit learns ``policy`` itself).
     """
+
+    unit_count_fields = ("n_instances", "n_approximations", "radii")
+    trajectory_count_fields = ("n_train", "n_reference", "max_attempts")
 
     sections: ClassVar[tuple[str, ...]] = ("backend", "policies", "model")
 
@@ -772,20 +805,10 @@ class PaperExperiment(ExperimentKind):
             The hook facade.
         """
         data = load_unit_arrays(arrays)
-        for k, (states, actions) in enumerate(data["sampled"]):
-            observers.trajectory(
-                unit=unit, role="sampled", index=k, states=states, actions=actions, candidates=None
-            )
+        replay_trajectories(observers, unit, "sampled", data["sampled"])
         if not data["reference_is_sampled"]:
-            for k, states in enumerate(data["reference"]):
-                observers.trajectory(
-                    unit=unit,
-                    role="reference",
-                    index=k,
-                    states=states,
-                    actions=data["actions"],
-                    candidates=None,
-                )
+            reference = ((states, data["actions"]) for states in data["reference"])
+            replay_trajectories(observers, unit, "reference", reference)
         replay_approximation(unit, record, data, observers)
 
     def csv_columns(self) -> tuple[str, ...]:

@@ -18,9 +18,10 @@ from casml.errors import ConfigError, ConfigIssue
 from casml.experiments.base import OutputContext, WorkUnit
 from casml.experiments.paper import (
     MAX_ATTEMPTS,
-    N_INSTANCES_LIMIT,
     N_REFERENCE,
+    N_TRAIN,
     PaperExperiment,
+    n_instances_field,
     width,
 )
 from casml.schemas.sections import ConfigInt, ConfigIntOrNone, Section, strict_scalars
@@ -43,18 +44,8 @@ class RadiusSweepSection(Section):
         description="Retrieval radii to sweep, in the state's units (metres for the Nao arm; "
         "each > 0, 1 to 1,000 of them); each replaces model.retrieval.radius in turn.",
     )
-    n_instances: ConfigInt = Field(
-        50,
-        ge=1,
-        le=N_INSTANCES_LIMIT,
-        description=f"Model instances per radius (1 to {N_INSTANCES_LIMIT:,}).",
-    )
-    n_train: ConfigInt = Field(
-        50,
-        ge=1,
-        le=100_000,
-        description="Simulator trajectories of the policy each instance learns (1 to 100,000).",
-    )
+    n_instances: ConfigInt = n_instances_field("Model instances per radius")
+    n_train: ConfigInt = N_TRAIN
     n_reference: ConfigIntOrNone = N_REFERENCE
     max_attempts: ConfigInt = MAX_ATTEMPTS
 
@@ -163,7 +154,7 @@ class RadiusSweep(PaperExperiment):
             The files written.
         """
         from casml.experiments.approximation import figure_space, policy_label
-        from casml.runs import figures
+        from casml.reports import figures
 
         fig_dir = context.output_dir / "figures"
         backend = context.config["backend"]["name"]

@@ -36,8 +36,9 @@ import numpy as np
 
 from casml.errors import CasmlError
 from casml.experiments.base import ExperimentKind, OutputContext, WorkUnit
+from casml.reports.summaries import summarize
 from casml.runs.executor import PluginSpec, execute, uses_processes
-from casml.runs.reporting import summarize, write_csvs, write_results
+from casml.runs.reporting import write_csvs, write_results
 from casml.runs.storage import UnitStore
 from casml.utils.hashing import config_hash
 
@@ -466,22 +467,22 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------- plan size
-_UNIT_FIELDS = ("n_instances", "n_approximations", "radii")
-_TRAJECTORY_FIELDS = ("n_train", "n_reference", "max_attempts")
-
-
 def planned_bytes(
     config: Mapping[str, Any],
     n_units: int | None = None,
     inputs: Sequence[Any] = (),
     state_dim: int | None = None,
+    *,
+    kind: Any = None,
 ) -> tuple[int, str]:
     """The bytes of trajectory states a plan holds, and how they were counted.
 
     ``n_units × trajectories × (n_steps + 1) × state_dim × 8`` bytes, where
-    a unit's trajectories are ``experiment.n_train`` (or one per
-    ``policies.train`` policy) ``+ experiment.n_reference + experiment.max_attempts``
-    (the fields the config has), ``n_steps`` is the longest policy: a random
+    a unit's trajectories are the sum of the kind's
+    :attr:`~casml.experiments.ExperimentKind.trajectory_count_fields` (the
+    paper's kinds: ``experiment.n_train`` (or one per ``policies.train``
+    policy) ``+ experiment.n_reference + experiment.max_attempts``; the fields
+    the config has), ``n_steps`` is the longest policy: a random
     policy's ``n_steps``, or the longest action sequence among ``inputs``
     (the kind's :meth:`~casml.experiments.ExperimentKind.hashed_arrays`, the
     policies' actions), and ``state_dim`` the backend's (1 when unknown).
@@ -492,13 +493,17 @@ def planned_bytes(
         The resolved run config.
     n_units : int, optional
         Units of the plan.  Default: counted from the config, before there is
-        a plan: the product of ``experiment.n_instances``, the number of
-        ``experiment.radii`` and ``experiment.n_approximations`` (those
-        present; 1 when none is).
+        a plan: the product of the kind's
+        :attr:`~casml.experiments.ExperimentKind.unit_count_fields` (the
+        paper's: ``experiment.n_instances``, the number of
+        ``experiment.radii`` and ``experiment.n_approximations``; those
+        present, 1 when none is).
     inputs : sequence of ndarray, optional
         Action sequences of shape (n_steps, action_dim).
     state_dim : int or None, optional
         The backend's state dimension; None counts 1.
+    kind : type of casml.experiments.ExperimentKind, optional
+        The experiment kind; default: the built-in one ``experiment.kind`` names.
 
     Returns
     -------
@@ -508,14 +513,21 @@ def planned_bytes(
     """
     experiment = config.get("experiment") or {}
     policies = config.get("policies") or {}
+    if kind is None:
+        from casml.registry import builtin_registry
+
+        kind = builtin_registry().load("experiment", str(experiment.get("kind")), "experiment.kind")
+    unit_count_fields = kind.unit_count_fields
+    trajectory_count_fields = kind.trajectory_count_fields
     terms: list[str] = []
     n_traj = 0
-    for key in _TRAJECTORY_FIELDS:
+    for key in trajectory_count_fields:
         value = experiment.get(key)
         if isinstance(value, int) and not isinstance(value, bool):
             n_traj += value
             terms.append(f"experiment.{key} {value:,}")
-    if "n_train" not in experiment and policies.get("train"):
+    trains = "n_train" in trajectory_count_fields and "n_train" not in experiment
+    if trains and policies.get("train"):
         n_traj += len(policies["train"])
         terms.append(f"policies.train {len(policies['train']):,}")
     n_traj = max(n_traj, 1)
@@ -531,10 +543,10 @@ def planned_bytes(
         if length > steps:
             steps, step_field = length, "the policies' actions"
     dim = state_dim if state_dim is not None else 1
-    unit_fields = [f"experiment.{k}" for k in _UNIT_FIELDS if k in experiment]
+    unit_fields = [f"experiment.{k}" for k in unit_count_fields if k in experiment]
     if n_units is None:
         n_units = 1
-        for key in _UNIT_FIELDS:
+        for key in unit_count_fields:
             value = experiment.get(key)
             if isinstance(value, list):
                 n_units *= len(value)
@@ -577,8 +589,9 @@ def _check_planned_size(
             declared = None
         if isinstance(declared, int) and not isinstance(declared, bool) and declared > 0:
             state_dim = declared
+    kind = registry.load("experiment", resolved["experiment"]["kind"], "experiment.kind")
     total, formula = planned_bytes(
-        resolved, None if units is None else len(units), inputs, state_dim
+        resolved, None if units is None else len(units), inputs, state_dim, kind=kind
     )
     if total <= PLANNED_BYTES_LIMIT:
         return

@@ -15,6 +15,7 @@ from casml.experiments.base import (
     UnitOutcome,
     WorkUnit,
     backend_from_section,
+    replay_trajectories,
 )
 
 if TYPE_CHECKING:
@@ -229,10 +230,8 @@ class Planning(ExperimentKind):
             The hook facade.
         """
         data = load_planning_unit(arrays)
-        for e, (states, actions) in enumerate(zip(data["states"], data["actions"], strict=True)):
-            observers.trajectory(
-                unit=unit, role="sampled", index=e, states=states, actions=actions, candidates=None
-            )
+        episodes = zip(data["states"], data["actions"], strict=True)
+        replay_trajectories(observers, unit, "sampled", episodes)
         position = {int(e): i for i, e in enumerate(data["episode"])}
         for kept in data["plans"]:
             observers.plans(
