@@ -180,7 +180,7 @@ def test_the_planned_size_is_checked_before_any_work(tmp_path: Path, seed: int) 
 
 
 def test_planned_bytes_counts_units_trajectories_states_and_dimensions() -> None:
-    from casml.runs.runner import planned_bytes
+    from casml.runs.plan_size import planned_bytes
 
     config = tiny_config(0, experiment__n_reference=5)
     total, formula = planned_bytes(config, 3, state_dim=3)
