@@ -81,7 +81,7 @@ def test_knn_ties_with_many_queries_use_the_tail_tree():
     points = rng.integers(-4, 5, size=(900, 3))
     queries = rng.integers(-5, 6, size=(200, 3)).astype(float)
     index = build(points, threshold=256)
-    assert index.uses_tree and len(index) > index._n_tree  # a tree and a tail
+    assert index.uses_tree and len(index) > index._n_indexed  # a tree and a tail
     for k in (1, 3, 7, 40):
         qi, pi = index.nearest_batch(queries, k)
         assert index._tail_tree is not None
@@ -162,7 +162,7 @@ def test_ball_on_small_grids_matches_brute_force(data, k, jumps):
         walk(points, queries, [k] * len(queries))
 
 
-def test_ball_is_dropped_when_the_tree_takes_over_and_after_rescaling():
+def test_ball_survives_the_switch_to_blocks_and_is_dropped_after_rescaling():
     rng = np.random.default_rng(9)
     index = NeighborIndex(3, brute_force_threshold=1500)
     points = rng.uniform(0, 1, size=(1400, 3))
@@ -173,13 +173,16 @@ def test_ball_is_dropped_when_the_tree_takes_over_and_after_rescaling():
     assert index._ball is not None
     index.set_scale(np.array([1.0, 2.0, 4.0]), points)
     assert index._ball is None
-    for p in rng.uniform(0, 1, size=(100, 3)):
-        points = np.vstack([points, p])
-        index.add(p)
-        index.nearest(q, 3)
-    assert index.uses_tree and index._ball is None
     scaled = points / [1.0, 2.0, 4.0]
-    np.testing.assert_array_equal(index.nearest(q, 3), reference_nearest(scaled, q / [1, 2, 4], 3))
+    for p in rng.uniform(0, 1, size=(200, 3)):
+        points = np.vstack([points, p])
+        scaled = points / [1.0, 2.0, 4.0]
+        index.add(p)
+        np.testing.assert_array_equal(
+            index.nearest(q, 3), reference_nearest(scaled, q / [1, 2, 4], 3)
+        )
+    assert index.uses_tree and index._ball is not None  # kept complete across the switch
+    assert index._ball.served > 100
 
 
 def test_random_queries_back_off_from_building_balls():
@@ -228,7 +231,7 @@ def test_exact_radius_points_are_found_in_the_tree_and_in_the_tail(n_queries):
     assert index.uses_tree
     expected = np.flatnonzero(np.sqrt((points**2).sum(axis=1)) <= r)
     np.testing.assert_array_equal(expected, [0, 1, 2, 3, 306, 307, 308, 309])
-    assert index._n_tree <= 306  # the second sphere is in the scanned tail
+    assert index._n_indexed <= 306  # the second sphere is in the scanned tail
     np.testing.assert_array_equal(index.within(np.zeros(3), r), expected)
     qi, pi = index.within_batch(np.zeros((n_queries, 3)), r)
     np.testing.assert_array_equal(pi, np.tile(expected, n_queries))
@@ -245,7 +248,7 @@ def test_tail_borderline_points_are_checked_at_their_own_index():
     tail = np.array([far, far, [r, 0.0], [np.nextafter(r, 1), 0.0]])
     points = np.vstack([head, tail])
     index = build(points, threshold=64)
-    assert index._n_tree == 64
+    assert index._n_indexed == 64
     q = np.zeros(2)
     np.testing.assert_array_equal(index.within(q, r), [3, 66])
     np.testing.assert_array_equal(index.within_batch(q[None], r)[1], [3, 66])

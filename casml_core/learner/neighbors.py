@@ -7,30 +7,41 @@ expanded squared distance ``|p|² - 2 p·q`` of every point is one
 matrix-vector product with ``[q, 1]`` (and of a block of queries one matrix
 product).  Below ``brute_force_threshold`` points that vectorised scan is the
 fastest radius search (``bench/bench_neighbors.py``: the scan wins up to
-about 20,000 3-D points, k-nearest queries break even near 8,000); above it, a
-:class:`scipy.spatial.cKDTree` covers a frozen prefix of the points and the
-scan covers the tail added since (:attr:`NeighborIndex.uses_tree`).  The tree
-is rebuilt only when the tail outgrows ``max(brute_force_threshold, n_tree //
-4)``: amortised O(log n) work per insert.  Batch queries use the tree too:
-one vectorised ``query_ball_point`` or ``query`` call for all queries; the
-tail is scanned block by block, or, for a batch of 64 queries or more, served
-by a second KD-tree built over it and kept until the next insert (building it
-costs about what 70 scans of the tail cost).
+about 20,000 3-D points, k-nearest queries break even near 8,000).  From
+there on, the index is *logarithmic* (Bentley and Saxe's logarithmic method):
+the points ``0..n_indexed-1`` are covered by a few static
+:class:`scipy.spatial.cKDTree` *blocks* of consecutive points, their sizes
+falling from the oldest block to the newest, and the points added since, at
+most ``min(brute_force_threshold, 1024)`` of them, wait in a *buffer* that
+every query scans (:attr:`NeighborIndex.uses_tree`).  When the buffer is
+full it becomes the newest block, and while the block before it is not
+larger, the two are merged into one (a tree rebuilt over both): the sizes
+behave like the digits of a binary counter, so there are at most
+``log2(n / buffer) + 1`` blocks and each point is rebuilt into a tree
+O(log n) times, an amortised O(log² n) per insert whatever n.  A query visits
+every block and the buffer: O(log n) tree queries, never a scan of O(n)
+points.  Batch queries use the blocks too: one vectorised
+``query_ball_point`` or ``query`` call per block for all queries; the buffer
+is scanned block by block, or, for a batch of 64 queries or more, served by a
+KD-tree built over it and kept until the next insert (building it costs
+about what 70 scans of it cost).
 
-Single k-nearest queries of the scan (below the threshold, from 1,024
-points) keep a *ball* (:class:`_Ball`, a Verlet list): the points within a
-radius of a recent query, a few hundred of the thousands, kept complete as
-points are added.  Consecutive queries along a trajectory are close, so the
-next query is answered from the ball alone whenever the triangle inequality
-proves that no point outside it can be among its k nearest; otherwise (a jump)
-every point is scanned and a new ball is built around the query.  Queries that
-keep jumping back off from building balls.
+Single k-nearest queries from 1,024 points keep a *ball* (:class:`_Ball`,
+a Verlet list): the points within a radius of a recent query, a few hundred
+of the thousands or millions, kept complete as points are added.
+Consecutive queries along a trajectory are close, so the next query is
+answered from the ball alone whenever the triangle inequality proves that no
+point outside it can be among its k nearest; otherwise (a jump) the query
+is answered by a scan of every point (below the threshold) or by the blocks
+and the buffer (above), and a new ball is built around it (from that scan,
+or by one ball query per block).  Queries that keep jumping back off from
+building balls.
 
 With a per-dimension :attr:`NeighborIndex.scale`, points and queries are
 divided by it before anything is measured (retrieval's ``state_scale``).
 
 Every query is exact, whatever path serves it (scan, warm-started scan, ball,
-tree and tail, single or batch), and all paths return the same answer:
+blocks and buffer, single or batch), and all paths return the same answer:
 
 - The *distance* of a point ``p`` to a query ``q`` is
   ``sqrt(sum_j (p_j - q_j) ** 2)``, the squares summed in dimension order
@@ -87,10 +98,20 @@ _RANK_AT_MOST = 128
 _BALL_MIN_POINTS = 1024
 _BALL_KTH = 3.0
 _BALL_STEPS = 3.0
+# Above the threshold, a step this many times the walk's last step is a jump: the ball
+# around the query is then sized from the walk's step, not from the jump.
+_JUMP = 8.0
+# Above the threshold, balls are kept near this many points (their radius adapts), and
+# their radius never shrinks below kth + this factor times its usual margin.
+_BALL_POINTS = 1024
+_BALL_MIN_REACH = 1.0 / 64.0
 # A ball holding more than this fraction of the points is not worth keeping.
 _BALL_MAX_FRACTION = 0.25
 # At most this many full scans in a row build no ball after balls that served nothing.
 _BALL_MAX_WAIT = 31
+# Above the brute-force threshold, the buffer of unindexed points holds at most this many
+# (and at most the threshold): it is scanned by every query the ball does not answer.
+_BUFFER = 1024
 
 
 class NeighborIndex:
@@ -101,8 +122,9 @@ class NeighborIndex:
     dim : int
         Dimension of a point.
     brute_force_threshold : int, default=16384
-        Below this many points, queries scan all points; above it, a KD-tree
-        over a frozen prefix serves them.
+        Below this many points, queries scan all points; from it on, KD-tree
+        blocks of the logarithmic method serve them, with a buffer of at most
+        ``min(brute_force_threshold, 1024)`` points scanned.
     capacity : int, default=256
         Points allocated up front.
     """
@@ -115,9 +137,11 @@ class NeighborIndex:
         self._points = np.empty((capacity, dim))
         self._aug = np.empty((dim + 1, capacity))  # rows: -2 p_x, ..., -2 p_d, |p|^2
         self._n = 0
-        self._tree: cKDTree | None = None
-        self._n_tree = 0
-        # batch queries only: a tree over the tail, valid while (n_tree, n) is unchanged
+        # the logarithmic method: (first point, KD-tree) of consecutive blocks covering the
+        # points 0..n_indexed-1, sizes not increasing; the buffer n_indexed..n-1 is scanned
+        self._blocks: list[tuple[int, cKDTree]] = []
+        self._n_indexed = 0
+        # batch queries only: a tree over the buffer, valid while (n_indexed, n) is unchanged
         self._tail_tree: cKDTree | None = None
         self._tail_span = (0, 0)
         self._query = np.ones(dim + 1)  # [q, 1], reused by single queries
@@ -129,14 +153,18 @@ class NeighborIndex:
         self._last_kth = 0.0  # an upper bound of the last answer's k-th distance
         self._ball_wait = 0  # full scans without a ball after the next failed one
         self._ball_skip = 0  # full scans still to go without a ball
+        self._walk = 0.0  # above the threshold: the last step between queries not a jump
+        self._ball_reach = 1.0  # above the threshold: the ball's radius factor f
 
     # -- maintenance ---------------------------------------------------------
     def add(self, point: NDArray) -> None:
-        """Insert one point in amortised O(1) time.
+        """Insert one point in amortised O(log² n) time.
 
-        Storage doubles when full, and the KD-tree (above
-        ``brute_force_threshold`` points) is rebuilt only when the points
-        added since its last build outgrow a quarter of it.
+        Storage doubles when full.  From ``brute_force_threshold`` points
+        on, the point joins the buffer; a full buffer becomes a KD-tree
+        block, merged with the blocks before it that are not larger (the
+        logarithmic method), so each point is built into a tree O(log n)
+        times in all.
 
         Parameters
         ----------
@@ -162,12 +190,23 @@ class NeighborIndex:
         self._n = n = n + 1
         if n < self.brute_force_threshold:
             return
-        self._ball = None  # the tree serves k-nearest queries from now on
-        tail = n - self._n_tree
-        if self._tree is None or tail > max(self.brute_force_threshold, self._n_tree // 4):
-            self._tree = cKDTree(self._points[:n].copy())
-            self._n_tree = n
-            self._tail_tree = None
+        if not self._blocks or n - self._n_indexed >= min(self.brute_force_threshold, _BUFFER):
+            self._flush()
+
+    def _flush(self) -> None:
+        """Turn the buffer into the newest block and merge it like a binary counter.
+
+        While the block before the newest is not larger than it, the two are
+        replaced by one tree over both (they hold consecutive points), so the
+        block sizes fall from the oldest to the newest.
+        """
+        blocks, n = self._blocks, self._n
+        lo = self._n_indexed
+        while blocks and blocks[-1][1].n <= n - lo:
+            lo = blocks.pop()[0]
+        blocks.append((lo, _tree(self._points[lo:n])))
+        self._n_indexed = n
+        self._tail_tree = None
 
     def __len__(self) -> int:
         return self._n
@@ -190,8 +229,8 @@ class NeighborIndex:
     def set_scale(self, scale: NDArray | None, points: NDArray) -> None:
         """Measure distances in ``x / scale`` from now on, re-indexing every point.
 
-        O(n) work: the stored points are rebuilt from ``points`` (the KD-tree
-        too, above the threshold) and the warm starts are dropped.
+        O(n log n) work: the stored points are rebuilt from ``points`` (above
+        the threshold, into one KD-tree block) and the warm starts are dropped.
 
         Parameters
         ----------
@@ -214,17 +253,18 @@ class NeighborIndex:
         self._aug[: self.dim, :n] = scaled.T
         self._aug[: self.dim, :n] *= -2.0
         self._aug[self.dim, :n] = _sq_norms(scaled)
-        self._tree = None
-        self._n_tree = 0
+        self._blocks = []
+        self._n_indexed = 0
         self._tail_tree = None
         self._tail_span = (0, 0)
         if n >= self.brute_force_threshold:
-            self._tree = cKDTree(self._points[:n].copy())
-            self._n_tree = n
+            self._flush()
         self._last_knn = None
         self._last_query = None
         self._ball = None
         self._ball_wait = self._ball_skip = 0
+        self._walk = 0.0
+        self._ball_reach = 1.0
 
     def rebuild(self, points: NDArray) -> None:
         """Replace every indexed point by ``points`` (O(n) work, one rebuild).
@@ -258,8 +298,8 @@ class NeighborIndex:
     def uses_tree(self) -> bool:
         """Whether a KD-tree currently serves the queries (read-only).
 
-        True once the index holds ``brute_force_threshold`` points: the tree
-        then covers a frozen prefix and a scan covers the points added since.
+        True once the index holds ``brute_force_threshold`` points: KD-tree
+        blocks then cover all but the last few points, which a scan covers.
         While False, every query scans all points, and the dense
         :meth:`within_mask` costs what :meth:`within_batch` costs; while True,
         :meth:`within_batch` and :meth:`nearest_batch` are the fast batch
@@ -268,9 +308,9 @@ class NeighborIndex:
         Returns
         -------
         bool
-            True when a KD-tree is built.
+            True when KD-tree blocks are built.
         """
-        return self._tree is not None
+        return bool(self._blocks)
 
     # -- single queries --------------------------------------------------------
     def _within_scan(self, lo: int, q: NDArray, radius: float) -> NDArray:
@@ -306,15 +346,26 @@ class NeighborIndex:
             return _EMPTY
         if self._scale is not None:
             q = q / self._scale
-        if self._tree is None:
+        if not self._blocks:
             return self._within_scan(0, q, radius)
-        head = np.asarray(
-            self._tree.query_ball_point(q, radius * (1 + _SLACK) + _TINY), dtype=np.intp
-        )
-        head.sort()
-        return np.concatenate(
-            [self._exact_within(head, q, radius), self._within_scan(self._n_tree, q, radius)]
-        )
+        parts = [self._exact_within(head, q, radius) for head in self._block_balls(q, radius)]
+        parts.append(self._within_scan(self._n_indexed, q, radius))
+        return np.concatenate(parts)
+
+    def _block_balls(self, q: NDArray, radius: float) -> list[NDArray]:
+        """Per block, ascending, its points within ``radius`` of ``q`` (and a few beyond).
+
+        A superset: the radius is widened by the rounding slack, so every
+        point at distance ``radius`` or less is found.
+        """
+        reach = radius * (1 + _SLACK) + _TINY
+        found = []
+        for lo, tree in self._blocks:
+            inside = np.asarray(tree.query_ball_point(q, reach), dtype=np.intp)
+            inside.sort()
+            inside += lo
+            found.append(inside)
+        return found
 
     @staticmethod
     def _tied_with_kth(d2: NDArray, k: int, qq: float) -> NDArray:
@@ -329,18 +380,28 @@ class NeighborIndex:
             return np.arange(lo, self._n)
         return self._tied_with_kth(self._expanded(q, lo), k, qq) + lo
 
-    def _tree_knn(self, q: NDArray, k: int) -> NDArray:
-        """Tree points that may be among their k nearest to ``q``, ties included."""
-        assert self._tree is not None
-        n_tree = self._n_tree
-        if k >= n_tree:
-            return np.arange(n_tree)
-        dist, idx = self._tree.query(q, k=k + 1)
+    def _blocks_knn(self, q: NDArray, k: int) -> NDArray:
+        """Points of the blocks and the buffer that may be among the k nearest to ``q``.
+
+        Each block's k nearest with every point tied with its k-th, and the
+        buffer's (a scan): a superset of the k nearest of all, ties included.
+        """
+        parts = [self._tree_knn(tree, lo, q, k) for lo, tree in self._blocks]
+        parts.append(self._scan_knn(q, k, self._n_indexed, float(q @ q)))
+        return np.concatenate(parts)
+
+    @staticmethod
+    def _tree_knn(tree: cKDTree, lo: int, q: NDArray, k: int) -> NDArray:
+        """Points of ``tree`` (from ``lo``) maybe among the k nearest to ``q``, ties included."""
+        size = tree.n
+        if k >= size:
+            return np.arange(lo, lo + size)
+        dist, idx = tree.query(q, k=k + 1)
         radius = float(dist[k - 1]) * (1 + 2 * _SLACK) + _TINY
         if dist[k] > radius:  # nothing tied with the k-th
-            return np.asarray(idx[:k], dtype=np.intp)
-        ball = np.asarray(self._tree.query_ball_point(q, radius), dtype=np.intp)
-        return np.union1d(np.asarray(idx[:k], dtype=np.intp), ball)
+            return np.asarray(idx[:k], dtype=np.intp) + lo
+        ball = np.asarray(tree.query_ball_point(q, radius), dtype=np.intp)
+        return np.union1d(np.asarray(idx[:k], dtype=np.intp), ball) + lo
 
     def _rank(self, q: NDArray, cand: NDArray, k: int) -> NDArray:
         """The first ``k`` distinct ``cand`` by (distance, index)."""
@@ -381,13 +442,17 @@ class NeighborIndex:
         are ranked by (distance, index), the distance being computed the same
         way as in :meth:`nearest_batch`, so both return the same points.
 
-        Consecutive queries along a trajectory are close.  Below the
-        threshold, a query is first answered from the ball of points around
-        a recent one (see :class:`_Ball`) when that is provably exact; else
-        the scan starts from the previous answer: its k points are still
-        there (points are only ever added), so the k-th distance of ``q`` is
-        at most the largest of theirs, and only the few points inside that
-        bound are ranked.  The result is the same as without either.
+        Consecutive queries along a trajectory are close.  A query is first
+        answered from the ball of points around a recent one (see
+        :class:`_Ball`) when that is provably exact.  Else, below the
+        threshold, the scan starts from the previous answer: its k points
+        are still there (points are only ever added), so the k-th distance
+        of ``q`` is at most the largest of theirs, and only the few points
+        inside that bound are ranked.  Above it, a new ball around ``q``
+        of a radius beyond that bound, gathered by one ball query per block,
+        holds the answer; after a jump (a step much longer than the walk's
+        last ones), every block is asked for its k nearest instead.  The
+        result is the same whatever the path.
 
         Parameters
         ----------
@@ -408,15 +473,11 @@ class NeighborIndex:
             q = q / self._scale
         if k >= n:
             return self._rank(q, np.arange(n), k)
-        if self._tree is not None:
-            cand = self._tree_knn(q, k)
-            if n > self._n_tree:
-                cand = np.concatenate([cand, self._scan_knn(q, k, self._n_tree, float(q @ q))])
-            return self._rank(q, cand, k)
         query = q.tolist()
         qq = math.hypot(*query) ** 2  # |q|², a scale for the rounding bands only
         last_query, self._last_query = self._last_query, query
         step = 0.0 if last_query is None else math.dist(query, last_query)
+        walk, self._walk = self._walk, step  # after a jump, doubled below
         last, bound = self._last_knn, None
         if last is not None and len(last) == k:
             # the last answer's k points are within (its k-th distance + step) of q
@@ -426,6 +487,12 @@ class NeighborIndex:
                 if result is not None:
                     self._last_knn = result
                     return result
+        if self._blocks:
+            jump = walk > 0.0 and step > _JUMP * walk
+            if jump:
+                self._walk = 2.0 * walk
+            self._last_knn = result = self._nearest_blocks(q, query, k, qq, bound, step, jump)
+            return result
         d2 = self._expanded(q)  # the full scan
         build = n >= _BALL_MIN_POINTS and self._may_build_ball()
         result = None
@@ -456,6 +523,65 @@ class NeighborIndex:
             self._ball_failed()
         self._last_knn = result
         return result
+
+    def _nearest_blocks(
+        self,
+        q: NDArray,
+        query: list[float],
+        k: int,
+        qq: float,
+        bound: float | None,
+        step: float,
+        jump: bool,
+    ) -> NDArray:
+        """:meth:`nearest` above the threshold, once the ball could not answer.
+
+        ``bound`` is an upper bound of the k-th distance of ``q`` (None when
+        unknown), ``step`` the distance from the previous query and ``jump``
+        whether that step is a jump (then the ball is sized from the walk's
+        step, ``_walk``, instead).
+        """
+        build = self._n >= _BALL_MIN_POINTS and self._may_build_ball()
+        result = None
+        if build and bound is not None and not jump:  # a new ball around q holds the answer
+            self._ball = ball = self._ball_around(q, query, bound, step)
+            if ball is not None:
+                result = ball.nearest(self, q, query, k, qq, bound, ball.expanded(self, q))
+        if result is None:
+            result = self._rank(q, self._blocks_knn(q, k), k)
+            kth = float(np.sqrt(_sq_norms(self._points[result[-1:]] - q))[0])
+            self._last_kth = kth = kth * (1 + _SLACK) + _TINY
+            if build and self._ball is None:
+                self._ball = self._ball_around(q, query, kth, self._walk)
+        if build and self._ball is None:
+            self._ball_failed()
+        return result
+
+    def _ball_around(self, q: NDArray, query: list[float], kth: float, step: float) -> _Ball | None:
+        """A ball around ``q`` from the blocks and the buffer; None if not worth it.
+
+        ``kth`` bounds the k-th distance of ``q`` and ``step`` is the walk's
+        step.  The radius is ``kth + f (2 kth + 3 step)`` (``f = 1``: the
+        scan's ``3 kth + 3 step``); after a ball of ``m`` points, more than
+        ``_BALL_POINTS``, ``f`` is multiplied by ``_BALL_POINTS / m``, and it
+        grows by ``2 ** min(1, 3 / dim)`` (up to 1) after one of less than a
+        quarter of that, so that in dense data, or in many dimensions, a ball
+        stays small.
+        """
+        f = self._ball_reach
+        radius = kth + f * ((_BALL_KTH - 1.0) * kth + _BALL_STEPS * step)
+        if radius <= 0.0:
+            return None
+        parts = self._block_balls(q, radius)
+        parts.append(self._within_scan(self._n_indexed, q, radius))
+        inside = np.concatenate(parts)
+        if len(inside) > _BALL_POINTS:
+            self._ball_reach = max(f * _BALL_POINTS / len(inside), _BALL_MIN_REACH)
+        elif 4 * len(inside) < _BALL_POINTS:  # the count grows like the radius ** dim
+            self._ball_reach = min(f * 2.0 ** min(1.0, 3.0 / self.dim), 1.0)
+        if len(inside) > _BALL_MAX_FRACTION * self._n:
+            return None
+        return _Ball(query, radius, inside, self._aug.take(inside, axis=1))
 
     def _may_build_ball(self) -> bool:
         """Drop the ball that just missed; whether to build a new one.
@@ -584,28 +710,31 @@ class NeighborIndex:
         queries = self._scaled_queries(queries)
         if self._n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
-        if self._tree is None:
+        if not self._blocks:
             return self._scan_pairs(queries, radius, 0)
-        qi, pi = self._tree_within_pairs(self._tree, 0, queries, radius)
-        if self._n > self._n_tree:
+        parts = [self._tree_within_pairs(tree, lo, queries, radius) for lo, tree in self._blocks]
+        if self._n > self._n_indexed:
             tail_tree = self._tail_tree_for(len(queries))
             if tail_tree is None:
-                tail_qi, tail_pi = self._scan_pairs(queries, radius, self._n_tree)
+                parts.append(self._scan_pairs(queries, radius, self._n_indexed))
             else:
-                tail_qi, tail_pi = self._tree_within_pairs(tail_tree, self._n_tree, queries, radius)
-            # tree points precede tail points, so a stable sort by query keeps (query, point) order
-            qi, pi = np.concatenate([qi, tail_qi]), np.concatenate([pi, tail_pi])
-            order = np.argsort(qi, kind="stable")
-            qi, pi = qi[order], pi[order]
-        return qi, pi
+                parts.append(self._tree_within_pairs(tail_tree, self._n_indexed, queries, radius))
+        if len(parts) == 1:
+            return parts[0]
+        # each part holds consecutive points after the previous part's, sorted by (query,
+        # point): a stable sort by query keeps (query, point) order
+        qi = np.concatenate([part[0] for part in parts])
+        pi = np.concatenate([part[1] for part in parts])
+        order = np.argsort(qi, kind="stable")
+        return qi[order], pi[order]
 
     def _tail_tree_for(self, n_queries: int) -> cKDTree | None:
-        """A KD-tree over the tail ``n_tree..n-1`` for a large batch, or None to scan it."""
-        span = (self._n_tree, self._n)
+        """A KD-tree over the buffer ``n_indexed..n-1`` for a large batch, or None to scan it."""
+        span = (self._n_indexed, self._n)
         if self._tail_tree is None or self._tail_span != span:
             if n_queries < _TAIL_TREE_QUERIES:
                 return None
-            self._tail_tree = cKDTree(self._points[span[0] : span[1]].copy())
+            self._tail_tree = _tree(self._points[span[0] : span[1]])
             self._tail_span = span
         return self._tail_tree
 
@@ -701,7 +830,7 @@ class NeighborIndex:
         n = self._n
         if n == 0 or len(queries) == 0:
             return _EMPTY, _EMPTY
-        if self._tree is None:
+        if not self._blocks:
             whole = None
             if n >= _BATCH_TREE_POINTS:
                 whole = self._tail_tree_for(len(queries))  # every point: no prefix tree
@@ -710,16 +839,21 @@ class NeighborIndex:
             else:
                 qi, pi = self._tree_knn_pairs(whole, 0, n, queries, k)
         else:
-            qi, pi = self._tree_knn_pairs(self._tree, 0, self._n_tree, queries, k)
-            if n > self._n_tree:
+            parts = [
+                self._tree_knn_pairs(tree, lo, tree.n, queries, k) for lo, tree in self._blocks
+            ]
+            if n > self._n_indexed:
                 tail_tree = self._tail_tree_for(len(queries))
                 if tail_tree is None:
-                    tail_qi, tail_pi = self._scan_knn_pairs(queries, k, self._n_tree)
+                    parts.append(self._scan_knn_pairs(queries, k, self._n_indexed))
                 else:
-                    tail_qi, tail_pi = self._tree_knn_pairs(
-                        tail_tree, self._n_tree, n - self._n_tree, queries, k
+                    parts.append(
+                        self._tree_knn_pairs(
+                            tail_tree, self._n_indexed, n - self._n_indexed, queries, k
+                        )
                     )
-                qi, pi = np.concatenate([qi, tail_qi]), np.concatenate([pi, tail_pi])
+            qi = np.concatenate([part[0] for part in parts])
+            pi = np.concatenate([part[1] for part in parts])
         return self._rank_pairs(queries, qi, pi, min(k, n))
 
 
@@ -767,6 +901,11 @@ class _Ball:
         if radius <= 0.0 or len(inside) > _BALL_MAX_FRACTION * len(d2):
             return None
         return cls(centre, radius, inside, owner._aug.take(inside, axis=1))
+
+    def expanded(self, owner: NeighborIndex, q: NDArray) -> NDArray:
+        """The expanded squared distances ``|p|² - 2 p·q`` of the ball's points, shape (size,)."""
+        owner._query[: owner.dim] = q
+        return owner._query @ self.aug[:, : self.size]
 
     def offer(self, i: int, point: NDArray, aug: NDArray) -> None:
         """Take point ``i`` (with its augmented column) if it lies within the radius."""
@@ -825,6 +964,16 @@ class _Ball:
         owner._last_kth = kth
         self.served += scanned is None
         return cand.take(order)
+
+
+def _tree(points: NDArray) -> cKDTree:
+    """A KD-tree over a copy of ``points`` (sliding-midpoint splits: half the build time).
+
+    The copy keeps the tree valid whatever happens to the array it came from
+    (the index grows and rescales its storage in place); the split rule
+    changes the speed of a query, never its answer.
+    """
+    return cKDTree(points.copy(), balanced_tree=False)
 
 
 def _kth_bound(kth: Any, qq: Any) -> Any:
