@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from unittest import mock
 
 import numpy as np
@@ -319,3 +320,147 @@ def test_empty_batches():
     empty = NeighborIndex(2)
     assert empty.within_mask(np.zeros((2, 2)), 1.0).shape == (2, 0)
     assert len(empty.nearest_batch(np.zeros((2, 2)), 3)[0]) == 0
+
+
+# -- the logarithmic method: blocks merged like a binary counter, a bounded buffer -------------
+def check_blocks(index):
+    """The blocks cover 0..n_indexed-1 in order, sizes not increasing; the buffer is bounded."""
+    cap = min(index.brute_force_threshold, neighbors._BUFFER)
+    starts = [lo for lo, _ in index._blocks]
+    sizes = [tree.n for _, tree in index._blocks]
+    assert starts == [sum(sizes[:i]) for i in range(len(sizes))]
+    assert sum(sizes) == index._n_indexed <= len(index)
+    assert all(a >= b for a, b in itertools.pairwise(sizes))
+    if sizes:
+        assert len(index) - index._n_indexed < cap
+    else:  # below the threshold: every point is scanned
+        assert len(index) < index.brute_force_threshold
+    assert len(sizes) <= np.log2(max(len(index), cap) / cap) + 2
+    for lo, tree in index._blocks:  # each tree holds its own points, in order
+        np.testing.assert_array_equal(tree.data, index._points[lo : lo + tree.n])
+
+
+def test_blocks_grow_like_a_binary_counter():
+    index = NeighborIndex(2, brute_force_threshold=4, capacity=1)
+    rng = np.random.default_rng(11)
+    seen = set()
+    for _ in range(300):
+        index.add(rng.uniform(size=2))
+        check_blocks(index)
+        seen.add(tuple(tree.n for _, tree in index._blocks))
+    # with a buffer of 4 the sizes after the first block of 4 are its binary digits
+    assert (4, 4) not in seen and (8, 4) in seen and (8, 4, 4) not in seen
+    assert len(index._blocks) <= 7
+
+
+# A sequence of operations on one index: ("add", point), ("knn", query, k), ("radius", query, r)
+# on integer grids, so that many distances tie; the dimensions include 1 and 11.
+def operations(dim):
+    point = arrays(np.int64, st.just(dim), elements=st.integers(-3, 3))
+    return st.lists(
+        st.one_of(
+            st.tuples(st.just("add"), point),
+            st.tuples(st.just("add"), point),
+            st.tuples(st.just("knn"), point, st.integers(1, 9)),
+            st.tuples(st.just("radius"), point, st.sampled_from([0.0, 1.0, 2.0, np.sqrt(3.0)])),
+        ),
+        min_size=1,
+        max_size=300,
+    )
+
+
+interleaved = st.sampled_from([1, 2, 3, 11]).flatmap(
+    lambda dim: st.tuples(st.just(dim), operations(dim), st.sampled_from([2, 4, 8]))
+)
+
+
+@settings(max_examples=120, deadline=None)
+@given(case=interleaved, ball=st.booleans())
+def test_interleaved_inserts_and_queries_match_brute_force(case, ball):
+    """Every answer, single and batch, after every insert, is the brute-force scan's, ties included.
+
+    Small thresholds put the index in its logarithmic regime from a few points
+    on (buffers of 2 to 8 points, many merges); ``ball`` lets the k-nearest
+    ball serve from the first points on, built from the blocks.
+    """
+    dim, ops, threshold = case
+    index = NeighborIndex(dim, brute_force_threshold=threshold, capacity=1)
+    points: list[np.ndarray] = []
+    queries = []
+    with (
+        mock.patch.object(neighbors, "_BALL_MIN_POINTS", 1 if ball else 10**9),
+        mock.patch.object(neighbors, "_BALL_MAX_FRACTION", 1.0),
+    ):
+        for op in ops:
+            if op[0] == "add":
+                points.append(op[1].astype(float))
+                index.add(points[-1])
+                check_blocks(index)
+                continue
+            q = op[1].astype(float)
+            queries.append(q)
+            if op[0] == "knn":
+                expected = reference_nearest(points, q, op[2]) if points else []
+                np.testing.assert_array_equal(index.nearest(q, op[2]), expected)
+            else:
+                expected = reference_within(points, q, op[2]) if points else []
+                np.testing.assert_array_equal(index.within(q, op[2]), expected)
+    if not points or not queries:
+        return
+    for n_queries in (len(queries), 70):  # 70: the buffer's own KD-tree
+        batch = np.array((queries * 70)[:n_queries])
+        for k in (1, 4):
+            qi, pi = index.nearest_batch(batch, k)
+            for q, got in zip(batch, batch_rows(qi, pi, len(batch)), strict=True):
+                np.testing.assert_array_equal(got, reference_nearest(points, q, k))
+        qi, pi = index.within_batch(batch, 1.0)
+        for q, got in zip(batch, batch_rows(qi, pi, len(batch)), strict=True):
+            np.testing.assert_array_equal(got, reference_within(points, q, 1.0))
+
+
+@pytest.mark.parametrize("dim", [3, 11])
+def test_a_long_walk_with_inserts_above_the_threshold_matches_brute_force(dim):
+    """As when learning: a query then an insert, along episodes that jump between starts.
+
+    Real-valued points (few exact ties, the ball's bounds at work); the
+    blocks and the ball's adaptive radius go through many merges and rebuilds.
+    """
+    rng = np.random.default_rng(12 + dim)
+    index = NeighborIndex(dim, brute_force_threshold=64, capacity=1)
+    points = np.empty((0, dim))
+    served = 0
+    for _ in range(30):
+        state = rng.uniform(0.0, 0.5, size=dim)
+        for _ in range(60):
+            ball = index._ball
+            before = 0 if ball is None else ball.served
+            for k in (5,):
+                got = index.nearest(state, k)
+                if len(points):
+                    d = np.sqrt(((points - state) ** 2).sum(axis=1))
+                    np.testing.assert_array_equal(got, np.lexsort((np.arange(len(d)), d))[:k])
+            served += ball is not None and index._ball is ball and ball.served > before
+            points = np.vstack([points, state])
+            index.add(state)
+            state = state + rng.normal(scale=0.004, size=dim)
+    check_blocks(index)
+    assert served > 600  # the ball answered most of the walk's queries
+    np.testing.assert_array_equal(
+        index.within(state, 0.01),
+        np.flatnonzero(np.sqrt(((points - state) ** 2).sum(axis=1)) <= 0.01),
+    )
+
+
+def test_rescaling_rebuilds_the_blocks_into_one():
+    rng = np.random.default_rng(13)
+    points = rng.uniform(size=(200, 3))
+    index = build(points, threshold=8)
+    assert len(index._blocks) > 1
+    scale = np.array([1.0, 0.5, 2.0])
+    index.set_scale(scale, points)
+    assert [(lo, tree.n) for lo, tree in index._blocks] == [(0, 200)]
+    check_blocks(index)
+    q = np.array([0.5, 0.5, 0.5])
+    np.testing.assert_array_equal(
+        index.nearest(q, 6), reference_nearest(points / scale, q / scale, 6)
+    )

@@ -82,12 +82,12 @@ _SCAN_ENTRIES = 1 << 16
 _SLACK = 1e-9
 # Absolute slack, for distances that round to zero.
 _TINY = 1e-300
-# Batch queries at least this many build a KD-tree over the tail (kept until the next
-# insert): building costs about 70 scans of the tail.
+# Batch queries at least this many build a KD-tree over the buffer (kept until the next
+# insert): building costs about 70 scans of it.
 _TAIL_TREE_QUERIES = 64
 # Below the brute-force threshold, a k-nearest batch of at least _TAIL_TREE_QUERIES queries
 # over at least this many points is served by a KD-tree over all of them, built for the
-# batch and kept until the next insert (the tail tree with an empty prefix): ranking the
+# batch and kept until the next insert (the buffer's tree with no blocks): ranking the
 # scan's candidates costs more than the build from a few hundred points on (bench/).
 _BATCH_TREE_POINTS = 512
 # A warm-started k-nearest scan (or a ball) ranks up to this many points directly; more
@@ -690,9 +690,10 @@ class NeighborIndex:
     def within_batch(self, queries: NDArray, radius: float) -> tuple[NDArray, NDArray]:
         """All (query, point) pairs within ``radius``, sorted by query then point.
 
-        With a KD-tree (:attr:`uses_tree`), one vectorised ball query serves
-        all queries and a blocked scan covers the points added since the
-        tree's build; otherwise a blocked scan covers all points.  The pairs of
+        With KD-tree blocks (:attr:`uses_tree`), one vectorised ball query per
+        block serves all queries and a blocked scan (or, for 64 queries or
+        more, a tree) covers the buffer; otherwise a blocked scan covers all
+        points.  The pairs of
         query ``i`` are exactly ``within(queries[i], radius)``.
 
         Parameters
@@ -806,10 +807,10 @@ class NeighborIndex:
     def nearest_batch(self, queries: NDArray, k: int) -> tuple[NDArray, NDArray]:
         """The ``k`` nearest points of every query as pairs sorted by query, nearest first.
 
-        With a KD-tree (:attr:`uses_tree`), one vectorised tree query (and
-        one ball query for the queries with a tie at the k-th distance) serves
-        all queries and a blocked scan covers the points added since the
-        tree's build; otherwise a blocked scan covers all points, except for a
+        With KD-tree blocks (:attr:`uses_tree`), one vectorised tree query per
+        block (and one ball query for the queries with a tie at its k-th
+        distance) serves all queries and a blocked scan (or, for 64 queries or
+        more, a tree) covers the buffer; otherwise a blocked scan covers all points, except for a
         batch of at least 64 queries over at least 512 points, which a KD-tree
         over every point serves (built for it, kept until the next insert).
 
