@@ -3,8 +3,11 @@
 The data: episodes of 100 steps of a smooth random walk, as an arm or a
 Hopper-v5 body moves (``episodes``): 3-D actions of at most 4 mm; with 3-D
 states the state changes are the actions, with 11-D states a fixed random
-linear map of them; 0.5 mm of noise per axis per step; every episode starts
-at a uniform point of a 0.5 m box.  The model: CASML with 5-nearest retrieval
+linear map of them; 0.5 mm of noise per axis per step.  Every episode starts
+at a uniform point of a 0.5 m box (``--starts box``, the default), or, as
+Gymnasium's MuJoCo environments reset (Hopper-v5: the initial state plus
+uniform noise of 5e-3), at the box's centre plus uniform noise of 5 mm per
+axis (``--starts reset``).  The model: CASML with 5-nearest retrieval
 and every experience retained (cosine reuse, ``tau = sigma = 1e-5``), so the
 case base grows to N cases.  For every N and dimension, in a fresh process:
 
@@ -54,7 +57,9 @@ MODEL = {
 }
 
 
-def episodes(n_episodes: int, state_dim: int, rng: np.random.Generator) -> list[Any]:
+def episodes(
+    n_episodes: int, state_dim: int, rng: np.random.Generator, starts: str = "box"
+) -> list[Any]:
     """Smooth random walks of ``STEPS`` steps, 3-D actions, ``state_dim``-D states.
 
     Parameters
@@ -65,6 +70,8 @@ def episodes(n_episodes: int, state_dim: int, rng: np.random.Generator) -> list[
         Dimension of a state (3, or 11 for a Hopper-v5-sized state).
     rng : numpy.random.Generator
         The only source of randomness; the map of 11-D states is drawn first.
+    starts : {"box", "reset"}, default="box"
+        Where episodes start: uniform in the box, or near its centre.
 
     Returns
     -------
@@ -86,7 +93,10 @@ def episodes(n_episodes: int, state_dim: int, rng: np.random.Generator) -> list[
         directions /= np.linalg.norm(directions, axis=1, keepdims=True)
         actions = 0.004 * directions * rng.uniform(0.5, 1.0, size=(STEPS, 1))
         changes = actions @ lift.T + rng.normal(scale=0.0005, size=(STEPS, state_dim))
-        start = rng.uniform(0.0, 0.5, size=state_dim)
+        if starts == "box":
+            start = rng.uniform(0.0, 0.5, size=state_dim)
+        else:
+            start = 0.25 + rng.uniform(-0.005, 0.005, size=state_dim)
         states = np.vstack([start, start + np.cumsum(changes, axis=0)])
         out.append(casml.Trajectory(states, actions))
     return out
@@ -107,7 +117,7 @@ def _best(run: Any, repeats: int = 3) -> float:
     return float(best)
 
 
-def measure(n: int, state_dim: int, seed: int = 0) -> dict[str, Any]:
+def measure(n: int, state_dim: int, starts: str = "box", seed: int = 0) -> dict[str, Any]:
     """Every figure of one size and dimension (run in a fresh process by :func:`main`).
 
     Parameters
@@ -116,6 +126,8 @@ def measure(n: int, state_dim: int, seed: int = 0) -> dict[str, Any]:
         Experiences to learn (a multiple of ``STEPS``).
     state_dim : int
         State dimension.
+    starts : {"box", "reset"}, default="box"
+        Where episodes start (:func:`episodes`).
     seed : int, default=0
         Seed of the data's generator.
 
@@ -131,8 +143,8 @@ def measure(n: int, state_dim: int, seed: int = 0) -> dict[str, Any]:
     import casml
 
     rng = np.random.default_rng(seed)
-    train = episodes(n // STEPS, state_dim, rng)
-    held_out = episodes(N_QUERIES // STEPS, state_dim, rng)
+    train = episodes(n // STEPS, state_dim, rng, starts)
+    held_out = episodes(N_QUERIES // STEPS, state_dim, rng, starts)
     S = np.concatenate([e.states[:-1] for e in held_out])
     A = np.concatenate([e.actions for e in held_out])
     rss_data = _peak_rss_mb()
@@ -157,6 +169,7 @@ def measure(n: int, state_dim: int, seed: int = 0) -> dict[str, Any]:
     return {
         "n": n,
         "state_dim": state_dim,
+        "starts": starts,
         "n_cases": n_cases,
         "fit_s": fit_s,
         "fit_cpu_s": fit_cpu_s,
@@ -194,6 +207,8 @@ def draw(rows: list[dict[str, Any]], path: Path) -> None:
             continue
         n = np.array([r["n"] for r in mine])
         ax.loglog(n, [r["fit_s"] for r in mine], "o-", color=colour, label=f"casml fit, {dim}-D")
+        cpu = [r["fit_cpu_s"] for r in mine]
+        ax.loglog(n, cpu, "o-", color=colour, lw=0.8, mfc="none", label=f"casml fit CPU, {dim}-D")
         ax.loglog(
             n,
             [r["batch_s"] for r in mine],
@@ -215,8 +230,9 @@ def draw(rows: list[dict[str, Any]], path: Path) -> None:
         line = first["fit_s"] * np.array(every) / every[0]
         ax.loglog(every, line, color="grey", lw=0.8, label="∝ N (linear)")
     ax.set_xlabel("experiences N")
-    ax.set_ylabel("seconds (wall clock)")
-    ax.set_title("CASML learning and querying against N (knn 5, every case retained)")
+    ax.set_ylabel("seconds (wall clock; open circles: CPU)")
+    starts = ", ".join(sorted({r["starts"] for r in rows}))
+    ax.set_title(f"CASML learning and querying against N (knn 5, all retained; {starts} starts)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     buffer = io.BytesIO()
@@ -232,10 +248,11 @@ def main() -> int:
     parser.add_argument("--dims", type=int, nargs="+", default=list(DIMS))
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "scaling.png")
+    parser.add_argument("--starts", choices=("box", "reset"), default="box")
     parser.add_argument("--one", type=int, nargs=2, metavar=("N", "DIM"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(measure(*args.one)))
+        print(json.dumps(measure(args.one[0], args.one[1], args.starts)))
         return 0
     rows = []
     print(
@@ -247,7 +264,7 @@ def main() -> int:
     for dim in args.dims:
         for n in args.sizes:
             out = subprocess.run(
-                [sys.executable, __file__, "--one", str(n), str(dim)],
+                [sys.executable, __file__, "--one", str(n), str(dim), "--starts", args.starts],
                 check=True,
                 capture_output=True,
                 text=True,
