@@ -29,7 +29,7 @@ wall clock measures the neighbours too, the CPU time less so), writes
 (``docs/figures/scaling.png``, shown in docs/performance.md).
 
 Run ``python bench/bench_scaling.py [--sizes 1000 10000 ...] [--dims 3 11]``;
-the default sizes, 10³ to 10⁶, take about 15 minutes on the development VM.
+the default sizes, 10³ to 10⁶, took half an hour on the shared development VM.
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ def draw(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from casml.storage import atomic_write_bytes
+    from casml.utils.files import atomic_write_bytes
 
     fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=120)
     for dim, colour in zip(DIMS, ("tab:blue", "tab:red"), strict=True):
@@ -285,7 +285,7 @@ def main() -> int:
         if 100_000 in fits and 1_000_000 in fits:
             print(f"\n{dim}-D: fit(10^6) / fit(10^5) = {fits[1_000_000] / fits[100_000]:.2f}")
     if args.json is not None:
-        from casml.storage import atomic_write_json
+        from casml.utils.files import atomic_write_json
 
         atomic_write_json(args.json, rows)
     draw(rows, args.figure)

@@ -32,8 +32,8 @@ def assert_same_cases(a: casml.CASML, b: casml.CASML) -> None:
         np.testing.assert_array_equal(getattr(a.case_base, column), getattr(b.case_base, column))
 
 
-def fitted(settings, episodes, threshold, **kwargs):
-    model = casml.CASML(**settings, brute_force_threshold=threshold, random_state=SEED, **kwargs)
+def fitted(settings, episodes, threshold):
+    model = casml.CASML(**settings, brute_force_threshold=threshold, random_state=SEED)
     return model.fit(episodes)
 
 
@@ -89,14 +89,23 @@ def test_observe_one_at_a_time_and_fit_keep_the_scans_cases(state_dim, retrieval
     assert_same_cases(scanned, streamed)
 
 
-@pytest.mark.parametrize("revision", ["merge", "replace"])
-def test_revisions_keep_the_scans_cases(revision):
-    """Revision edits rebuild the index; the blocks rebuilt must answer as the scan does."""
-    rng = np.random.default_rng(SEED + 1)
-    episodes = random_walks(25, 3, rng)
-    settings = {**KNN, "revision": {"name": revision}}
-    scanned = fitted(settings, episodes, 16384)
-    blocks = fitted(settings, episodes, 16)
-    assert blocks.n_revisions_ == scanned.n_revisions_ == 25
+@pytest.mark.parametrize(
+    "retrieval", [{"name": "knn", "k": 5}, {"name": "radius", "radius": 0.005}]
+)
+@pytest.mark.parametrize("revision", [{"name": "merge", "radius": 0.002}, {"name": "replace"}])
+def test_revisions_keep_the_scans_cases(retrieval, revision):
+    """Revisions edit the case base after every episode (merged, replaced and deleted cases):
+    the index rebuilt in blocks must answer as the scan does, edit after edit."""
+    train, _ = synthetic_benchmark(n_train=12)
+    settings = {
+        "retrieval": retrieval,
+        "retention": {"name": "casml", "tau": 0.002, "sigma": 0.001},
+        "revision": revision,
+    }
+    scanned = fitted(settings, train, 16384)
+    blocks = fitted(settings, train, 16)
+    assert blocks.n_revisions_ == scanned.n_revisions_ == 12
     assert blocks.case_base.index.uses_tree
+    unrevised = fitted({**settings, "revision": None}, train, 16384)
+    assert len(scanned.case_base) < len(unrevised.case_base)  # the revisions did edit
     assert_same_cases(scanned, blocks)

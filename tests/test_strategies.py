@@ -78,14 +78,18 @@ def test_index_paths_agree_with_brute_force(points, query, radius, k):
 
 
 def test_kdtree_is_not_rebuilt_per_insert():
-    index_sizes = []
+    """The logarithmic method: a flush per buffer of 64, each case rebuilt O(log n) times."""
     cb = CaseBase(3, 3, brute_force_threshold=64)
     rng = np.random.default_rng(0)
+    flushes, built, indexed = 0, 0, 0
     for s in rng.random((2000, 3)):
         cb.append(s, s, s)
-        index_sizes.append(cb.index._n_tree)
-    rebuilds = len(set(index_sizes)) - 1  # 0 means "no tree yet"
-    assert 2 < rebuilds < 25  # amortised: the tree grows geometrically
+        if cb.index._n_indexed != indexed:  # a flush builds exactly the newest block
+            indexed = cb.index._n_indexed
+            flushes += 1
+            built += cb.index._blocks[-1][1].n
+    assert flushes == 1 + (2000 - 64) // 64  # one new tree per full buffer, never per insert
+    assert built <= 2000 * (np.log2(2000 / 64) + 2)  # every case rebuilt O(log n) times
 
 
 # -- reuse ---------------------------------------------------------------------------
