@@ -47,14 +47,15 @@ blocks and buffer, single or batch), and all paths return the same answer:
   ``sqrt(sum_j (p_j - q_j) ** 2)``, the squares summed in dimension order
   (one private function computes it for every path, so its value for a pair
   does not depend on the path).
-- Radius queries: the expanded form (or the tree, with a radius widened by a
-  relative 1e-9), whose rounding is bounded, gives a superset, and only points
+- Radius queries: the expanded form (or each block's tree, with a radius
+  widened by a relative 1e-9), whose rounding is bounded, gives a superset, and only points
   inside the rounding band are re-checked with the distance above, so a point
   at exactly distance ``r`` is found.
-- k-nearest queries: the expanded form (or the tree) selects the k nearest,
-  then every point whose expanded squared distance is within the rounding
-  band of the k-th one is added (in the tree, by a ball query of the k-th
-  distance), so no point tied with the k-th is missed.  The candidates are
+- k-nearest queries: the expanded form (or each block's tree) selects the k
+  nearest, then every point whose expanded squared distance is within the
+  rounding band of the k-th one is added (in a tree, by a ball query of its
+  k-th distance), so no point tied with the k-th is missed: the union over
+  the blocks and the buffer holds the k nearest of all, ties included.  The candidates are
   then ranked by (distance, index): ties in distance go to the lower index.
   Where the expanded values of the k + 1 nearest candidates are farther
   apart than their rounding band, they already give that order (no two are
@@ -868,11 +869,13 @@ class _Ball:
     (triangle inequality); when the k-th nearest point of the ball is nearer
     than that, with the rounding slack, it is the k-th nearest of all points,
     ties included, and the answer is exact.  Otherwise :meth:`nearest` returns
-    None and the caller scans every point (and builds a new ball).
+    None and the caller scans every point, or asks the blocks (and builds a
+    new ball).
 
     The ball holds every point within ``radius`` (and possibly a few beyond,
-    within the rounding slack): built from a full scan, it is offered every
-    point added after (:meth:`offer`).
+    within the rounding slack): built from a full scan, or from one ball
+    query per block and the buffer's scan, it is offered every point added
+    after (:meth:`offer`).
     """
 
     __slots__ = ("aug", "centre", "index", "radius", "served", "size")
