@@ -391,7 +391,7 @@ class CASML(BaseEstimator):
     def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
         cb = self.case_base_
         pending = self._pending  # None without a revision strategy
-        if len(cb):
+        if len(cb) and (pending is not None or not getattr(self.retention_, "keeps_all", False)):
             reused = self._reused(s, a)
             predicted = self._predicted_deltas(reused, a, s)
             if pending is not None:
@@ -565,8 +565,28 @@ class CASML(BaseEstimator):
         if self._scorer_stale:
             rng = np.random.default_rng(self.random_state)
             self.scoring_.fit(self.episodes_.states, self.episodes_.lengths, rng)
+            prepare = getattr(self.reuse_, "prepare", None)
+            if prepare is not None:  # a reuse fitted on the case base (local_regression)
+                self._update_state_scale(final=True)
+                prepare(self.case_base_, self._revision_reused)
             self._scorer_stale = False
         return self.scoring_
+
+    def _fallbacks(self, S: NDArray) -> NDArray | None:
+        """Which queries retrieval answered from its fallback; None without one."""
+        check = getattr(self.retrieval_, "fallback_queries", None)
+        if check is None or len(self.case_base_) == 0:
+            return None
+        mask: NDArray | None = check(self.case_base_, S)
+        return mask
+
+    def _kernel_scales(self, S: NDArray, A: NDArray, qi: NDArray) -> NDArray | None:
+        """Each candidate's kernel (Cholesky factor) when the reuse gives a width, else None."""
+        kernels = getattr(self.reuse_, "kernel_scales", None)
+        if kernels is None or len(qi) == 0:
+            return None
+        scales = kernels(self.case_base_, S, A)
+        return None if scales is None else scales[qi]
 
     @property
     def hmm(self) -> GaussianHMM:
@@ -616,10 +636,26 @@ class CASML(BaseEstimator):
         self._update_state_scale(final=True)  # the first query fixes retrieval's scale
         cases = self._reused(s, a)
         if len(cases) == 0:
-            return Successors(np.empty((0, self.state_dim_)), np.empty(0), np.empty(0), cases)
+            fallback = self._fallbacks(s[None])
+            return Successors(
+                np.empty((0, self.state_dim_)),
+                np.empty(0),
+                np.empty(0),
+                cases,
+                fallback=fallback is not None and bool(fallback[0]),
+            )
         candidates = s + self._predicted_deltas(cases, a, s)
         ll = scorer.log_likelihood(s[None], candidates)
-        return Successors(candidates, normalize_log_likelihoods(ll), ll, cases)
+        scales = self._kernel_scales(s[None], a[None], np.zeros(len(cases), dtype=np.intp))
+        fallback = self._fallbacks(s[None])
+        return Successors(
+            candidates,
+            normalize_log_likelihoods(ll),
+            ll,
+            cases,
+            scales,
+            fallback is not None and bool(fallback[0]),
+        )
 
     def successors_batch(self, states: ArrayLike, actions: ArrayLike) -> SuccessorsBatch:
         """Successor distributions of many queries at once, vectorised.
@@ -648,7 +684,8 @@ class CASML(BaseEstimator):
         candidates = S[qi] + self._predicted_deltas(ci, A[qi], S[qi])
         ll = scorer.log_likelihood(S, candidates, qi) if len(ci) else np.empty(0)
         probs = normalize_log_likelihoods(ll, offsets)
-        return SuccessorsBatch(candidates, probs, ll, ci, offsets)
+        scales = self._kernel_scales(S, A, qi)
+        return SuccessorsBatch(candidates, probs, ll, ci, offsets, scales, self._fallbacks(S))
 
     def sample(self, state: ArrayLike, action: ArrayLike, rng: np.random.Generator) -> NDArray:
         """Draw a next state from the successor distribution.

@@ -83,12 +83,22 @@ class Successors:
         The scorer's log-likelihood of each ``⟨s, s + Δs_c⟩``.
     cases : ndarray of intp, shape (n_candidates,)
         Index of each candidate's case in the case base.
+    scales : ndarray of shape (n_candidates, state_dim, state_dim) or None
+        With a calibrated width, the Cholesky factor ``L_c`` of each
+        candidate's Gaussian kernel: the distribution is the mixture
+        ``Σ_c p_c N(states[c], L_c L_cᵀ)``; None: point candidates.
+    fallback : bool
+        True when retrieval found no case in its own sense (no case within
+        the radius) and answered from its fallback (the nearest cases): a
+        prediction failure of the paper's model that was not left empty.
     """
 
     states: NDArray
     probs: NDArray
     log_likelihoods: NDArray
     cases: NDArray
+    scales: NDArray | None = None
+    fallback: bool = False
 
     def __len__(self) -> int:
         return len(self.probs)
@@ -99,9 +109,10 @@ class Successors:
         return len(self.probs) == 0
 
     def sample(self, rng: np.random.Generator) -> NDArray:
-        """Draw one successor state; one uniform draw from ``rng``.
+        """Draw one successor state; one uniform draw from ``rng`` (and a normal vector).
 
-        Exactly one draw per call keeps a seeded rollout reproducible whatever
+        Exactly one uniform per call (then, for a mixture, one standard-normal
+        vector of ``state_dim``) keeps a seeded rollout reproducible whatever
         the number of candidates.
 
         Parameters
@@ -112,7 +123,8 @@ class Successors:
         Returns
         -------
         ndarray of shape (state_dim,)
-            A copy of the drawn candidate, chosen with probability ``probs[c]``.
+            A copy of the drawn candidate, chosen with probability ``probs[c]``
+            (plus ``L_c z`` for a mixture, ``z`` standard normal).
 
         Raises
         ------
@@ -126,7 +138,11 @@ class Successors:
             raise NoPrediction("no candidate successor: no similar case for this state and action")
         cum = np.cumsum(self.probs)
         i = min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(cum) - 1)
-        return self.states[i].copy()
+        if self.scales is None:
+            return self.states[i].copy()
+        return np.asarray(
+            self.states[i] + self.scales[i] @ rng.standard_normal(len(self.states[i]))
+        )
 
     def mean(self) -> NDArray:
         """Expected next state ``Σ p_c (s + Δs_c)``, shape (state_dim,)."""
@@ -148,6 +164,11 @@ class SuccessorsBatch:
     log_likelihoods : ndarray of shape (n_candidates,)
     cases : ndarray of intp, shape (n_candidates,)
     offsets : ndarray of intp, shape (n_queries + 1,)
+    scales : ndarray of shape (n_candidates, state_dim, state_dim) or None
+        The kernels' Cholesky factors of a mixture (see :class:`Successors`).
+    fallbacks : ndarray of bool, shape (n_queries,), or None
+        Which queries were answered by retrieval's fallback (see
+        :attr:`Successors.fallback`); None: a retrieval without one.
     """
 
     states: NDArray
@@ -155,6 +176,8 @@ class SuccessorsBatch:
     log_likelihoods: NDArray
     cases: NDArray
     offsets: NDArray
+    scales: NDArray | None = None
+    fallbacks: NDArray | None = None
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
@@ -165,7 +188,12 @@ class SuccessorsBatch:
         q %= len(self)
         rows = slice(self.offsets[q], self.offsets[q + 1])
         return Successors(
-            self.states[rows], self.probs[rows], self.log_likelihoods[rows], self.cases[rows]
+            self.states[rows],
+            self.probs[rows],
+            self.log_likelihoods[rows],
+            self.cases[rows],
+            None if self.scales is None else self.scales[rows],
+            False if self.fallbacks is None else bool(self.fallbacks[q]),
         )
 
     @property
@@ -182,7 +210,8 @@ class SuccessorsBatch:
         """Draw one successor per query; rows of failed queries are NaN.
 
         Draws ``n_queries`` uniforms from ``rng`` at once, failed queries
-        included, so that a failure does not shift the other queries' draws.
+        included, so that a failure does not shift the other queries' draws;
+        a mixture then draws ``(n_queries, state_dim)`` standard normals.
 
         Parameters
         ----------
@@ -196,7 +225,9 @@ class SuccessorsBatch:
         """
         n_queries = len(self)
         u = check_generator(rng).random(n_queries)
-        out = np.full((n_queries, self.states.shape[1]), np.nan)
+        d = self.states.shape[1]
+        z = None if self.scales is None else rng.standard_normal((n_queries, d))
+        out = np.full((n_queries, d), np.nan)
         ok = ~self.failed
         if not ok.any():
             return out
@@ -207,4 +238,7 @@ class SuccessorsBatch:
         pick = np.searchsorted(cum, before + u[ok] * total, side="right")
         pick = np.clip(pick, start, stop - 1)
         out[ok] = self.states[pick]
+        if z is not None:
+            assert self.scales is not None
+            out[ok] += np.einsum("qed,qd->qe", self.scales[pick], z[ok])
         return out

@@ -316,8 +316,35 @@ def energy_score_batch(successors: Any, observed: ArrayLike, *, fair: bool = Fal
     """
     fair = _check_fair(fair)
     cands, weights, offsets, y = _batch_arrays(successors, observed)
-    values = _energy(cands, weights, offsets, y, fair)
+    scales = getattr(successors, "scales", None)
+    if scales is not None:  # a Gaussian mixture: the sampled estimator of casml.learner.mixture
+        values = _mixture_values(cands, weights, scales, offsets, y, None)
+    else:
+        values = _energy(cands, weights, offsets, y, fair)
     return BatchScore(_nanmean(values), values, int((np.diff(offsets) == 0).sum()))
+
+
+def _mixture_values(
+    cands: NDArray,
+    weights: NDArray,
+    scales: NDArray,
+    offsets: NDArray,
+    y: NDArray,
+    level: float | None,
+) -> NDArray:
+    """A mixture's energy scores (``level`` None) or inside flags; NaN for failed queries."""
+    from casml.learner.mixture import mixture_energy, mixture_inside
+
+    counts = np.diff(offsets)
+    ok = counts > 0
+    shape = (len(counts),) if level is None else (len(counts), y.shape[1])
+    out = np.full(shape, np.nan)
+    if ok.any():
+        sub = np.concatenate([[0], np.cumsum(counts[ok])])
+        rows = np.concatenate([np.arange(offsets[q], offsets[q + 1]) for q in np.flatnonzero(ok)])
+        args = (cands[rows], weights[rows], np.asarray(scales)[rows], sub, y[ok])
+        out[ok] = mixture_energy(*args) if level is None else mixture_inside(*args, level)
+    return out
 
 
 def _check_level(level: object) -> float:
@@ -461,7 +488,11 @@ def coverage_batch(
     """
     level = _check_level(level)
     cands, weights, offsets, y = _batch_arrays(successors, observed)
-    values = _inside(cands, weights, offsets, y, level)
+    scales = getattr(successors, "scales", None)
+    if scales is not None:  # a Gaussian mixture: exact marginal quantiles (casml.learner.mixture)
+        values = _mixture_values(cands, weights, scales, offsets, y, level)
+    else:
+        values = _inside(cands, weights, offsets, y, level)
     ok = ~np.isnan(values[:, 0]) if len(values) else np.zeros(0, dtype=bool)
     per_dimension = values[ok].mean(axis=0) if ok.any() else np.full(y.shape[1], np.nan)
     return BatchScore(

@@ -1,7 +1,8 @@
 """The CASML learner's built-in strategies: one module per concept.
 
 ``retrieval`` (radius, knn), ``reuse`` (cosine), ``local_reuse``
-(local_linear), ``retention`` (casml), ``revision`` (competence, merge,
+(local_linear), ``local_regression`` (local_regression), ``retention``
+(casml, all), ``revision`` (competence, merge,
 replace), ``hmm_scoring`` (the paper's HMM scorer) and ``scorers`` (uniform,
 delta_kde, hmm_joint).  Each registers through :data:`casml.plugins.table.BUILTINS`.
 """
@@ -9,8 +10,9 @@ delta_kde, hmm_joint).  Each registers through :data:`casml.plugins.table.BUILTI
 from __future__ import annotations
 
 from casml.plugins.strategies.hmm_scoring import HMMScorer
+from casml.plugins.strategies.local_regression import LocalRegressionReuse
 from casml.plugins.strategies.local_reuse import LocalLinearReuse
-from casml.plugins.strategies.retention import CASMLRetention
+from casml.plugins.strategies.retention import CASMLRetention, KeepAllRetention
 from casml.plugins.strategies.retrieval import KNNRetrieval, RadiusRetrieval
 from casml.plugins.strategies.reuse import CosineReuse
 from casml.plugins.strategies.revision import (
@@ -32,7 +34,9 @@ __all__ = [
     "HMMScorer",
     "JointHMMScorer",
     "KNNRetrieval",
+    "KeepAllRetention",
     "LocalLinearReuse",
+    "LocalRegressionReuse",
     "MergeRevision",
     "RadiusRetrieval",
     "ReplaceRevision",

@@ -1,4 +1,4 @@
-"""Built-in retention strategy: ``casml`` (the paper's τ/σ rule)."""
+"""Built-in retention strategies: ``casml`` (the paper's τ/σ rule) and ``all``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from casml.learner import strategies
 from casml.learner.case_base import CaseBase
 from casml.learner.strategies import Strategy
 
-__all__ = ["CASMLRetention"]
+__all__ = ["CASMLRetention", "KeepAllRetention"]
 
 
 class CASMLRetention(Strategy):
@@ -105,3 +105,61 @@ class CASMLRetention(Strategy):
             return True
         error = predicted - delta
         return math.sqrt(np.einsum("ij,ij->i", error, error).min()) > self.params.sigma
+
+
+class KeepAllRetention(Strategy):
+    """Retain every experience as a case: the case base is the data.
+
+    For a reuse that adapts cases by a regression (``local_regression``),
+    whose predictions improve with every experience and whose width comes
+    from the case base's own leave-one-out residuals, so that dropping the
+    experiences the case base already predicts would bias the width low.
+    The learner does not compute ``C_A`` for a new experience under this
+    strategy (``keeps_all``), except for a revision strategy that needs it.
+
+    Parameters
+    ----------
+    params : KeepAllRetention.Params, optional
+        The (empty) parameter model, positional only.
+    **kwargs
+        None are accepted.
+    """
+
+    kind = "retention"
+    name = "all"
+    keeps_all = True
+
+    class Params(strategies.Params):
+        pass
+
+    params: Params
+
+    def should_retain(
+        self,
+        case_base: CaseBase,
+        reused: NDArray,
+        state: NDArray,
+        delta: NDArray,
+        predicted: NDArray,
+    ) -> bool:
+        """Return True: every experience joins the case base.
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases before the new one (unused).
+        reused : ndarray of intp, shape (n_reused,)
+            ``C_A`` of the new experience (unused).
+        state : ndarray of shape (state_dim,)
+            The experience's state (unused).
+        delta : ndarray of shape (state_dim,)
+            Its observed state change (unused).
+        predicted : ndarray of shape (n_reused, state_dim)
+            The reused cases' predictions (unused).
+
+        Returns
+        -------
+        bool
+            True.
+        """
+        return True

@@ -178,6 +178,12 @@ class RadiusRetrieval(_ScaledRetrieval):
         state_scale : None, "standardize" or list of float, default=None
             Divides each state dimension before distances are measured (see
             :mod:`casml.plugins.strategies.retrieval`).
+        fallback_k : int or None, default=None
+            When no case lies within ``radius``, retrieve the ``fallback_k``
+            nearest cases instead, so that a query is never left empty; the
+            successor object reports such a query (``Successors.fallback``),
+            so prediction failures in the paper's sense stay countable.
+            None: no fallback (the paper's retrieval).
     """
 
     kind = "retrieval"
@@ -192,8 +198,62 @@ class RadiusRetrieval(_ScaledRetrieval):
             "units of state_scale when one is set (> 0).",
         )
         state_scale: StateScale = Field(None, description=_STATE_SCALE_DESCRIPTION)
+        fallback_k: int | None = Field(
+            None,
+            ge=1,
+            description="When no case lies within radius: the number of nearest cases to "
+            "retrieve instead (a count, >= 1), reported as a fallback by the successors; null: "
+            "none, the query fails (the paper).",
+        )
+
+        @model_serializer(mode="wrap")
+        def _omit_unset(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+            # null is the default and the paper's retrieval: leaving it out keeps the resolved
+            # configs (and the result hashes) of runs without a fallback as they were
+            data = handler(self)
+            if data.get("state_scale", 0) is None:
+                del data["state_scale"]
+            if "fallback_k" in data and data["fallback_k"] is None:
+                del data["fallback_k"]
+            return data
 
     params: Params  # the model above, so that type checkers know its fields
+
+    def fallback_queries(self, case_base: CaseBase, states: NDArray) -> NDArray | None:
+        """Which queries have no case within ``radius`` (and so get the fallback).
+
+        Parameters
+        ----------
+        case_base : casml.case_base.CaseBase
+            The cases to search.
+        states : ndarray of shape (n_queries, state_dim)
+            The query states.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_queries,), or None
+            True where the query's cases come from the ``fallback_k``
+            nearest; None without a ``fallback_k``.
+        """
+        if self.params.fallback_k is None:
+            return None
+        qi, _ = case_base.index.within_batch(states, self.params.radius)
+        return np.bincount(qi, minlength=len(states)) == 0
+
+    def _with_fallback(
+        self, case_base: CaseBase, states: NDArray, qi: NDArray, ci: NDArray
+    ) -> tuple[NDArray, NDArray]:
+        k = self.params.fallback_k
+        if k is None or len(case_base) == 0:
+            return qi, ci
+        empty = np.flatnonzero(np.bincount(qi, minlength=len(states)) == 0)
+        if len(empty) == 0:
+            return qi, ci
+        fq, fc = case_base.index.nearest_batch(states[empty], k)
+        qi = np.concatenate([qi, empty[fq]])
+        ci = np.concatenate([ci, fc])
+        order = np.lexsort((ci, qi))  # by query, then case, as within_batch sorts
+        return qi[order], ci[order]
 
     def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
         """Indices of the cases within ``radius`` of one query state.
@@ -209,9 +269,13 @@ class RadiusRetrieval(_ScaledRetrieval):
         -------
         ndarray of intp, shape (n_retrieved,)
             Case indices, ascending; empty when no case is that near, which
-            makes the prediction fail.
+            makes the prediction fail (without a ``fallback_k``), else the
+            ``fallback_k`` nearest, ascending.
         """
-        return case_base.index.within(state, self.params.radius)
+        found = case_base.index.within(state, self.params.radius)
+        if len(found) or self.params.fallback_k is None or len(case_base) == 0:
+            return found
+        return np.sort(case_base.index.nearest(state, self.params.fallback_k))
 
     def retrieve_batch(self, case_base: CaseBase, states: NDArray) -> tuple[NDArray, NDArray]:
         """The cases within ``radius`` of each of many query states, as pairs.
@@ -232,7 +296,8 @@ class RadiusRetrieval(_ScaledRetrieval):
         query_index, case_index : ndarray of intp, each of shape (n_pairs,)
             The pairs, sorted by query, then case.
         """
-        return case_base.index.within_batch(states, self.params.radius)
+        qi, ci = case_base.index.within_batch(states, self.params.radius)
+        return self._with_fallback(case_base, states, qi, ci)
 
     def retrieve_mask(self, case_base: CaseBase, states: NDArray) -> NDArray:
         """Dense form of :meth:`retrieve_batch`: a (n_queries, n_cases) boolean mask.
@@ -257,7 +322,13 @@ class RadiusRetrieval(_ScaledRetrieval):
         ndarray of bool, shape (n_queries, n_cases)
             Entry ``[q, c]`` is True when case c lies within ``radius`` of query q.
         """
-        return case_base.index.within_mask(states, self.params.radius)
+        mask = case_base.index.within_mask(states, self.params.radius)
+        if self.params.fallback_k is not None and len(case_base):
+            empty = np.flatnonzero(~mask.any(axis=1))
+            if len(empty):
+                fq, fc = case_base.index.nearest_batch(states[empty], self.params.fallback_k)
+                mask[empty[fq], fc] = True
+        return mask
 
 
 class KNNRetrieval(_ScaledRetrieval):
