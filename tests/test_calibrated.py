@@ -10,8 +10,8 @@ import pytest
 from scipy.stats import norm
 
 import casml
-from casml.metrics import coverage_batch, energy_score_batch
 from casml.learner.successors import SuccessorsBatch
+from casml.metrics import coverage_batch, energy_score_batch
 
 PLUS = {
     "retrieval": {"name": "knn", "k": 12, "state_scale": "standardize"},
@@ -181,3 +181,35 @@ def test_a_saved_calibrated_model_predicts_the_same(fitted, tmp_path) -> None:
     assert np.array_equal(mine.states, theirs.states)
     assert np.array_equal(mine.scales, theirs.scales)
     assert loaded.reuse_.selected_ == model.reuse_.selected_
+
+
+def test_fit_and_inspect_warn_when_the_model_predicts_little_of_its_data(tmp_path, capsys) -> None:
+    from casml import datasets
+    from casml.learner.diagnostics import self_prediction
+    from casml.runs.cli import main
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for _ in range(10):  # states of a few units: the paper's 1 mm radius finds nothing
+        states = [rng.uniform(-3, 3, 4)]
+        actions = rng.uniform(-1, 1, (30, 2))
+        for a in actions:
+            states.append(states[-1] + 0.1 * np.r_[a, a] + 0.01 * rng.standard_normal(4))
+        episodes.append(casml.Trajectory(np.array(states), actions))
+    data = datasets.save(tmp_path / "robot.npz", episodes)
+    plus = tmp_path / "plus.yaml"
+    plus.write_text(
+        "model:\n  retrieval: {name: knn, k: 12, state_scale: standardize}\n"
+        "  reuse: {name: local_regression}\n  retention: {name: all}\n"
+        "  scoring: {name: uniform}\n"
+    )
+    assert main(["fit", str(data), "--out", str(tmp_path / "paper.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "predicts only 0.0% of its own cases" in err
+    assert "model.retrieval.radius (now 0.001" in err and "model.reuse.rho (now 0.97)" in err
+    assert main(["inspect", str(tmp_path / "paper.npz")]) == 0
+    assert "predicts only 0.0%" in capsys.readouterr().err
+    model_file = tmp_path / "plus.npz"
+    assert main(["fit", str(data), "--config", str(plus), "--out", str(model_file)]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert self_prediction(casml.load_model(model_file)) == 1.0

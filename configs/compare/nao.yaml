@@ -36,7 +36,16 @@ experiment:
     - {name: gp, max_train: 300, n_candidates: 32}
     # PETS's model class: 5 bootstrapped networks, one candidate each
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
-  labels: [casml, casml_knn, knn_gaussian, gp, mlp_ensemble]
+    # casml_plus (issue 17): the best CASML found -- the 12 nearest cases in standardised
+    # states, each adapted by a local regression fitted at the query and made a Gaussian
+    # kernel whose width comes from the case base's leave-one-out residuals; every
+    # experience kept; equal weights (docs/comparison.md, "casml_plus")
+    - name: casml
+      retrieval: {name: knn, k: 12, state_scale: standardize}
+      reuse: {name: local_regression}
+      retention: {name: all}
+      scoring: {name: uniform}
+  labels: [casml, casml_knn, knn_gaussian, gp, mlp_ensemble, casml_plus]
 backend:
   name: mujoco
 policies:

@@ -30,9 +30,10 @@ the candidates already have (clipped to be positive semi-definite), times
 **Choices made from the data.**  ``n_neighbors`` and ``width_scale`` may
 be ``"auto"``: each is chosen by the leave-one-out energy score of the
 case base (exact for the candidate points; with 32 seeded draws per case
-for the width), the size from ``{32, 64}`` (over at most 1,000 cases, a fixed stride), the scale from ``{0, 0.25,
-0.5, 0.75, 1, 1.5}`` (over at most 500).  The fit's neighbours are the cases nearest the
-query in standardised states, as the candidates are (``knn`` retrieval with
+for the width), the size from ``{32, 64}`` (scored on at most 1,000 cases,
+a fixed stride), the scale from ``{0, 0.25, 0.5, 0.75, 1, 1.5}`` (on at
+most 500).  The fit's neighbours are the cases nearest the query in
+standardised states, as the candidates are (``knn`` retrieval with
 ``state_scale: standardize``): a fit on neighbours in ``(s, a)`` would be
 extrapolated to candidates far from it in the action.  The learner calls
 :meth:`LocalRegressionReuse.prepare` whenever the case base changed before
@@ -642,11 +643,16 @@ def _points_energy(pred: NDArray, deltas: NDArray, qi: NDArray, rows: NDArray, n
 
 
 def _unique_rows(x: NDArray) -> tuple[NDArray, NDArray]:
-    """The distinct rows of ``x`` in order of first appearance, and each row's owner."""
-    if len(x) == 1 or (x == x[:1]).all():
-        return x[:1], np.zeros(len(x), dtype=np.intp)
-    _, first, owner = np.unique(x, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return x[first[order]], rank[owner.ravel()]
+    """Runs of equal consecutive rows of ``x``: one row per run, and each row's run.
+
+    The learner's pairs come sorted by query, so each query is one run (two
+    equal queries side by side share one, which changes nothing: a fit
+    depends on the query row only).
+    """
+    if len(x) == 1:
+        return x, np.zeros(1, dtype=np.intp)
+    starts = np.empty(len(x), dtype=bool)
+    starts[0] = True
+    np.any(x[1:] != x[:-1], axis=1, out=starts[1:])
+    owner = np.cumsum(starts) - 1
+    return x[starts], owner.astype(np.intp)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -129,6 +130,30 @@ def _fit_run_config(
     return sampled, space, (unit.sections["model"], random_state), info
 
 
+def warn_self_prediction(model: Any, label: str) -> None:
+    """Warn on stderr when a CASML model predicts under 90 % of its own cases.
+
+    Parameters
+    ----------
+    model : casml.TransitionModel
+        A fitted model (other models than CASML are left alone).
+    label : str
+        The file the message names.
+    """
+    from casml.learner.diagnostics import SELF_PREDICTION_WARN, advice, self_prediction
+
+    if not hasattr(model, "retrieval_"):
+        return
+    fraction = self_prediction(model)
+    if fraction is not None and fraction < SELF_PREDICTION_WARN:
+        print(
+            f"warning: {label}: the model predicts only {fraction:.1%} of its own cases "
+            f"(each left out; below {SELF_PREDICTION_WARN:.0%}), so most queries will fail: "
+            f"{advice(model)}",
+            file=sys.stderr,
+        )
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     import time
 
@@ -193,6 +218,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     else:
         model.fit(episodes)
     learned = time.perf_counter() - t0
+    warn_self_prediction(model, str(args.out))
     # no timing in the file: the same data and config write the same bytes
     info = {**info, "model": section, "random_state": int(random_state)}
     out = save_model(model, args.out, name=name, metadata=space, info=info)

@@ -232,6 +232,11 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
             raise InputError(str(exc)) from None
         report = _describe_model(str(path), header)
         printer = _print_model
+        if header.get("model") == "casml":
+            from casml.learner.model_file import load_model
+            from casml.runs.cli.fit import warn_self_prediction
+
+            warn_self_prediction(load_model(path), str(path))
     else:
         from casml import datasets
 

@@ -1,0 +1,165 @@
+"""Benchmark casml_plus (issue 17) against the paper's CASML and the baselines, in one run.
+
+Data: the MuJoCo Nao arm (Cartesian control) and the Figure-4 policy
+``lift`` (74 steps), 50 training trajectories (seed 0) and 14 held-out ones
+(seed 1), of which the first 1,000 transitions are the query.  For each
+model, alternating, ``--repeats`` times (median and best kept):
+
+* **fit**: ``model.fit(train)`` and one query (the lazy parts fit there:
+  the paper's HMM, casml_plus's leave-one-out choices and width);
+* **query**: one ``successors_batch`` of the 1,000 transitions.
+
+Targets of issue 17: casml_plus fits in <= 1 s at 50 trajectories and
+answers the 1,000 queries in <= 1/5 of the GP's time; the ratios are of
+times measured in this one run.  Run ``python bench/bench_casml_plus.py
+[--repeats N] [--json FILE]``; it prints a markdown table and the load
+average (a shared machine's wall clock measures its neighbours too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import casml
+from casml.metrics import heldout_transitions
+from casml.policies import scripted
+
+N_TRAIN, N_TEST, N_QUERIES = 50, 14, 1000
+FIT_TARGET_S = 1.0
+QUERY_TARGET = 0.2  # of the GP's query time
+
+MODELS: dict[str, dict[str, Any]] = {
+    "casml_plus": {
+        "retrieval": {"name": "knn", "k": 12, "state_scale": "standardize"},
+        "reuse": {"name": "local_regression"},
+        "retention": {"name": "all"},
+        "scoring": {"name": "uniform"},
+    },
+    "casml (paper, Figure 4)": {
+        "retrieval": {"name": "radius", "radius": 0.001},
+        "reuse": {"name": "cosine", "rho": 0.97},
+        "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
+        "scoring": {"name": "hmm", "n_states": 2},
+    },
+    "knn_gaussian": {"name": "knn_gaussian", "k": 10, "n_candidates": 32},
+    "gp": {"name": "gp", "max_train": 300, "n_candidates": 32},
+}
+
+
+def build(config: dict[str, Any]) -> Any:
+    """A fresh, unfitted model of one section (``name`` absent: CASML).
+
+    Parameters
+    ----------
+    config : dict
+        A model section.
+
+    Returns
+    -------
+    casml.TransitionModel
+    """
+    from casml.registry import builtin_registry
+
+    name = config.get("name", "casml")
+    if name == "casml":
+        return casml.CASML(**config)
+    cls = builtin_registry().load("model", name, "model")
+    return cls(**{k: v for k, v in config.items() if k != "name"})
+
+
+def bench_one(
+    config: dict[str, Any],
+    train: list[casml.Trajectory],
+    states: np.ndarray,
+    actions: np.ndarray,
+    repeats: int,
+) -> dict[str, float]:
+    """Fit and query one model ``repeats`` times.
+
+    Parameters
+    ----------
+    config : dict
+        The model section.
+    train : list of casml.Trajectory
+        The training episodes.
+    states, actions : ndarray of shape (N_QUERIES, 3)
+        The queries.
+    repeats : int
+
+    Returns
+    -------
+    dict
+        ``fit_best_s``, ``fit_median_s``, ``query_best_s``, ``query_median_s``.
+    """
+    fits, queries = [], []
+    for _ in range(repeats):
+        model = build(config)
+        start = time.perf_counter()
+        model.fit(train)
+        model.successors(train[0].states[0], train[0].actions[0])
+        fits.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        model.successors_batch(states, actions)
+        queries.append(time.perf_counter() - start)
+    return {
+        "fit_best_s": min(fits),
+        "fit_median_s": statistics.median(fits),
+        "query_best_s": min(queries),
+        "query_median_s": statistics.median(queries),
+    }
+
+
+def main() -> None:
+    """Print the benchmark table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="measurements of each")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
+    args = parser.parse_args()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    backend = casml.make_backend("mujoco")
+    try:
+        policy = scripted("lift")
+        train = casml.sample_trajectories(backend, policy, N_TRAIN, 0)
+        test = casml.sample_trajectories(backend, policy, N_TEST, 1)
+    finally:
+        backend.close()
+    s, a, _ = heldout_transitions(test)
+    s, a = s[:N_QUERIES], a[:N_QUERIES]
+    print(
+        f"Python {platform.python_version()}, {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"{args.repeats} repeats (best / median); Nao arm (MuJoCo), policy lift, {N_TRAIN} "
+        f"training trajectories, {len(s)} queries; load average {load:.2f} at start\n"
+    )
+    results = {label: bench_one(c, train, s, a, args.repeats) for label, c in MODELS.items()}
+    gp_query = results["gp"]["query_median_s"]
+    print("| model | fit (s) best / median | query of 1,000 (ms) best / median | query / GP's |")
+    print("|---|---|---|---|")
+    for label, r in results.items():
+        ratio = r["query_median_s"] / gp_query
+        r["query_over_gp"] = ratio
+        print(
+            f"| {label} | {r['fit_best_s']:.3f} / {r['fit_median_s']:.3f} | "
+            f"{r['query_best_s'] * 1e3:.1f} / {r['query_median_s'] * 1e3:.1f} | {ratio:.3f} |"
+        )
+    plus = results["casml_plus"]
+    fit_ok = "ok" if plus["fit_median_s"] <= FIT_TARGET_S else "MISSED"
+    query_ok = "ok" if plus["query_over_gp"] <= QUERY_TARGET else "MISSED"
+    print(
+        f"\ncasml_plus: fit {plus['fit_median_s']:.3f} s (target <= {FIT_TARGET_S} s: {fit_ok}); "
+        f"query {plus['query_over_gp']:.3f} of the GP's (target <= {QUERY_TARGET}: {query_ok})"
+    )
+    if args.json:
+        args.json.write_text(json.dumps({"load_average": load, "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
