@@ -213,3 +213,20 @@ def test_fit_and_inspect_warn_when_the_model_predicts_little_of_its_data(tmp_pat
     assert main(["fit", str(data), "--config", str(plus), "--out", str(model_file)]) == 0
     assert "warning" not in capsys.readouterr().err
     assert self_prediction(casml.load_model(model_file)) == 1.0
+
+
+@pytest.mark.slow
+def test_the_own_robot_page_runs_as_written() -> None:
+    """docs/own-robot.md, "Any robot, no tuning": the Hopper-v5 block runs and predicts."""
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("mujoco")
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "docs" / "own-robot.md").read_text(encoding="utf-8")
+    start = text.index("## Any robot, no tuning")
+    page = text[start : text.index("\n## ", start + 1)]
+    code = page.split("```python\n")[1].split("```")[0]
+    namespace: dict = {}
+    exec(compile(code, "docs/own-robot.md", "exec"), namespace)
+    assert namespace["predicted"] == 1.0
+    assert namespace["rmse"] < 0.2

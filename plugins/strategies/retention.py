@@ -56,15 +56,15 @@ class CASMLRetention(Strategy):
             0.005,
             ge=0,
             allow_inf_nan=False,
-            description="Distance (metres) within which the nearest reused case counts as "
-            "the same state (>= 0).",
+            description="Distance within which the nearest reused case counts as the same "
+            "state, absolute: in state units (metres for the Nao arm; >= 0).",
         )
         sigma: float = Field(
             0.001,
             ge=0,
             allow_inf_nan=False,
-            description="Error (metres) within which a reused case's state change predicts "
-            "the new one (>= 0).",
+            description="Error within which a reused case's state change predicts the new "
+            "one, absolute: in state units (metres for the Nao arm; >= 0).",
         )
 
     params: Params  # the model above, so that type checkers know its fields

@@ -194,8 +194,9 @@ class RadiusRetrieval(_ScaledRetrieval):
             0.001,
             gt=0,
             allow_inf_nan=False,
-            description="Retrieval radius in state units (metres for the Nao arm), or in the "
-            "units of state_scale when one is set (> 0).",
+            description="Retrieval radius, absolute: in state units (metres for the Nao arm); "
+            "relative with state_scale 'standardize' (standard deviations of the observed "
+            "states) or in the units of a state_scale list (> 0).",
         )
         state_scale: StateScale = Field(None, description=_STATE_SCALE_DESCRIPTION)
         fallback_k: int | None = Field(
@@ -358,7 +359,7 @@ class KNNRetrieval(_ScaledRetrieval):
     name = "knn"
 
     class Params(_StateScaleParams):
-        k: int = Field(5, ge=1, description="Number of nearest cases to retrieve (>= 1).")
+        k: int = Field(5, ge=1, description="Number of nearest cases to retrieve (a count, >= 1).")
         state_scale: StateScale = Field(None, description=_STATE_SCALE_DESCRIPTION)
 
     params: Params  # the model above, so that type checkers know its fields
