@@ -283,6 +283,11 @@ class LocalRegressionReuse(Strategy):
         qi, ci = reused(case_base.states, case_base.actions)
         other = qi != ci  # leave each case out of its own candidates
         qi, ci = qi[other], ci[other]
+        if len(qi) == 0:  # no case has another candidate (k = 1): nothing to score
+            fit.n_neighbors = 32 if p.n_neighbors == "auto" else p.n_neighbors
+            fit.scale = 0.0
+            self.selected_ = fit.summary()
+            return
         deltas = case_base.deltas
         sizes = _SIZES if p.n_neighbors == "auto" else (p.n_neighbors,)
         rows = np.arange(n, dtype=np.intp)
