@@ -9,7 +9,7 @@ BIN    := $(VENV)/bin
 CONFIG ?= configs/paper/fig4.yaml
 # The optional extras that `make test` (and lint, bench, lock) installs, one
 # word each, comma-separated as pip writes them.
-TEST_EXTRAS ?= dev,dask,minari,gym
+TEST_EXTRAS ?= dev,dask,minari,gym,lerobot,docs
 
 # The folders whose files the strict editable install links into build/.
 SOURCES := casml_core backends plugins schemas

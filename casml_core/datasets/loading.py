@@ -1,9 +1,11 @@
-"""Reading and writing data sets by where they are: ``.npz``, CSV, a Minari dataset.
+"""Reading and writing data sets by where they are: ``.npz``, CSV, a Minari or LeRobot dataset.
 
 :func:`load` dispatches on the file suffix (:mod:`casml.datasets.npz_format`,
 :mod:`casml.datasets.csv_format`) or the ``minari:`` prefix
-(:mod:`casml.datasets.minari`); :func:`save` writes either file layout
-atomically.  Both layouts are data and never code (``allow_pickle=False``);
+(:mod:`casml.datasets.minari`), the ``lerobot:`` prefix or a folder holding
+``meta/info.json`` (:mod:`casml.datasets.lerobot`); :func:`save` writes either
+file layout, a LeRobot dataset or a Minari dataset
+(:mod:`casml.datasets.minari_writer`) atomically.  Both layouts are data and never code (``allow_pickle=False``);
 ``docs/datasets.md`` describes them exactly.  Every file casml cannot read
 is refused with a :class:`~casml.datasets.dataset.DatasetError` that names
 the file, the field (array or column) and the row or line.
@@ -14,6 +16,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from numpy.typing import ArrayLike
 
@@ -37,9 +40,11 @@ def load(
     ----------
     source : str or path-like
         A ``.npz`` or ``.csv`` file (the layouts of ``docs/datasets.md``);
-        ``"minari:<dataset_id>"``, a dataset of the local Minari root; or
-        the folder of a Minari dataset (the one holding ``data/``).
-        Nothing is downloaded.
+        ``"minari:<dataset_id>"``, a dataset of the local Minari root; the
+        folder of a Minari dataset (the one holding ``data/``); or a local
+        LeRobot dataset, ``"lerobot:<folder>[?state=...&action=...]"`` or
+        its folder (the one holding ``meta/info.json``;
+        :func:`casml.datasets.lerobot.load_lerobot`).  Nothing is downloaded.
     minari_root : str or path-like, optional
         The folder of local Minari datasets for a ``minari:`` id; default
         the ``MINARI_DATASETS_PATH`` environment variable, else Minari's
@@ -62,6 +67,10 @@ def load(
         from casml.datasets.minari import load_minari
 
         return load_minari(text, root=minari_root)
+    from casml.datasets import lerobot
+
+    if text.startswith(lerobot.LEROBOT_PREFIX) or lerobot.is_lerobot_folder(text):
+        return lerobot.load_lerobot(text)
     path = Path(text).expanduser()
     if path.is_dir():
         from casml.datasets.minari import load_minari
@@ -87,13 +96,17 @@ def save(
     *,
     groups: ArrayLike | None = None,
     step_seconds: float | None = None,
+    **options: Any,
 ) -> Path:
-    """Write episodes to an ``.npz`` or CSV file, atomically.
+    """Write episodes to an ``.npz`` or CSV file, a LeRobot or a Minari dataset, atomically.
 
     Parameters
     ----------
     path : str or path-like
         The file; its suffix (``.npz`` or ``.csv``) chooses the layout.
+        ``"lerobot:<folder>"`` writes a LeRobot dataset
+        (:func:`casml.datasets.lerobot.save_lerobot`), ``"minari:<dataset_id>"``
+        a local Minari dataset (:func:`casml.datasets.minari_writer.save_minari`).
     episodes : Dataset or sequence of Trajectory
         The episodes; a :class:`Dataset` brings its own metadata, groups and
         step seconds (the arguments below override them).
@@ -104,11 +117,14 @@ def save(
         The action sequence of each episode (``action_sequence_id``).
     step_seconds : float, optional
         Seconds per step.
+    **options
+        Keywords of the LeRobot or Minari writer (``fps``,
+        ``codebase_version``, ``minari_root``, ...); none for a file.
 
     Returns
     -------
     pathlib.Path
-        The file written.
+        The file (or dataset folder) written.
 
     Raises
     ------
@@ -125,6 +141,14 @@ def save(
         )
     else:
         data = Dataset(episodes, metadata, groups=groups, step_seconds=step_seconds)
+    text = os.fspath(path)
+    if text.startswith(("lerobot:", "minari:")):
+        from casml.datasets.lerobot import save_lerobot
+        from casml.datasets.minari_writer import save_minari
+
+        return (save_lerobot if text.startswith("lerobot:") else save_minari)(text, data, **options)
+    if options:
+        raise TypeError(f"save() got options {sorted(options)} that a file does not take")
     path = Path(path).expanduser()
     suffix = path.suffix.lower()
     if suffix == ".npz":

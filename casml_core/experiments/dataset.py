@@ -78,6 +78,7 @@ __all__ = ["DatasetExperiment", "DatasetSection", "load_dataset_unit"]
 STREAM_TRAIN, STREAM_MODEL, STREAM_SPLIT, STREAM_APPROXIMATE = 0, 2, 3, 4
 
 _MINARI = "minari:"
+_LEROBOT = "lerobot:"
 
 
 def _resolve(path: str, info: ValidationInfo) -> Path:
@@ -94,9 +95,10 @@ class DatasetSection(Section):
     kind: Literal["dataset"] = Field(description="Experiment type: 'dataset'.")
     data: str = Field(
         min_length=1,
-        description="The data set: an .npz or .csv file (docs/datasets.md) or a Minari dataset "
-        "folder, relative to the config file; or minari:<dataset_id>, a local Minari dataset "
-        "(never downloaded).",
+        description="The data set: an .npz or .csv file (docs/datasets.md), a Minari or "
+        "LeRobot dataset folder, relative to the config file; minari:<dataset_id>, a local "
+        "Minari dataset; or lerobot:<folder>[?state=<features>&action=<features>], a local "
+        "LeRobot dataset (never downloaded).",
     )
     minari_root: str | None = Field(
         None,
@@ -152,6 +154,11 @@ class DatasetSection(Section):
                     "dataset_id", "expected minari:<dataset_id>, got {data!r}", {"data": data}
                 )
             return data
+        if data.startswith(_LEROBOT):  # the folder is relative to the config file, like a path
+            folder, sep, query = data[len(_LEROBOT) :].rpartition("?")
+            if not sep:
+                folder, query = query, ""
+            return f"{_LEROBOT}{_resolve(folder, info)}{sep}{query}"
         resolved = _resolve(data, info)
         if not resolved.exists():
             raise PydanticCustomError(
@@ -192,7 +199,11 @@ _model_cache: OrderedDict[tuple, Any] = OrderedDict()
 def _fingerprint(data: str, root: str | None) -> tuple[tuple[str, int, int], ...]:
     """Path, modification time and size of the files a data set is read from."""
     try:
-        if data.startswith(_MINARI) or Path(data).is_dir():
+        if data.startswith(_LEROBOT) or Path(data, "meta", "info.json").is_file():
+            from casml.datasets.lerobot import lerobot_files
+
+            files = lerobot_files(data)
+        elif data.startswith(_MINARI) or Path(data).is_dir():
             from casml.datasets.minari import data_folder
 
             files = sorted(f for f in data_folder(data, root).rglob("*") if f.is_file())
