@@ -1,7 +1,7 @@
 # Two commands on a fresh machine with Python 3.11 and make:
 #   make run    set up, then run the paper's Figure-4 experiment on MuJoCo
 #   make test   set up, then lint and run the test suite
-# The other targets (test-fast, lint, paper, bench, lock, clean) and the
+# The other targets (test-fast, lint, docs, paper, bench, lock, clean) and the
 # set-up's stamp files are described in docs/development.md.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
@@ -30,7 +30,7 @@ PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
 INSTALL := PYTHONWARNINGS="$${PYTHONWARNINGS:+$$PYTHONWARNINGS,}ignore:Editable installation" \
 	$(PIP) install --no-build-isolation --config-settings editable_mode=strict
 
-.PHONY: setup run paper test test-fast lint bench lock clean FORCE
+.PHONY: setup run paper test test-fast lint docs docs-fast bench lock clean FORCE
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -71,7 +71,18 @@ lint: $(TESTENV)
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m mypy
 
-test: lint
+# The documentation site (docs/conf.py), offline, every warning an error:
+# `make docs` runs the gallery's examples too; `make docs-fast` (part of
+# `make test`) builds the same pages without running them, which
+# tests/test_docs.py does instead.
+SPHINX := $(BIN)/python -m sphinx -W --keep-going -q -b html docs
+docs: $(TESTENV)
+	$(SPHINX) docs/_build/html
+
+docs-fast: $(TESTENV)
+	CASML_DOCS_GALLERY=0 $(SPHINX) docs/_build/fast
+
+test: lint docs-fast
 	$(BIN)/python -m pytest -q
 
 # The suite without the tests marked slow (subprocesses, the Dask cluster,
@@ -95,4 +106,4 @@ lock: $(BUILD)
 	mv requirements.lock.new requirements.lock
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info dist docs/_build docs/api/generated docs/auto_examples

@@ -92,8 +92,8 @@ def data_bounds(model: Any) -> tuple[NDArray, NDArray, NDArray, NDArray]:
 
     Returns
     -------
-    state_low, state_high : ndarray of shape (state_dim_,)
-    action_low, action_high : ndarray of shape (action_dim_,)
+    state_low, state_high : ndarray of shape (state_dim,)
+    action_low, action_high : ndarray of shape (action_dim,)
 
     Raises
     ------
@@ -245,7 +245,7 @@ class ModelEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
     Attributes
     ----------
     model : casml.TransitionModel
-    state : ndarray of shape (state_dim_,) or None
+    state : ndarray of shape (state_dim,) or None
         The current state (a copy is what ``reset`` and ``step`` return).
     elapsed_steps : int
         Steps taken in the current episode.
@@ -297,11 +297,11 @@ class ModelEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
         seed : int or None, default=None
             Reseeds ``np_random`` (Gymnasium's rule); None keeps it.
         options : dict or None, default=None
-            ``{"state": s}`` starts from ``s`` (shape ``(state_dim_,)``).
+            ``{"state": s}`` starts from ``s`` (shape ``(state_dim,)``).
 
         Returns
         -------
-        observation : ndarray of shape (state_dim_,)
+        observation : ndarray of shape (state_dim,)
         info : dict
             Empty.
         """
@@ -328,12 +328,12 @@ class ModelEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
 
         Parameters
         ----------
-        action : array-like of shape (action_dim_,)
+        action : array-like of shape (action_dim,)
             Clipped to the action space.
 
         Returns
         -------
-        observation : ndarray of shape (state_dim_,)
+        observation : ndarray of shape (state_dim,)
         reward : float
         terminated : bool
         truncated : bool
@@ -447,7 +447,7 @@ class ModelVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float64], NDArray
     model : casml.TransitionModel
     num_envs : int
     single_observation_space, single_action_space : gymnasium.spaces.Box
-    states : ndarray of shape (num_envs, state_dim_)
+    states : ndarray of shape (num_envs, state_dim)
         The current states.
     elapsed_steps : ndarray of int, shape (num_envs,)
 
@@ -520,7 +520,7 @@ class ModelVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float64], NDArray
 
         Returns
         -------
-        observations : ndarray of shape (num_envs, state_dim_)
+        observations : ndarray of shape (num_envs, state_dim)
         infos : dict
             Empty.
         """
@@ -555,13 +555,13 @@ class ModelVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float64], NDArray
 
         Parameters
         ----------
-        actions : array-like of shape (num_envs, action_dim_)
+        actions : array-like of shape (num_envs, action_dim)
             One action per copy, clipped to the action space (ignored for a
             copy that this step resets, in ``NEXT_STEP`` mode).
 
         Returns
         -------
-        observations : ndarray of shape (num_envs, state_dim_)
+        observations : ndarray of shape (num_envs, state_dim)
         rewards : ndarray of float64, shape (num_envs,)
         terminations, truncations : ndarray of bool, shape (num_envs,)
         infos : dict
