@@ -1,4 +1,4 @@
-"""The documentation site: every public name in the API reference, the gallery runs, offline links."""
+"""The docs site: every public name in the API reference, the gallery runs, offline links."""
 
 from __future__ import annotations
 

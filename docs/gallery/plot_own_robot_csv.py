@@ -27,13 +27,16 @@ def drive(state, action):
     """The robot's own dynamics (unknown to casml), with wheel slip."""
     x, y, heading = state
     v, omega = action * (1 + rng.normal(0, 0.03, 2))
-    return np.array([x + v * np.cos(heading) * dt, y + v * np.sin(heading) * dt, heading + omega * dt])
+    step = np.array([v * np.cos(heading), v * np.sin(heading), omega])
+    return np.array([x, y, heading]) + step * dt
 
 
 # %%
 # Record 30 runs of 40 steps: a forward speed of 0.5 m/s and a slowly varying turn rate.
-lines = ["# step_seconds: 0.1", "episode,step,state.x [m],state.y [m],state.heading [rad],"
-         "action.v [m/s],action.omega [rad/s]"]
+lines = [
+    "# step_seconds: 0.1",
+    "episode,step,state.x [m],state.y [m],state.heading [rad],action.v [m/s],action.omega [rad/s]",
+]
 turns = 0.6 * np.sin(np.linspace(0, 3, 40))
 for episode in range(30):
     state = rng.normal(0, 0.02, 3)
