@@ -12,7 +12,7 @@ CONFIG ?= configs/paper/fig4.yaml
 TEST_EXTRAS ?= dev,dask,minari,gym,lerobot,docs
 
 # The folders whose files the strict editable install links into build/.
-SOURCES := casml_core backends plugins schemas
+SOURCES := casml_core backends plugins schemas configs
 # Stamps: each install runs again only when a prerequisite is newer than it.
 MODULES := $(VENV)/.casml-modules
 BUILD   := $(VENV)/.casml-build.stamp
@@ -45,7 +45,7 @@ $(BUILD): requirements.lock | $(BIN)/python
 # must link) as a newer prerequisite, and an edited one not at all.
 $(MODULES): FORCE | $(BIN)/python
 	@find $(SOURCES) -name __pycache__ -prune -o -type f \( -name '*.py' -o -name py.typed \
-		-o -name '*.xml' -o -name '*.urdf' -o -name '*.yaml' \) -print | LC_ALL=C sort > $@.new
+		-o -name '*.xml' -o -name '*.urdf' -o -name '*.yaml' -o -name '*.csv' -o -name '*.npz' \) -print | LC_ALL=C sort > $@.new
 	@if cmp -s $@.new $@; then rm $@.new; else mv $@.new $@; fi
 
 # The package and its runtime dependencies only.
