@@ -168,6 +168,9 @@ def test_casml_episodes_written_and_read_back_to_the_bit(tmp_path: Path, version
     assert data.metadata == meta and data.groups.tolist() == [0, 0, 1, 1]
     for a, b in zip(data, episodes, strict=True):
         assert np.array_equal(a.states, b.states) and np.array_equal(a.actions, b.actions)
+    swapped = load_lerobot(out, state="action", action="observation.state")  # not as written
+    assert swapped.metadata.state_names == meta.action_names
+    assert swapped.metadata.state_units == ("",) * 3 and not swapped.metadata.action_is_displacement
     with pytest.raises(ValueError, match="already exists"):
         save_lerobot(out, episodes, fps=50)
     save_lerobot(out, episodes[:2], fps=10, overwrite=True, codebase_version=version)

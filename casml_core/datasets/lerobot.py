@@ -86,9 +86,8 @@ def _pyarrow() -> Any:
 
 
 # --------------------------------------------------------------------------- naming
-def _features(value: str | Sequence[str] | None, default: str, what: str) -> tuple[str, ...]:
-    if value is None:
-        return (default,)
+def _features(value: str | Sequence[str], what: str) -> tuple[str, ...]:
+    """Feature names from ``"a,b"`` or a sequence; at least one, none empty."""
     names = tuple(n.strip() for n in value.split(",")) if isinstance(value, str) else tuple(value)
     if not names or not all(isinstance(n, str) and n for n in names):
         raise ValueError(f"{what} must name one or more LeRobot features, got {value!r}")
@@ -136,7 +135,7 @@ def parse_source(
                     text, key, f"unknown option {key!r}; lerobot: takes {', '.join(_OPTIONS)}"
                 )
             try:
-                chosen[key] = _features(value, "", key)
+                chosen[key] = _features(value, key)
             except ValueError as exc:
                 raise DatasetError(text, key, str(exc)) from None
     if not body.strip():
@@ -327,7 +326,11 @@ def _space(
     ds, da = sum(d for _, d in state), sum(d for _, d in action)
     extra = info.get("casml")
     saved = extra.get("metadata") if isinstance(extra, dict) else None
-    if isinstance(saved, dict) and saved.get("state_dim") == ds and saved.get("action_dim") == da:
+    # casml's own metadata describes the features it wrote, read as written
+    as_written = [n for n, _ in state] == [DEFAULT_STATE] and [n for n, _ in action] == [
+        DEFAULT_ACTION
+    ]
+    if isinstance(saved, dict) and as_written:
         try:
             return SpaceInfo.from_dict(saved)
         except (TypeError, ValueError) as exc:
@@ -389,12 +392,12 @@ def load_lerobot(
     """
     root, given_state, given_action = parse_source(source)
     name = f"{LEROBOT_PREFIX}{root}"
-    state_names = _features(state, DEFAULT_STATE, "state") if state is not None else given_state
-    action_names = (
-        _features(action, DEFAULT_ACTION, "action") if action is not None else given_action
+    state_names = (
+        _features(state, "state") if state is not None else given_state or (DEFAULT_STATE,)
     )
-    state_names = state_names or (DEFAULT_STATE,)
-    action_names = action_names or (DEFAULT_ACTION,)
+    action_names = (
+        _features(action, "action") if action is not None else given_action or (DEFAULT_ACTION,)
+    )
     info = _read_info(root)
     info_path = root / INFO
     specs = {n: _feature_spec(info_path, info, n) for n in (*state_names, *action_names)}
