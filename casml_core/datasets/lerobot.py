@@ -303,10 +303,10 @@ def _read_file(
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     pa = _pyarrow()
     names = ["episode_index", "frame_index", *(n for n, _ in state), *(n for n, _ in action)]
-    try:
-        schema = pa.parquet.read_schema(path)
-        present = [n for n in dict.fromkeys(names) if n in schema.names]
-        table = pa.parquet.read_table(path, columns=present)
+    try:  # one ParquetFile per file: read_table's dataset machinery costs ~6x per small file
+        parquet = pa.parquet.ParquetFile(path)
+        present = [n for n in dict.fromkeys(names) if n in parquet.schema_arrow.names]
+        table = parquet.read(columns=present, use_threads=False)
     except (pa.ArrowInvalid, OSError) as exc:
         raise DatasetError(path, "file", f"not a parquet file casml can read: {exc}") from None
     episodes = _column(path, table, "episode_index", None)
