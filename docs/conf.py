@@ -99,15 +99,28 @@ sphinx_gallery_conf = {
 }
 
 
-def _skip(app: object, what: str, name: str, obj: object, skip: bool, options: object) -> bool:
-    """Leave out scikit-learn's ``set_*_request`` methods and re-exported foreign objects.
+# Objects with a page of their own (the classes and functions of ``import casml``).
+_OWN_PAGE = {
+    id(obj)
+    for obj in (getattr(casml, name) for name in casml.__all__ if name != "__version__")
+    if isinstance(obj, type) or callable(obj)
+}
 
-    A module page lists what its ``__all__`` holds; a name it re-exports from
-    another project (``casml.errors.NotFittedError`` is scikit-learn's) is
-    documented on its own page (``casml.NotFittedError``), not twice.
+
+def _skip(app: object, what: str, name: str, obj: object, skip: bool, options: object) -> bool:
+    """Leave out what a module page would document twice, and scikit-learn's request methods.
+
+    A module page lists what its ``__all__`` holds, except objects documented
+    on a page of their own (``casml.SpaceInfo`` for ``casml.protocols``) and
+    objects of another project that it re-exports (``casml.errors.NotFittedError``
+    is scikit-learn's, on the page ``casml.NotFittedError``).  Classes leave out
+    scikit-learn's generated ``set_*_request`` methods (metadata routing).
     """
-    foreign = what == "module" and not str(getattr(obj, "__module__", "casml")).startswith("casml")
-    return skip or foreign or (name.startswith("set_") and name.endswith("_request"))
+    if what == "module":
+        foreign = not str(getattr(obj, "__module__", "casml")).startswith("casml")
+        if foreign or id(obj) in _OWN_PAGE:
+            return True
+    return skip or (name.startswith("set_") and name.endswith("_request"))
 
 
 def setup(app: object) -> None:

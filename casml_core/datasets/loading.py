@@ -1,14 +1,15 @@
 """Reading and writing data sets by where they are: ``.npz``, CSV, a Minari or LeRobot dataset.
 
 :func:`load` dispatches on the file suffix (:mod:`casml.datasets.npz_format`,
-:mod:`casml.datasets.csv_format`) or the ``minari:`` prefix
+:mod:`casml.datasets.csv_format`), the ``minari:`` prefix or a Minari folder
 (:mod:`casml.datasets.minari`), the ``lerobot:`` prefix or a folder holding
-``meta/info.json`` (:mod:`casml.datasets.lerobot`); :func:`save` writes either
-file layout, a LeRobot dataset or a Minari dataset
-(:mod:`casml.datasets.minari_writer`) atomically.  Both layouts are data and never code (``allow_pickle=False``);
-``docs/datasets.md`` describes them exactly.  Every file casml cannot read
-is refused with a :class:`~casml.datasets.dataset.DatasetError` that names
-the file, the field (array or column) and the row or line.
+``meta/info.json`` (:mod:`casml.datasets.lerobot`); :func:`save` writes
+either file layout, a LeRobot dataset or a local Minari dataset
+(:mod:`casml.datasets.minari_writer`), atomically.  Both file layouts are
+data and never code (``allow_pickle=False``); ``docs/datasets.md``
+describes them exactly.  Every file casml cannot read is refused with a
+:class:`~casml.datasets.dataset.DatasetError` that names the file, the
+field (array or column) and the row or line.
 """
 
 from __future__ import annotations

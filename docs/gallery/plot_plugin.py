@@ -19,8 +19,8 @@ from scipy.special import logsumexp
 
 import casml
 from casml.datasets import synthetic_benchmark
-from casml.plugins.manager import PluginManager
-from casml.strategies import Params, Strategy
+from casml.hooks.manager import PluginManager
+from casml.learner.strategies import Params, Strategy
 from casml.testing import check_strategy
 
 
