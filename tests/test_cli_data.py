@@ -297,6 +297,33 @@ def test_sample_writes_seeded_samples_as_a_data_set(tmp_path, capsys, arm):
     assert out.read_bytes() != first
 
 
+def test_sample_writes_lerobot_and_minari_datasets(tmp_path, capsys, arm):
+    pytest.importorskip("pyarrow")
+    minari = pytest.importorskip("minari")
+    actions = plan(tmp_path)
+    base = ("sample", str(arm), "--actions", str(actions), "-n", "6")
+    code, printed, err = cli(capsys, *base, "--out", str(tmp_path / "nao"), "--format", "lerobot")
+    assert code == 0 and printed.startswith(f"{tmp_path / 'nao'}: "), err
+    lerobot = datasets.load(f"lerobot:{tmp_path / 'nao'}")
+    samples = datasets.load(str(tmp_path / "nao"))
+    assert lerobot.step_seconds == 0.02 and lerobot.metadata.state_units == ("m",) * 3
+    assert all(np.array_equal(a.states, b.states) for a, b in zip(lerobot, samples, strict=True))
+    code, _, err = cli(
+        capsys, *base, "--out", "minari:casml/nao/samples-v0", "--minari-root", str(tmp_path)
+    )
+    assert code == 0, err
+    dataset = minari.MinariDataset(tmp_path / "casml/nao/samples-v0" / "data")
+    assert dataset.total_episodes == len(lerobot)
+    first = next(dataset.iterate_episodes())
+    assert np.array_equal(first.observations, lerobot[0].states)
+    code, _, err = cli(capsys, *base, "--out", str(tmp_path / "x.npz"), "--format", "csv")
+    assert code == 2 and "is not a csv target" in err
+    code, _, err = cli(capsys, *base, "--out", str(tmp_path / "x.npz"), "--fps", "10")
+    assert code == 2 and "--fps is for a LeRobot dataset" in err
+    code, _, err = cli(capsys, *base, "--out", "lerobot:" + str(tmp_path / "nao"))
+    assert code == 2 and "--out: " in err and "already exists" in err
+
+
 def test_sample_refusals(tmp_path, capsys, arm):
     out = tmp_path / "s.npz"
     two = plan(tmp_path, np.zeros((4, 2)), None)

@@ -31,7 +31,7 @@ from casml.runs.cli.fit import _cmd_fit
 from casml.runs.cli.inspect import _cmd_inspect
 from casml.runs.cli.parser import _UsageError, build_parser
 from casml.runs.cli.plugins import _cmd_plugins
-from casml.runs.cli.run import _cmd_plot, _cmd_run, _cmd_schema, _cmd_validate
+from casml.runs.cli.run import _cmd_examples, _cmd_plot, _cmd_run, _cmd_schema, _cmd_validate
 from casml.runs.cli.sample import _cmd_sample
 
 __all__ = ["main"]
@@ -84,6 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = {
         "run": _cmd_run,
         "validate": _cmd_validate,
+        "examples": _cmd_examples,
         "schema": _cmd_schema,
         "plugins": _cmd_plugins,
         "fit": _cmd_fit,

@@ -51,8 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
             "(VALUE is read as YAML; repeatable)",
         )
 
+    def config_or_example(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument("config", metavar="CONFIG", nargs="?", help="YAML run config")
+        sub.add_argument(
+            "--example",
+            metavar="NAME",
+            help="instead of CONFIG, an example config shipped with casml (casml examples "
+            "lists them: smoke, paper/fig4, ...)",
+        )
+
     run = add_command("run", "run the experiment a config describes")
-    run.add_argument("config", metavar="CONFIG", help="YAML run config")
+    config_or_example(run)
     overrides(run)
     run.add_argument("--out", metavar="DIR", help="output folder (default: the config's 'output')")
     run.add_argument(
@@ -72,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     validate = add_command("validate", "check a config and report every problem")
-    validate.add_argument("config", metavar="CONFIG", help="YAML run config")
+    config_or_example(validate)
     overrides(validate)
     validate.add_argument(
         "--show", action="store_true", help="print the resolved config (every default filled in)"
@@ -80,6 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument(
         "-q", "--quiet", action="store_true", help="print nothing when valid (errors only)"
     )
+
+    examples = add_command(
+        "examples", "list the example configs shipped with casml (casml run --example NAME)"
+    )
+    examples.add_argument("--paths", action="store_true", help="print each config's file too")
 
     schema = add_command("schema", "print the JSON Schema of run configs")
     schema.add_argument("--indent", type=int, default=2, help="JSON indentation (default 2)")
@@ -139,8 +153,27 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         metavar="SAMPLES",
         required=True,
-        help="the samples, as a data set: .npz or .csv by the suffix (casml.datasets.load reads "
-        "it); complete approximations only",
+        help="the samples, as a data set (casml.datasets.load reads it; complete "
+        "approximations only): .npz or .csv by the suffix, a LeRobot dataset folder "
+        "(lerobot:<folder>) or a local Minari dataset (minari:<dataset_id>)",
+    )
+    sample.add_argument(
+        "--format",
+        choices=("npz", "csv", "lerobot", "minari"),
+        help="the format of --out, if its suffix or prefix does not say it: lerobot (SAMPLES "
+        "is a folder) or minari (SAMPLES is a dataset id)",
+    )
+    sample.add_argument(
+        "--fps",
+        type=float,
+        metavar="HZ",
+        help="frames per second of a LeRobot dataset (default: 1 / the model's step seconds)",
+    )
+    sample.add_argument(
+        "--minari-root",
+        metavar="DIR",
+        help="folder of local Minari datasets to write a minari: dataset into (default: "
+        "MINARI_DATASETS_PATH, else ~/.minari/datasets)",
     )
     sample.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 

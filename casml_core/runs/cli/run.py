@@ -1,4 +1,4 @@
-"""``casml run``, ``validate``, ``schema`` and ``plot``: a run config's commands."""
+"""``casml run``, ``validate``, ``examples``, ``schema`` and ``plot``: a run config's commands."""
 
 from __future__ import annotations
 
@@ -11,13 +11,29 @@ from typing import Any, TextIO
 from casml.runs.cli.common import EXIT_OK, InputError, _manager
 
 
+def _config_file(args: argparse.Namespace) -> str | Path:
+    """CONFIG or the shipped example ``--example NAME``: exactly one of them."""
+    if (args.config is None) == (args.example is None):
+        raise InputError(
+            "give a CONFIG file or --example NAME, one of them (casml examples lists the examples)"
+        )
+    if args.config is not None:
+        return str(args.config)
+    from casml.runs.examples import example_config
+
+    try:
+        return example_config(args.example)
+    except ValueError as exc:
+        raise InputError(f"--example: {exc}") from None
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from casml.errors import ConfigError, ConfigIssue
     from casml.schemas.loading import load_config
     from casml.schemas.run import output_problem
 
     manager = _manager(args)
-    config = load_config(args.config, args.overrides, plugin_manager=manager)
+    config = load_config(_config_file(args), args.overrides, plugin_manager=manager)
     output_dir = None
     if args.out is not None:
         output_dir = Path(args.out)
@@ -73,7 +89,8 @@ def _print_result(result: Any, out: TextIO) -> None:
 def _cmd_validate(args: argparse.Namespace) -> int:
     from casml.schemas.loading import load_config
 
-    config = load_config(args.config, args.overrides, plugin_manager=_manager(args))
+    source = _config_file(args)
+    config = load_config(source, args.overrides, plugin_manager=_manager(args))
     if args.show:
         import yaml
 
@@ -86,9 +103,21 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         described = model.name + (f" ({', '.join(parts)})" if parts else "")
         where = f" on {config.backend.name}" if config.backend is not None else ""
         print(
-            f"{args.config}: valid ({config.experiment.kind} experiment{where}; "
+            f"{args.config or args.example}: valid ({config.experiment.kind} experiment{where}; "
             f"model {described}; output {config.output})"
         )
+    return EXIT_OK
+
+
+def _cmd_examples(args: argparse.Namespace) -> int:
+    from casml.runs.examples import example_description, examples
+
+    found = examples()
+    width = max(map(len, found), default=0)
+    for name, path in found.items():
+        about = example_description(path, width=max(40, 100 - width))
+        line = f"{name:<{width}}  {about}".rstrip()
+        print(f"{line}\n{'':<{width}}  {path}" if args.paths else line)
     return EXIT_OK
 
 

@@ -29,6 +29,26 @@ def _space_of_header(header: Mapping[str, Any]) -> Any:
     return SpaceInfo.from_dict(data)
 
 
+def _target(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    """``--out`` as :func:`casml.datasets.save` names it, and the writer's options."""
+    out, fmt = str(args.out), args.format
+    prefix = out.partition(":")[0] if out.startswith(("lerobot:", "minari:")) else None
+    if fmt in ("lerobot", "minari") and prefix is None:
+        out, prefix = f"{fmt}:{out}", fmt
+    elif fmt is not None and fmt != (prefix or out.rpartition(".")[2].lower()):
+        raise InputError(f"--out {args.out} is not a {fmt} target (--format {fmt})")
+    options: dict[str, Any] = {}
+    if args.fps is not None:
+        if prefix != "lerobot":
+            raise InputError("--fps is for a LeRobot dataset (--out lerobot:<folder>)")
+        options["fps"] = args.fps
+    if args.minari_root is not None:
+        if prefix != "minari":
+            raise InputError("--minari-root is for a Minari dataset (--out minari:<id>)")
+        options["minari_root"] = args.minari_root
+    return out, options
+
+
 def _cmd_sample(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -71,15 +91,17 @@ def _cmd_sample(args: argparse.Namespace) -> int:
             args.out,
         )
         space = type(space)(**{**space.to_dict(), "state_low": (), "state_high": ()})
+    target, options = _target(args)
     try:
         out = datasets.save(
-            args.out,
+            target,
             complete,
             space,
             groups=np.zeros(len(complete), dtype=np.int64),
             step_seconds=header.get("step_seconds"),
+            **options,
         )
-    except ValueError as exc:
+    except (ValueError, ImportError) as exc:
         raise InputError(f"--out: {exc}") from None
     if not args.quiet:
         print(
