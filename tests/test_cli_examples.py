@@ -47,9 +47,9 @@ def test_an_example_is_validated_and_found_by_name(capsys) -> None:
     code, _, err = cli(capsys, "run", "--example", "paper/fig44")
     assert code == 2 and "no example config 'paper/fig44' (did you mean paper/fig4" in err
     code, _, err = cli(capsys, "run")
-    assert code == 2 and "give a CONFIG file or --example NAME" in err
+    assert code == 2 and "one of the arguments CONFIG --example is required" in err
     code, _, err = cli(capsys, "validate", str(ROOT / "configs/smoke.yaml"), "--example", "smoke")
-    assert code == 2 and "one of them" in err
+    assert code == 2 and "argument --example: not allowed with argument CONFIG" in err
 
 
 def test_a_long_description_is_cut_at_a_word(tmp_path: Path) -> None:

@@ -52,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
         )
 
     def config_or_example(sub: argparse.ArgumentParser) -> None:
-        sub.add_argument("config", metavar="CONFIG", nargs="?", help="YAML run config")
-        sub.add_argument(
+        one = sub.add_mutually_exclusive_group(required=True)
+        one.add_argument("config", metavar="CONFIG", nargs="?", help="YAML run config")
+        one.add_argument(
             "--example",
             metavar="NAME",
             help="instead of CONFIG, an example config shipped with casml (casml examples "
