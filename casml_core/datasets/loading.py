@@ -68,10 +68,10 @@ def load(
         from casml.datasets.minari import load_minari
 
         return load_minari(text, root=minari_root)
-    from casml.datasets import lerobot
+    from casml.datasets.lerobot import LEROBOT_PREFIX, is_lerobot_folder, load_lerobot
 
-    if text.startswith(lerobot.LEROBOT_PREFIX) or lerobot.is_lerobot_folder(text):
-        return lerobot.load_lerobot(text)
+    if text.startswith(LEROBOT_PREFIX) or is_lerobot_folder(text):
+        return load_lerobot(text)
     path = Path(text).expanduser()
     if path.is_dir():
         from casml.datasets.minari import load_minari
