@@ -301,7 +301,7 @@ def test_approximate_and_rollout_stay_the_functions_when_imported_lazily():
         "import sys, types, casml\n"
         "assert 'casml.learner.approximate' not in sys.modules and 'numpy' not in sys.modules\n"
         "assert isinstance(casml.rollout, types.FunctionType)\n"  # resolves casml.rollout
-        "import casml.learner.approximate, casml.rollout\n"  # the submodules bind no module
+        "import casml.learner.approximate, casml.sources.simulation\n"  # bind no casml.<function>
         "from casml import approximate_many, sample_trajectories\n"
         "mod = sys.modules['casml.learner.approximate']\n"
         "assert casml.approximate is mod.approximate and approximate_many is mod.approximate_many\n"

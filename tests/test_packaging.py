@@ -58,7 +58,7 @@ def test_public_names_resolve():
 @pytest.mark.slow
 def test_functions_named_like_their_modules_stay_functions():
     code = (
-        "import casml.learner.approximate, casml.rollout, casml; "
+        "import casml.learner.approximate, casml.sources.simulation, casml; "
         "from casml.learner.approximate import approximate_many; "
         "print(type(casml.approximate).__name__, type(casml.rollout).__name__)"
     )
