@@ -168,7 +168,7 @@ def test_plugins_lists_strategies_backends_and_parameters(capsys):
     assert (
         "retrieval strategy 'radius'  (casml.plugins.strategies.retrieval:RadiusRetrieval)" in out
     )
-    assert "radius: float = default 0.001  Retrieval radius in " in out
+    assert "radius: float = default 0.001  Retrieval radius, absolute: in state units" in out
     assert "rho: float = default 0.97" in out
     assert "covariance_type: {'full', 'diag', 'spherical', 'tied'} = default 'full'" in out
     assert "backend 'mujoco'  (casml.backends.mujoco_nao:MujocoNaoBackend)" in out
@@ -187,7 +187,7 @@ def test_plugins_json(capsys):
         "type": "int",
         "required": False,
         "default": 5,
-        "description": "Number of nearest cases to retrieve (>= 1).",
+        "description": "Number of nearest cases to retrieve (a count, >= 1).",
     }
 
 
