@@ -28,7 +28,7 @@ keep jumping back off from building balls.
 
 With a per-dimension :attr:`NeighborIndex.scale`, points and queries are
 divided by it before anything is measured (retrieval's ``state_scale``); a
-scaled coordinate beyond :data:`casml.trajectory.MAX_MAGNITUDE` is refused
+scaled coordinate beyond :data:`casml.learner.trajectory.MAX_MAGNITUDE` is refused
 (squared distances would overflow), checked only when some scale is below 1.
 
 Every query is exact, whatever path serves it (scan, warm-started scan, ball,
@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from casml.trajectory import MAX_MAGNITUDE
+from casml.learner.trajectory import MAX_MAGNITUDE
 
 __all__ = ["NeighborIndex"]
 
