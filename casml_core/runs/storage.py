@@ -44,8 +44,10 @@ from numpy.typing import NDArray
 
 from casml.errors import CasmlError
 from casml.runs.lock import LOCK_NAME, FolderLock
+from casml.runs.records import record_problem
 from casml.utils.files import TMP_MARKER, atomic_write_bytes, atomic_write_json, create_json
 from casml.utils.hashing import HASHES, array_digest, diff_keys, record_digest
+from casml.utils.npz import NpzReader
 
 __all__ = ["MANIFEST", "UnitStore"]
 
@@ -245,6 +247,13 @@ class UnitStore:
 
     # ------------------------------------------------------------------ units
     def _paths(self, unit: str) -> tuple[Path, Path]:
+        parts = unit.split("/")
+        if any(part in ("", ".", "..") or "\\" in part for part in parts):
+            # the kinds' configs refuse such labels; a plugin's kind must not get around it
+            raise CasmlError(
+                f"unit id {unit!r}: every '/'-separated part must be a plain name (not empty, "
+                "'.' or '..'), so that the unit's files stay inside units/"
+            )
         base = self.units_dir / unit
         return base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
 
@@ -409,8 +418,9 @@ class UnitStore:
 
     @staticmethod
     def _load_npz(path: Path) -> dict[str, NDArray]:
-        with np.load(path, allow_pickle=False) as data:
-            return {key: data[key] for key in data.files}
+        # every member's header is checked for objects and its size before it is read
+        with NpzReader(path) as data:
+            return {key: data.read(key) for key in data.files}
 
     def load_arrays(self, unit: str) -> dict[str, NDArray]:
         """The arrays of a finished unit, loaded into memory.
@@ -454,6 +464,9 @@ def _record_problem(record: Any, unit: str, config_hash: str | None) -> str | No
         if not isinstance(record[key], types):
             names = " or ".join("null" if t is type(None) else t.__name__ for t in types)
             return f"is not a unit record ({key!r} is {record[key]!r}, expected {names})"
+    problem = record_problem(record)  # every field others read, of its type
+    if problem is not None:
+        return problem
     if record["unit"] != unit:
         return f"holds the record of unit {record['unit']!r}, not of {unit!r}"
     if config_hash is not None and record.get("config_hash") != config_hash:
