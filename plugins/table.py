@@ -52,6 +52,7 @@ BUILTINS: tuple[tuple[str, str, str], ...] = (
     ("experiment", "compare", "casml.experiments.compare:Compare"),
     ("experiment", "dataset", "casml.experiments.dataset:DatasetExperiment"),
     ("experiment", "planning", "casml.experiments.planning:Planning"),
+    ("experiment", "benchmark", "casml.experiments.benchmark:Benchmark"),
     # planners and tasks
     ("planner", "cem", "casml.planning.mpc:CEMPlanner"),
     ("planner", "mppi", "casml.planning.mpc:MPPIPlanner"),

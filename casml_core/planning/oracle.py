@@ -339,8 +339,9 @@ def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
 
     Returns
     -------
-    PendulumDynamics, GymStateOracle or NaoSnapshotOracle
-        The oracle that fits the backend.
+    PendulumDynamics, GymStateOracle, MujocoStateOracle or NaoSnapshotOracle
+        The oracle that fits the backend (Gymnasium MuJoCo environments:
+        :class:`casml.planning.gym_oracle.MujocoStateOracle`).
 
     Raises
     ------
@@ -354,9 +355,13 @@ def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
             return PendulumDynamics.from_env(env, backend.metadata)
         if hasattr(unwrapped, "state"):
             return GymStateOracle(backend)
+        from casml.planning.gym_oracle import MujocoStateOracle, is_mujoco_env
+
+        if is_mujoco_env(env):
+            return MujocoStateOracle(backend)
         raise ValueError(
             f"no oracle for {type(unwrapped).__name__}: its state cannot be set through "
-            "env.unwrapped.state (classic-control environments only)"
+            "env.unwrapped.state (classic control) or set_state(qpos, qvel) (MuJoCo)"
         )
     if hasattr(backend, "snapshot") and hasattr(backend, "restore") and factory is not None:
         return NaoSnapshotOracle(backend, factory)

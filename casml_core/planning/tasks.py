@@ -14,7 +14,8 @@ the planning experiment the episode's own reward, end, cap and outcome.
     A Gymnasium environment's own reward and termination for the episode,
     and the same reward computed in numpy from the state for planning
     (:data:`GYM_REWARDS`: Pendulum-v1's ``-(θ² + 0.1 θ̇² + 0.001 u²)``, θ
-    from cos θ and sin θ; MountainCarContinuous-v0's).
+    from cos θ and sin θ; MountainCarContinuous-v0's; the MuJoCo
+    InvertedPendulum-v5's and Reacher-v5's).
 
 A task is bound to a backend once (:meth:`Task.bind`: where the hand is in
 the state, which environment) and reset at each episode with a generator
@@ -44,8 +45,10 @@ __all__ = [
     "ReachTask",
     "Task",
     "TaskParams",
+    "inverted_pendulum_reward",
     "mountain_car_reward",
     "pendulum_reward",
+    "reacher_reward",
 ]
 
 
@@ -490,6 +493,60 @@ def _mountain_car_goal(next_states: NDArray) -> NDArray:
     return (next_states[:, 0] >= 0.45) & (next_states[:, 1] >= 0.0)
 
 
+def inverted_pendulum_reward(
+    states: NDArray, actions: NDArray, next_states: NDArray
+) -> NDArray:
+    """InvertedPendulum-v5's reward: 1 for a step after which the pole is still up, else 0.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n, 4)
+        Cart position (m), pole angle (rad), their velocities (unused).
+    actions : ndarray of shape (n, 1)
+        The force (unused).
+    next_states : ndarray of shape (n, 4)
+        The states after each step, one per row.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``1.0`` where the step does not end the episode, ``0.0`` where it does.
+    """
+    return (~_pole_fallen(next_states)).astype(float)
+
+
+def _pole_fallen(next_states: NDArray) -> NDArray:
+    """InvertedPendulum-v5's termination: a non-finite state or ``|pole angle| > 0.2`` rad."""
+    finite = np.isfinite(next_states).all(axis=1)
+    return ~finite | (np.abs(next_states[:, 1]) > 0.2)
+
+
+def reacher_reward(states: NDArray, actions: NDArray, next_states: NDArray) -> NDArray:
+    """Reacher-v5's reward with its default weights: ``-‖tip − target‖ − ‖u‖²`` after the step.
+
+    Reacher-v5 computes the distance after the simulation step, from the
+    fingertip and target bodies (their heights are equal, so the observed
+    ``tip_to_target`` x, y is the whole vector); ``reward_dist_weight`` and
+    ``reward_control_weight`` are both 1 by default, which this assumes.
+
+    Parameters
+    ----------
+    states : ndarray of shape (n, 10)
+        The states before each step (unused).
+    actions : ndarray of shape (n, 2)
+        The torques, clipped to ``±1`` as the environment's box does.
+    next_states : ndarray of shape (n, 10)
+        The states after each step; columns 8, 9 are ``tip_to_target`` (m).
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        Reacher-v5's reward of each step.
+    """
+    u = np.clip(actions, -1.0, 1.0)
+    return -np.hypot(next_states[:, 8], next_states[:, 9]) - np.square(u).sum(axis=1)
+
+
 def _never(next_states: NDArray) -> NDArray:
     return np.zeros(len(next_states), dtype=bool)
 
@@ -513,6 +570,8 @@ class GymReward:
 GYM_REWARDS: dict[str, GymReward] = {
     "Pendulum-v1": GymReward(pendulum_reward, _never),
     "MountainCarContinuous-v0": GymReward(mountain_car_reward, _mountain_car_goal),
+    "InvertedPendulum-v5": GymReward(inverted_pendulum_reward, _pole_fallen),
+    "Reacher-v5": GymReward(reacher_reward, _never),
 }
 """Environments whose reward and termination the planners can compute, by id."""
 

@@ -1,0 +1,49 @@
+# Benchmark: Gymnasium MuJoCo Reacher-v5 (docs/benchmarks.md). One planner
+# (CEM 100 x 10 x 2 on the environment's own reward, -|tip - target| - |u|^2 per
+# step) through every model, beside CEM on the simulator (the MuJoCo oracle, a
+# clone restored by set_state(qpos, qvel)) and random torques, 3 seeds: 10 random
+# episodes of 50 steps, then 20 planned ones (1,500 steps in all).
+#
+#   casml run configs/benchmarks/reacher.yaml
+#
+# Target: final return (the last 5 episodes) within 10 % of the oracle's, within
+# 5,000 environment steps, mean over 3 seeds. PETS: 15,000 steps (both versions).
+experiment:
+  kind: benchmark
+  task: {name: gym}
+  explore_episodes: 10
+  episodes: 20
+  n_seeds: 3
+  observe: episode
+  kd_tree_from: 256
+  record_plans: 0
+  threshold: -8.0
+  final_episodes: 5
+  after_episode: 10
+  planners:
+    - planner:
+        name: cem
+        n_candidates: 100
+        horizon: 10
+        iterations: 2
+        n_elites: 10
+        successor: mean
+        failure_penalty: 1.0
+      dynamics: [model, oracle]
+    - planner: {name: random}
+  models:
+    - name: casml
+      retrieval: {name: knn, k: 5, state_scale: standardize}
+      reuse: {name: local_linear, n_neighbors: 30}
+      retention: {name: casml, tau: 1.0e-9, sigma: 1.0e-9}
+      scoring: {name: hmm, n_states: 2}
+    - {name: knn_gaussian, k: 10, n_candidates: 4}
+    - {name: gp, max_train: 300, n_candidates: 4}
+    - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
+  labels: [casml_plus, knn_gaussian, gp, mlp_ensemble]
+backend:
+  name: gymnasium
+  id: Reacher-v5
+executor: {backend: loky, n_jobs: 2}
+seed: 0
+output: results/benchmarks/reacher
