@@ -1,7 +1,7 @@
 # Two commands on a fresh machine with Python 3.11 and make:
 #   make run    set up, then run the paper's Figure-4 experiment on MuJoCo
 #   make test   set up, then lint and run the test suite
-# The other targets (test-fast, lint, paper, bench, lock, clean) and the
+# The other targets (test-fast, lint, paper, bench, benchmarks, lock, clean) and the
 # set-up's stamp files are described in docs/development.md.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
@@ -30,7 +30,7 @@ PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
 INSTALL := PYTHONWARNINGS="$${PYTHONWARNINGS:+$$PYTHONWARNINGS,}ignore:Editable installation" \
 	$(PIP) install --no-build-isolation --config-settings editable_mode=strict
 
-.PHONY: setup run paper test test-fast lint bench lock clean FORCE
+.PHONY: setup run paper test test-fast lint bench benchmarks lock clean FORCE
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -83,6 +83,12 @@ test-fast: $(TESTENV)
 
 bench: $(TESTENV)
 	$(BIN)/python bench/run_all.py
+
+# The benchmark suite (docs/benchmarks.md): each config of configs/benchmarks/
+# is one task, run niced (the machine is shared); BENCHMARKS picks some.
+BENCHMARKS ?= $(sort $(wildcard configs/benchmarks/*.yaml))
+benchmarks: $(TESTENV)
+	for c in $(BENCHMARKS); do nice -n 10 $(BIN)/casml run $$c || exit 1; done
 
 # Pins what pyproject.toml newly needs and keeps the other pins;
 # `make lock UPGRADE=1` moves every pin to the newest release allowed.

@@ -14,20 +14,21 @@ The results are return against environment steps
 (:mod:`casml.experiments.benchmark_results`):
 ``figures/benchmark_curve``, the return of each episode at the number of
 environment steps taken when it ended, mean over the seeds with a band
-from the lowest to the highest seed; ``benchmark_table.md``, per variant: environment steps until an episode reached
-``experiment.threshold`` (mean over the seeds that reached it, and how many
-did), the final return (mean of the last ``final_episodes`` episodes), the
-mean return of the episodes from index ``after_episode`` on, the success
-rate (reach) and the median planning time per control step; each unit's
-record carries them as metrics (:func:`~casml.experiments.benchmark_results.benchmark_metrics`),
-so ``results.json`` and ``benchmark_groups.csv`` hold them per variant.
+from the lowest to the highest seed; ``benchmark_table.md``, per variant:
+environment steps until an episode reached ``experiment.threshold`` (mean
+over the seeds that reached it, and how many did), the final return (mean
+of the last ``final_episodes`` episodes), the mean return of the episodes
+from index ``after_episode`` on, the success rate (reach) and the median
+planning time per control step.  Each unit's record carries them as
+metrics (:func:`casml.experiments.benchmark_results.benchmark_metrics`), so
+``results.json`` and ``benchmark_groups.csv`` hold them per variant.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 from pydantic import Field, ValidationError
 
@@ -85,7 +86,7 @@ class BenchmarkSection(PlanningSection):
     )
 
 
-def benchmark_section(registry: Registry) -> type[BenchmarkSection]:
+def benchmark_section(registry: Registry) -> type[PlanningSection]:
     """The ``benchmark`` section with typed ``task`` and ``planners[].planner``.
 
     Parameters
@@ -95,9 +96,10 @@ def benchmark_section(registry: Registry) -> type[BenchmarkSection]:
 
     Returns
     -------
-    type of BenchmarkSection
-        :func:`casml.experiments.planning.planning_section`'s typed fields
-        with the benchmark's own.
+    type of PlanningSection
+        :func:`casml.experiments.planning.planning_section`'s typed section
+        with the benchmark's own fields (:class:`BenchmarkSection`'s), or
+        :class:`BenchmarkSection` itself when no task or no planner is registered.
     """
     from pydantic import create_model
 
@@ -110,24 +112,24 @@ def benchmark_section(registry: Registry) -> type[BenchmarkSection]:
         name: (BenchmarkSection.model_fields[name].annotation, BenchmarkSection.model_fields[name])
         for name in _OWN_FIELDS
     }
-    section: type[BenchmarkSection] = create_model(  # type: ignore[call-overload]
+    section = create_model(
         "BenchmarkSection",
         __base__=typed,
         __doc__=BenchmarkSection.__doc__,
         __module__=PUBLIC_MODULE,
         **own,
     )
-    return section
+    return cast("type[PlanningSection]", section)
 
 
 class Benchmark(Planning):
     """Plan through every model with one planner, beside the oracle and the baselines."""
 
     name = "benchmark"
-    Section = BenchmarkSection
+    Section = BenchmarkSection  # type: ignore[assignment]
     sections = ("backend",)  # type: ignore[assignment]
 
-    def section(self, registry: Registry) -> type[BenchmarkSection]:  # type: ignore[override]
+    def section(self, registry: Registry) -> type[PlanningSection]:
         """The section with typed tasks and planners (:func:`benchmark_section`).
 
         Parameters
@@ -137,7 +139,7 @@ class Benchmark(Planning):
 
         Returns
         -------
-        type of BenchmarkSection
+        type of PlanningSection
             The experiment section.
         """
         return benchmark_section(registry)
@@ -202,7 +204,10 @@ class Benchmark(Planning):
             bad = [label for label in exp.labels if not _LABEL.match(label)]
             if bad:
                 problems.append(
-                    ("experiment.labels", f"labels are 1 to 40 letters, digits, _ . + or -, got {bad}")
+                    (
+                        "experiment.labels",
+                        f"labels are 1 to 40 letters, digits, _ . + or -, got {bad}",
+                    )
                 )
         labels = model_labels(exp.models, exp.labels)
         reserved = sorted(set(labels) & {"oracle", "none"})
@@ -234,7 +239,9 @@ class Benchmark(Planning):
 
         exp = config["experiment"]
         models = [
-            model_section(m.get("name", "casml"), registry).model_validate(m).model_dump(mode="json")
+            model_section(m.get("name", "casml"), registry)
+            .model_validate(m)
+            .model_dump(mode="json")
             for m in exp["models"]
         ]
         labels = model_labels(exp["models"], exp.get("labels"))
@@ -319,7 +326,9 @@ class Benchmark(Planning):
         exp = context.config["experiment"]
         title = f"{exp.get('task', {}).get('name', '')} on {_robot(context.config)}"
         paths.append(
-            steps_figure(curves, context.output_dir / "figures" / "benchmark_curve", title, context.formats)
+            steps_figure(
+                curves, context.output_dir / "figures" / "benchmark_curve", title, context.formats
+            )
         )
         paths.append(write_table(context.summary, exp, context.output_dir))
         return paths
@@ -330,4 +339,3 @@ def _robot(config: Mapping[str, Any]) -> str:
     robot = str(backend.get("id") or backend.get("name", ""))
     control = backend.get("control")
     return f"{robot}, {control} control" if control else robot
-

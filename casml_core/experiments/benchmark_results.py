@@ -147,13 +147,14 @@ def steps_figure(
         returns = np.stack([r["returns"][:n] for r in runs])
         planned = runs[0]["planned"][:n]
         style = "--" if label.endswith("/oracle") else (":" if "/" not in label else "-")
-        (line,) = ax.plot(steps[planned], returns.mean(axis=0)[planned], style, marker="o", ms=3,
-                          label=f"{label} ({len(runs)} seeds)")  # fmt: skip
+        mean = returns.mean(axis=0)
+        name = f"{label} ({len(runs)} seeds)"
+        (line,) = ax.plot(steps[planned], mean[planned], style, marker="o", ms=3, label=name)
         if len(runs) > 1:
-            ax.fill_between(steps[planned], returns.min(axis=0)[planned],
-                            returns.max(axis=0)[planned], color=line.get_color(), alpha=0.15)  # fmt: skip
+            low, high = returns.min(axis=0)[planned], returns.max(axis=0)[planned]
+            ax.fill_between(steps[planned], low, high, color=line.get_color(), alpha=0.15)
         if (~planned).any():
-            ax.plot(steps[~planned], returns.mean(axis=0)[~planned], "x", color=line.get_color())
+            ax.plot(steps[~planned], mean[~planned], "x", color=line.get_color())
     ax.set_xlabel("environment steps (x: random exploration)")
     ax.set_ylabel("episode return")
     ax.set_title(f"Return against environment steps: {title}")
