@@ -493,9 +493,7 @@ def _mountain_car_goal(next_states: NDArray) -> NDArray:
     return (next_states[:, 0] >= 0.45) & (next_states[:, 1] >= 0.0)
 
 
-def inverted_pendulum_reward(
-    states: NDArray, actions: NDArray, next_states: NDArray
-) -> NDArray:
+def inverted_pendulum_reward(states: NDArray, actions: NDArray, next_states: NDArray) -> NDArray:
     """InvertedPendulum-v5's reward: 1 for a step after which the pole is still up, else 0.
 
     Parameters

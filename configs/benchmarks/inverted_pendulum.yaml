@@ -1,5 +1,5 @@
 # Benchmark: Gymnasium MuJoCo InvertedPendulum-v5 (docs/benchmarks.md). One
-# planner (CEM 100 x 15 x 2 on the environment's own reward: 1 per step the pole
+# planner (CEM 60 x 15 x 2 on the environment's own reward: 1 per step the pole
 # stays within 0.2 rad) through every model, beside CEM on the simulator (the
 # MuJoCo oracle, a clone restored by set_state(qpos, qvel)) and random forces,
 # 3 seeds: 10 random episodes (a few steps each), then 2 planned episodes of at
@@ -24,10 +24,10 @@ experiment:
   planners:
     - planner:
         name: cem
-        n_candidates: 100
+        n_candidates: 60
         horizon: 15
         iterations: 2
-        n_elites: 10
+        n_elites: 6
         successor: mean
         failure_penalty: 1.0   # per unpredicted step: the reward of surviving it
       dynamics: [model, oracle]

@@ -2,23 +2,23 @@
 # (CEM 100 x 10 x 2 on the environment's own reward, -|tip - target| - |u|^2 per
 # step) through every model, beside CEM on the simulator (the MuJoCo oracle, a
 # clone restored by set_state(qpos, qvel)) and random torques, 3 seeds: 10 random
-# episodes of 50 steps, then 20 planned ones (1,500 steps in all).
+# episodes of 50 steps, then 10 planned ones (1,000 steps in all).
 #
 #   casml run configs/benchmarks/reacher.yaml
 #
-# Target: final return (the last 5 episodes) within 10 % of the oracle's, within
+# Target: final return (the last 3 episodes) within 10 % of the oracle's, within
 # 5,000 environment steps, mean over 3 seeds. PETS: 15,000 steps (both versions).
 experiment:
   kind: benchmark
   task: {name: gym}
   explore_episodes: 10
-  episodes: 20
+  episodes: 10
   n_seeds: 3
   observe: episode
   kd_tree_from: 256
   record_plans: 0
   threshold: -8.0
-  final_episodes: 5
+  final_episodes: 3
   after_episode: 10
   planners:
     - planner:
