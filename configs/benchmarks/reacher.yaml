@@ -38,7 +38,8 @@ experiment:
       retention: {name: casml, tau: 1.0e-9, sigma: 1.0e-9}
       scoring: {name: hmm, n_states: 2}
     - {name: knn_gaussian, k: 10, n_candidates: 4}
-    - {name: gp, max_train: 300, n_candidates: 4}
+    # one GP kernel for every state dimension: one fit per refit (8-10 were too slow here)
+    - {name: gp, max_train: 300, n_candidates: 4, shared_kernel: true}
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
   labels: [casml_plus, knn_gaussian, gp, mlp_ensemble]
 backend:
