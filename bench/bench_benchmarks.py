@@ -13,7 +13,10 @@ of the config's first planner (``planner.plan`` from a state of a fresh
 episode, the oracle's ``sync`` included) is timed per variant.  Medians of
 wall and CPU milliseconds, and each variant's ratio to the oracle's wall
 time in the same run; the load average is printed beside them, since the
-2-core machine is shared.
+2-core machine is shared.  The target column judges the CPU time: a step is
+single-threaded (BLAS limited to one thread, as in the experiment's
+units), so on an idle core its wall time is its CPU time, while on
+the loaded machine the wall time is mostly the neighbours'.
 """
 
 from __future__ import annotations
@@ -140,13 +143,14 @@ def bench_config(path: Path, repeats: int) -> str:
     lines = [
         f"### {path.name}: {section['name']} {shape}, {sum(len(t) for t in data)} experiences",
         "",
-        "| variant | control step, median wall ms | median CPU ms | wall / oracle's | <= 100 ms |",
+        "| variant | control step, median wall ms | median CPU ms | wall / oracle's "
+        "| CPU <= 100 ms |",
         "|---|---|---|---|---|",
     ]
     for label, rows in times.items():
         wall = float(np.median([w for w, _ in rows]))
         cpu = float(np.median([c for _, c in rows]))
-        ok = "yes" if wall <= TARGET_MS else "no"
+        ok = "yes" if cpu <= TARGET_MS else "no"
         lines.append(f"| {label} | {wall:.1f} | {cpu:.1f} | {wall / oracle_ms:.2f} | {ok} |")
     lines.append("")
     lines.append(f"{repeats} steps each, interleaved; load average {os.getloadavg()[0]:.1f}")
@@ -166,9 +170,12 @@ def main() -> None:
     )
     args = parser.parse_args()
     repeats = 3 if args.quick else 10
-    for path in args.config:
-        print(bench_config(path, repeats), flush=True)
-        print()
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):  # as the experiment's units run
+        for path in args.config:
+            print(bench_config(path, repeats), flush=True)
+            print()
 
 
 if __name__ == "__main__":
