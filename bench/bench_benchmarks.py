@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from casml.experiments.base import build_model, make_backend
+from casml.experiments.base import backend_from_section, build_model
 from casml.experiments.compare import model_labels
 from casml.learner.trajectory import Trajectory
 from casml.planning.base import ModelDynamics
@@ -99,7 +99,7 @@ def bench_config(path: Path, repeats: int) -> str:
     config = yaml.safe_load(path.read_text(encoding="utf-8"))
     exp = config["experiment"]
     registry = builtin_registry()
-    backend = make_backend(config["backend"], registry)
+    backend = backend_from_section(config["backend"], registry)
     task = _build(registry, "task", dict(exp.get("task") or {"name": "gym"}))
     task.bind(backend)
     data = explore(backend, task, exp)
@@ -115,7 +115,9 @@ def bench_config(path: Path, repeats: int) -> str:
         model = build_model(model_section, registry, **kwargs)
         model.fit(data)
         variants[label] = ModelDynamics(model, backend.metadata)
-    variants["oracle"] = make_oracle(backend, lambda: make_backend(config["backend"], registry))
+    variants["oracle"] = make_oracle(
+        backend, lambda: backend_from_section(config["backend"], registry)
+    )
     state = backend.reset(seed=1000)
     task.reset(backend, np.random.default_rng(1000))
     for _ in range(3):  # a few steps in, off the reset state

@@ -29,7 +29,7 @@ def _actions(backend, n, seed):
 @pytest.mark.parametrize("env_id", MUJOCO_ENVS)
 def test_restore_then_step_is_bit_identical(env_id):
     from casml.planning import make_oracle
-    from casml.planning.gym_oracle import MujocoStateOracle
+    from casml.planning.oracle import MujocoStateOracle
 
     with casml.make_backend("gymnasium", id=env_id) as backend:
         backend.reset(seed=3)
@@ -39,14 +39,14 @@ def test_restore_then_step_is_bit_identical(env_id):
         assert isinstance(oracle, MujocoStateOracle)
         oracle.sync(backend)
         actions = _actions(backend, 6, 1)[None] * 0.1
-        rolled, ok = oracle.rollout(state, actions, np.random.default_rng(0), "mean")
-        rolled_again, _ = oracle.rollout(state, actions, np.random.default_rng(0), "mean")
+        rolled, ok = oracle.unroll(state, actions, np.random.default_rng(0), "mean")
+        rolled_again, _ = oracle.unroll(state, actions, np.random.default_rng(0), "mean")
         stepped = [backend.step(a) for a in actions[0]]
         oracle.close()
     assert ok.all() and rolled.shape == (1, 7, len(state))
     np.testing.assert_array_equal(rolled[0, 0], state)
     np.testing.assert_array_equal(rolled[0, 1:], np.array(stepped))  # to the bit
-    np.testing.assert_array_equal(rolled_again, rolled)  # a restore undoes the last rollout
+    np.testing.assert_array_equal(rolled_again, rolled)  # a restore undoes the last unroll
 
 
 def test_oracle_sequence_ends_where_the_pole_falls():
@@ -57,7 +57,7 @@ def test_oracle_sequence_ends_where_the_pole_falls():
         oracle = make_oracle(backend)
         oracle.sync(backend)
         push = np.full((1, 40, 1), 3.0)  # full force one way: the pole falls
-        rolled, _ = oracle.rollout(state, push, np.random.default_rng(0), "mean")
+        rolled, _ = oracle.unroll(state, push, np.random.default_rng(0), "mean")
         oracle.close()
     fallen = np.flatnonzero(np.abs(rolled[0, 1:, 1]) > 0.2)
     assert 0 < fallen[0] < 39
@@ -65,18 +65,19 @@ def test_oracle_sequence_ends_where_the_pole_falls():
 
 
 def test_oracle_needs_a_sync_first():
-    from casml.planning.gym_oracle import MujocoStateOracle
+    from casml.planning.oracle import MujocoStateOracle
 
     with casml.make_backend("gymnasium", id="Reacher-v5") as backend:
         state = backend.reset(seed=0)
         oracle = MujocoStateOracle(backend)
-        with pytest.raises(RuntimeError, match=r"sync\(backend\) must come before"):
-            oracle.rollout(state, np.zeros((1, 2, 2)), np.random.default_rng(0), "mean")
+        with pytest.raises(RuntimeError, match=r"sync\(backend\) must come before unroll"):
+            oracle.unroll(state, np.zeros((1, 2, 2)), np.random.default_rng(0), "mean")
         oracle.close()
 
 
 def test_classic_control_is_no_mujoco_env():
-    from casml.planning.gym_oracle import MujocoStateOracle, is_mujoco_env
+    from casml.planning.mujoco_snapshot import is_mujoco_env
+    from casml.planning.oracle import MujocoStateOracle
 
     with casml.make_backend("gymnasium", id="MountainCarContinuous-v0") as backend:
         assert not is_mujoco_env(backend.env)

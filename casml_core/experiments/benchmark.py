@@ -34,8 +34,8 @@ from pydantic import Field, ValidationError
 
 from casml.experiments.base import OutputContext, UnitOutcome, WorkUnit
 from casml.experiments.compare import _LABEL, model_labels
-from casml.experiments.planning import (
-    Planning,
+from casml.experiments.planning.kind import Planning
+from casml.experiments.planning.section import (
     PlanningSection,
     _variants,
     _width,

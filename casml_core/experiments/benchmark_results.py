@@ -137,7 +137,7 @@ def steps_figure(
     pathlib.Path
         The figure written (its first format).
     """
-    from casml.experiments.planning import _pyplot, _save
+    from casml.experiments.planning.figures import _pyplot, _save
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.8))
@@ -169,7 +169,7 @@ def table_markdown(summary: Mapping[str, Any], exp: Mapping[str, Any]) -> str:
     Parameters
     ----------
     summary : mapping
-        :func:`casml.runs.reporting.summarize`'s output (``groups``).
+        :func:`casml.reports.summaries.summarize`'s output (``groups``).
     exp : mapping
         The benchmark section (its ``threshold``, ``final_episodes``, ``after_episode``).
 

@@ -15,6 +15,11 @@ a backend:
     A second copy of the environment whose ``unwrapped.state`` is set to the
     episode's before each rollout, stepped one candidate after another (no
     vectorised equations): general and slow.
+``MujocoStateOracle`` (Gymnasium MuJoCo environments: InvertedPendulum-v5, Reacher-v5, ...)
+    A second copy of the environment restored before each candidate
+    sequence from a :class:`~casml.planning.mujoco_snapshot.MujocoSnapshot`
+    (``qpos``, ``qvel``) by ``set_state``, then stepped by the environment's
+    own ``step``: bit for bit the episode's steps, sequential too.
 ``NaoSnapshotOracle`` (the MuJoCo or PyBullet Nao arm, Cartesian or joint control)
     A second backend with the same parameters, its simulation (MuJoCo:
     ``MjData`` copied by ``mujoco.mj_copyData``; PyBullet: every arm joint's
@@ -33,13 +38,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.planning.base import MarkovDynamics, Successor
+from casml.planning.mujoco_snapshot import MujocoSnapshot, is_mujoco_env
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
     from casml.learner.protocols import SpaceInfo
 
-__all__ = ["CloneOracle", "GymStateOracle", "NaoSnapshotOracle", "PendulumDynamics", "make_oracle"]
+__all__ = [
+    "CloneOracle",
+    "GymStateOracle",
+    "MujocoStateOracle",
+    "NaoSnapshotOracle",
+    "PendulumDynamics",
+    "make_oracle",
+]
 
 
 class PendulumDynamics(MarkovDynamics):
@@ -327,6 +340,60 @@ class NaoSnapshotOracle(CloneOracle):
         self._clone.close()
 
 
+class MujocoStateOracle(CloneOracle):
+    """A Gymnasium MuJoCo environment cloned by ``set_state``, stepped per candidate.
+
+    Parameters
+    ----------
+    backend : casml.backends.gymnasium_env.GymnasiumBackend
+        The episode's backend; a second environment of the same id and
+        ``kwargs`` is made for the unrolls.
+
+    Attributes
+    ----------
+    space : casml.SpaceInfo
+    n_calls : int
+        Unroll calls (each steps every candidate through the horizon).
+
+    Raises
+    ------
+    ValueError
+        For an environment :func:`is_mujoco_env` refuses, naming it.
+    """
+
+    def __init__(self, backend: Any) -> None:
+        import gymnasium
+
+        if not is_mujoco_env(backend.env):
+            raise ValueError(
+                f"{type(backend.env.unwrapped).__name__} is no MuJoCo environment whose "
+                "state set_state(qpos, qvel) sets (it needs MuJoCo data and no actuator "
+                "activations)"
+            )
+        self.space = backend.metadata
+        self.n_calls = 0
+        params = backend.params
+        self._env: Any = gymnasium.make(params.id, **params.kwargs).unwrapped
+        self._env.reset(seed=0)
+        self._dtype = backend.env.action_space.dtype
+        self._shape = backend.env.action_space.shape
+
+    def _capture(self, backend: Any) -> MujocoSnapshot:
+        return MujocoSnapshot.take(backend.env)
+
+    def _restore(self, saved: MujocoSnapshot) -> None:
+        saved.restore(self._env)
+
+    def _step(self, action: NDArray) -> tuple[NDArray, bool]:
+        command = action.astype(self._dtype).reshape(self._shape)  # as the backend applies it
+        obs, _, terminated, _, _ = self._env.step(command)
+        return np.asarray(obs, dtype=float).reshape(-1), bool(terminated)
+
+    def close(self) -> None:
+        """Close the clone."""
+        self._env.close()
+
+
 def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
     """The oracle of a backend (see the module docstring).
 
@@ -341,7 +408,7 @@ def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
     -------
     PendulumDynamics, GymStateOracle, MujocoStateOracle or NaoSnapshotOracle
         The oracle that fits the backend (Gymnasium MuJoCo environments:
-        :class:`casml.planning.gym_oracle.MujocoStateOracle`).
+        :class:`MujocoStateOracle`).
 
     Raises
     ------
@@ -355,8 +422,6 @@ def make_oracle(backend: Any, factory: Callable[[], Any] | None = None) -> Any:
             return PendulumDynamics.from_env(env, backend.metadata)
         if hasattr(unwrapped, "state"):
             return GymStateOracle(backend)
-        from casml.planning.gym_oracle import MujocoStateOracle, is_mujoco_env
-
         if is_mujoco_env(env):
             return MujocoStateOracle(backend)
         raise ValueError(

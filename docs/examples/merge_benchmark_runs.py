@@ -23,7 +23,7 @@ from pathlib import Path
 
 from casml.experiments.base import OutputContext
 from casml.experiments.benchmark_results import curves_of, steps_figure, write_table
-from casml.runs.reporting import summarize
+from casml.reports.summaries import summarize
 
 
 def records_of(run: Path) -> list[dict]:
