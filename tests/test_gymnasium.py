@@ -196,6 +196,30 @@ def test_without_gymnasium_the_extra_is_named(monkeypatch: pytest.MonkeyPatch) -
         casml.make_backend("gymnasium", id="Pendulum-v1")
 
 
+@pytest.mark.parametrize("command", ["validate", "run", "fit"])
+def test_without_gymnasium_validate_run_and_fit_name_the_extra(
+    command: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Issue 19: not "a uniform policy needs the backend's action bounds", and not "valid"."""
+    from casml.experiments import paper
+    from casml.runs.cli import main
+
+    monkeypatch.setitem(sys.modules, "gymnasium", None)
+    monkeypatch.setattr(paper, "_SPACES", type(paper._SPACES)())  # no space cached before
+    config = str(REPO / "configs" / "gym" / "pendulum.yaml")
+    args = {
+        "validate": ["validate", config],
+        "run": ["run", config, "--out", str(tmp_path / "run"), "-q"],
+        "fit": ["fit", config, "--out", str(tmp_path / "model.npz")],
+    }[command]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "pip install 'casml[gym]'" in err and "uniform policy" not in err
+    if command == "validate":
+        assert "backend.name" in err
+
+
 @pytest.mark.slow
 def test_configs_validate_without_importing_gymnasium() -> None:
     import subprocess

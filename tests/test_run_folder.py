@@ -545,6 +545,26 @@ def test_overwrite_writes_into_a_foreign_folder(
     assert run(tiny_config(seed), output_dir=tmp_path).n_computed == 0
 
 
+def test_overwrite_replaces_a_finished_run_instead_of_resuming_it(
+    tmp_path: Path, seed: int
+) -> None:
+    """Issue 19: --overwrite on a casml run folder starts afresh, whatever its config."""
+    first = run(tiny_config(seed), output_dir=tmp_path)
+    assert first.n_computed == 3
+    (tmp_path / "figures").mkdir(exist_ok=True)
+    (tmp_path / "figures" / "old.png").write_bytes(b"a figure of the old run")
+    again = run(tiny_config(seed), output_dir=tmp_path, overwrite=True)
+    assert again.n_computed == 3 and again.metrics == first.metrics
+    assert not (tmp_path / "figures" / "old.png").exists()
+    changed = tiny_config(seed)
+    changed["model"]["retrieval"]["radius"] = 0.003  # refused without the flag (below)
+    assert run(changed, output_dir=tmp_path, overwrite=True).n_computed == 3
+    assert (
+        json.loads((tmp_path / "run.json").read_text())["config"]["model"]["retrieval"]["radius"]
+        == 0.003
+    )
+
+
 def test_an_empty_or_missing_folder_and_a_casml_folder_need_no_flag(
     tmp_path: Path, seed: int
 ) -> None:

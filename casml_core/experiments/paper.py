@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml.errors import BackendUnavailable
 from casml.experiments.base import (
     ExperimentKind,
     UnitOutcome,
@@ -397,8 +398,9 @@ class PaperExperiment(ExperimentKind):
         The backend's spaces are read from a backend built with the config's
         parameters (cheap once its simulator is imported, and cached per
         parameters), since they may depend on them (the Nao arm's
-        ``control``); a backend that cannot be built here is checked when
-        the run builds it.
+        ``control``).  A backend whose simulator or extra is missing is a
+        problem at ``backend.name`` naming its install command; one whose
+        parameters are refused is checked when the run builds it.
 
         Parameters
         ----------
@@ -414,7 +416,10 @@ class PaperExperiment(ExperimentKind):
         """
         problems: list[tuple[str, str]] = []
         backend = config.backend.model_dump(mode="json")
-        space = backend_space(registry, backend)
+        try:
+            space = backend_space(registry, backend)
+        except BackendUnavailable as exc:
+            return [("backend.name", str(exc))]
         if space is None:
             return problems
         section = config.policies
@@ -846,8 +851,14 @@ def backend_space(registry: Registry, section: Mapping[str, Any]) -> Any:
     Returns
     -------
     casml.SpaceInfo or None
-        None when the backend cannot be built here (its simulator is not
-        installed, or its parameters are refused: the run reports that).
+        None when the backend's parameters are refused (the run reports
+        that, with its own message).
+
+    Raises
+    ------
+    casml.BackendUnavailable
+        When the backend's simulator or optional extra is not installed; its
+        message names the ``pip install`` command.
     """
     key = (
         id(registry.get("backend", section["name"], "backend").target),
@@ -856,6 +867,8 @@ def backend_space(registry: Registry, section: Mapping[str, Any]) -> Any:
     if key not in _SPACES:
         try:
             backend = backend_from_section(section, registry)
+        except BackendUnavailable:  # a missing extra: named now, not as a later symptom
+            raise
         except Exception:  # reported, with its own message, when the run builds the backend
             return None
         try:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -109,9 +110,12 @@ class UnitStore:
         Parameters
         ----------
         overwrite : bool, default=False
-            Write into an existing folder that is neither empty nor a casml
-            run folder (no casml ``run.json``), replacing the files of the
-            same names there.
+            Replace what the folder holds instead of resuming it: a casml run
+            folder's finished units and figures are deleted (under the lock)
+            and its manifest rewritten for this config, whatever config it
+            held; a folder that is neither empty nor a casml run folder (no
+            casml ``run.json``) is written into, replacing the files of
+            casml's names there.
 
         Raises
         ------
@@ -206,6 +210,9 @@ class UnitStore:
         state, stored, _ = self._manifest()  # again: it may have changed before the lock
         if state == "foreign":
             self._check_owner(overwrite)
+        if state == "casml" and overwrite:
+            self._clear(stored)
+            state, stored = "foreign", None  # the manifest is rewritten below
         if stored is not None and stored.get("config_hash") != self.config_hash:
             changed = diff_keys(stored.get("config", {}), self.config)
             detail = ", ".join(changed) if changed else "the policies' actions"
@@ -242,6 +249,15 @@ class UnitStore:
         elif state == "foreign":  # overwrite=True
             atomic_write_json(manifest, document)
         self.units_dir.mkdir(parents=True, exist_ok=True)
+
+    def _clear(self, stored: Mapping[str, Any] | None) -> None:
+        """Delete a casml run's units and figures (``overwrite``; the lock is held)."""
+        theirs = (stored or {}).get("config_hash")
+        n = len(self._finished(theirs)) if isinstance(theirs, str) else 0
+        for folder in (self.units_dir, self.root / "figures"):
+            if folder.is_dir():
+                shutil.rmtree(folder)
+        logger.info("overwrite: removed %d finished unit(s) and the figures of %s", n, self.root)
 
     # ------------------------------------------------------------------ units
     def _paths(self, unit: str) -> tuple[Path, Path]:

@@ -67,8 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--overwrite",
         action="store_true",
-        help="write into an output folder that is not a casml run folder, replacing files of "
-        "casml's names there",
+        help="start afresh instead of resuming: delete the finished units and figures of a "
+        "casml run folder (whatever its config), or write into a folder that is not a casml "
+        "run folder, replacing files of casml's names there",
     )
 
     validate = add_command("validate", "check a config and report every problem")

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from casml.runs.cli.common import EXIT_OK, InputError, _manager
+from casml.runs.cli.common import EXIT_FAILED, EXIT_OK, InputError, _manager
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -38,7 +38,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     if not args.no_summary:
         _print_result(result, sys.stdout)
+    reason = _nothing_complete(result)
+    if reason is not None:
+        print(f"casml run: {reason}", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
+
+
+def _nothing_complete(result: Any) -> str | None:
+    """Why a run measured nothing (no unit completed), or None when one did."""
+    if not result.n_units or result.n_incomplete < result.n_units:
+        return None
+    return (
+        f"no unit completed, so there are no metrics: each of the {result.n_units} "
+        f"units used up its attempts ({result.failures} failed attempts in all), each one "
+        "stopped by casml.NoPrediction, a state the model found no case near (the steps "
+        f"are the units' failure_steps in {result.output_dir / 'units'}). Widen the "
+        "retrieval (a larger model.retrieval.radius, or knn retrieval), train on more "
+        "data, or raise experiment.max_attempts."
+    )
 
 
 def _print_result(result: Any, out: TextIO) -> None:
@@ -48,26 +66,52 @@ def _print_result(result: Any, out: TextIO) -> None:
         scale, unit = 1000.0, " mm"
     else:  # mixed or unknown units: the state's own, named where they agree
         scale, unit = 1.0, (f" {units.pop()}" if len(units) == 1 else "")
+    groups = result.groups or {}
+    if len(groups) > 1:  # a sweep or a comparison: one summary per radius or model
+        for label, group in groups.items():
+            print(f"  {label}  ({_counts(group)})", file=out)
+            _print_metrics(group.get("metrics") or {}, scale, unit, "    ", out)
+        print(f"  all groups  ({_counts(_run_counts(result))})", file=out)
+    else:
+        _print_metrics(result.metrics or {}, scale, unit, "  ", out)
+        print(f"  units  {_counts(_run_counts(result))}", file=out)
+
+
+def _run_counts(result: Any) -> dict[str, int]:
+    return {
+        "n_units": result.n_units,
+        "n_incomplete": result.n_incomplete,
+        "failures": result.failures,
+    }
+
+
+def _counts(group: dict[str, Any]) -> str:
+    """``n = 50 units, 50 complete; 77 failed attempts, retried`` for a summary."""
+    n = int(group.get("n_units", 0))
+    complete = n - int(group.get("n_incomplete", 0))
+    failures = int(group.get("failures", 0))
+    retried = f"; {failures} failed attempt{'s' * (failures != 1)}, retried" if failures else ""
+    return f"n = {n} unit{'s' * (n != 1)}, {complete} complete{retried}"
+
+
+def _print_metrics(
+    metrics: dict[str, dict[str, float | None]], scale: float, unit: str, indent: str, out: TextIO
+) -> None:
     # fractions (coverage, the share of held-out transitions predicted) have no unit
     from casml.metrics.scores import FRACTION_METRICS as fractions
 
-    width = max((len(name) for name in result.metrics or {}), default=9)
-    for name, summary in (result.metrics or {}).items():
+    width = max((len(name) for name in metrics), default=9)
+    for name, summary in metrics.items():
         mean, std = summary.get("mean"), summary.get("std")
-        if mean is None:
-            print(f"  {name:<{width}} no complete approximation", file=out)
+        if mean is None or std is None:
+            print(f"{indent}{name:<{width}} no complete approximation", file=out)
         elif name in fractions:
-            print(f"  {name:<{width}} {mean:9.3f}  (std {std:.3f})", file=out)
+            print(f"{indent}{name:<{width}} {mean:9.3f}  (std {std:.3f})", file=out)
         else:
             print(
-                f"  {name:<{width}} {mean * scale:9.3f}{unit}  (std {std * scale:.3f}{unit})",
+                f"{indent}{name:<{width}} {mean * scale:9.3f}{unit}  (std {std * scale:.3f}{unit})",
                 file=out,
             )
-    print(
-        f"  failures  {result.failures}  (units without a complete approximation: "
-        f"{result.n_incomplete} of {result.n_units})",
-        file=out,
-    )
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
