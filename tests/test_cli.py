@@ -503,3 +503,32 @@ def test_progress_is_plain_lines_off_a_terminal_and_a_resume_says_so(tiny, tmp_p
     assert "approximation: 2/2 units (100%)" in err
     assert main([*argv, "-q"]) == 0  # no bar, no info message
     assert capsys.readouterr().err == ""
+
+
+def test_a_run_in_which_no_unit_completes_exits_1_and_says_why(tmp_path, capsys):
+    """Issue 19's command: one held-out sequence per unit, none approximated to its end."""
+    out = tmp_path / "none"
+    argv = ["run", str(ROOT / "configs" / "dataset" / "example.yaml"), "--out", str(out), "-q"]
+    argv += ["--set", "experiment.split=groups", "--set", "experiment.n_test=1"]
+    argv += ["--set", "experiment.max_attempts=2", "--set", "logging.rerun.enabled=false"]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    assert "units  n = 2 units, 0 complete; 4 failed attempts, retried" in captured.out
+    assert "no unit completed" in captured.err and "NoPrediction" in captured.err
+    assert "max_attempts" in captured.err and str(out / "units") in captured.err
+
+
+def test_the_summary_of_a_sweep_is_per_radius(tmp_path, capsys):
+    """Issue 19: one line per group, not one mean over every radius."""
+    config = tmp_path / "sweep.yaml"
+    config.write_text(
+        TINY.replace("kind: approximation", "kind: radius_sweep, radii: [0.005, 0.01]")
+        + f"output: {tmp_path / 'out'}\n"
+    )
+    assert main(["run", str(config), "-q"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    groups = [line for line in out if line.startswith("  r0.0")]
+    assert [g.split()[0] for g in groups] == ["r0.005", "r0.01"]
+    assert all("(n = 2 units" in g for g in groups)
+    assert any(line.startswith("  all groups  (n = 4 units") for line in out)
+    assert sum(line.strip().startswith("position") for line in out) == 2

@@ -250,3 +250,24 @@ def test_smoke_config_runs_from_its_file(tmp_path: Path) -> None:
     result = casml.run(copy, output_dir=tmp_path / "out", quiet=True)
     assert result.kind == "approximation" and result.n_units == 3
     assert result.recording is not None and result.recording.is_file()
+
+
+def test_a_workers_warnings_are_issued_again_in_the_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 19: a GP ConvergenceWarning in a loky worker printed raw, with its source line."""
+    import warnings
+
+    from casml.errors import ConvergenceWarning
+    from casml.runs import executor
+
+    def warns(unit: Any, registry: Any) -> str:
+        warnings.warn("gp: the hyperparameter fit reported: ...", ConvergenceWarning, stacklevel=1)
+        return f"outcome of {unit}"
+
+    monkeypatch.setattr(executor, "run_unit", warns)
+    monkeypatch.setattr(executor, "_worker_registry", lambda spec: None)
+    with warnings.catch_warnings(record=True) as shown:  # the worker's side: caught, not shown
+        warnings.simplefilter("always")
+        result = executor._run_in_worker("u0", executor.PluginSpec())  # type: ignore[arg-type]
+    assert shown == [] and result[0] == "outcome of u0"
+    with pytest.warns(ConvergenceWarning, match="gp: the hyperparameter fit"):  # the run's side
+        assert list(executor._reissue(iter([result]))) == ["outcome of u0"]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -133,8 +134,28 @@ def exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="casml-exit-with-parent", daemon=True).start()
 
 
-def _run_in_worker(unit: WorkUnit, spec: PluginSpec) -> UnitOutcome:
-    return run_unit(unit, _worker_registry(spec))
+_Caught = tuple[str, type[Warning], str, int]
+"""A warning a worker caught: message, category, file name, line number."""
+
+
+def _run_in_worker(unit: WorkUnit, spec: PluginSpec) -> tuple[UnitOutcome, list[_Caught]]:
+    """Run a unit in a worker process, with the warnings it issued (shown by the parent)."""
+    with warnings.catch_warnings(record=True) as caught:
+        outcome = run_unit(unit, _worker_registry(spec))
+    return outcome, [(str(w.message), w.category, w.filename, w.lineno) for w in caught]
+
+
+def _reissue(results: Iterator[tuple[UnitOutcome, list[_Caught]]]) -> Iterator[UnitOutcome]:
+    """Issue the workers' warnings in this process, where the run's handler shows them.
+
+    A worker's own ``warnings.showwarning`` would print them raw to its
+    stderr, with the source line (``casml run`` shows one ``casml: warning:``
+    line instead).
+    """
+    for outcome, caught in results:
+        for message, category, filename, lineno in caught:
+            warnings.warn_explicit(message, category, filename, lineno)
+        yield outcome
 
 
 def uses_processes(executor: Mapping[str, Any], n_units: int) -> bool:
@@ -204,7 +225,7 @@ def execute(
             initializer=exit_with_parent,
             initargs=(os.getpid(),),
         )
-        yield from parallel(tasks)
+        yield from _reissue(parallel(tasks))
     elif backend == "dask":
         address = executor.get("scheduler_address")
         if not address:
@@ -224,6 +245,6 @@ def execute(
                     batch_size=1,
                     pre_dispatch="2*n_jobs",
                 )
-                yield from parallel(tasks)
+                yield from _reissue(parallel(tasks))
     else:
         raise CasmlError(f"unknown executor.backend {backend!r}; expected loky, dask or sequential")
