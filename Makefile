@@ -22,7 +22,9 @@ TESTENV := $(VENV)/.casml-test.$(subst $(comma),.,$(TEST_EXTRAS)).stamp
 # Reinstall anyway when the link tree is gone (say, after `rm -rf build`).
 LINKS   := $(if $(wildcard build/__editable__.casml-*),,FORCE)
 
-PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
+# Not --quiet: pip's "Collecting ..." and download lines are the first set-up's
+# progress (a few minutes on a new machine); a satisfied set-up prints nothing.
+PIP := $(BIN)/python -m pip --disable-pip-version-check
 # The build dependencies come from the venv (pinned in the lock, installed
 # once), so an install needs no package index when the lock is satisfied.
 # PYTHONWARNINGS hides setuptools' notice, printed on every install, that the
@@ -50,11 +52,13 @@ $(MODULES): FORCE | $(BIN)/python
 
 # The package and its runtime dependencies only.
 $(RUNTIME): $(BUILD) pyproject.toml requirements.lock $(MODULES) $(LINKS)
+	@echo "casml: installing casml and its pinned runtime dependencies into $(VENV)"
 	$(INSTALL) -c requirements.lock -e .
 	@touch $@
 
 # The package with the test extras; that also satisfies the runtime set-up.
 $(TESTENV): $(BUILD) pyproject.toml requirements.lock $(MODULES) $(LINKS)
+	@echo "casml: installing casml with the extras $(TEST_EXTRAS) into $(VENV)"
 	$(INSTALL) -c requirements.lock -e ".[$(TEST_EXTRAS)]"
 	@touch $@ $(RUNTIME)
 

@@ -701,6 +701,11 @@ _PANELS = (
 
 _LOG_PANELS = ("fit_s", "query_s", "n_parameters")
 
+_FRACTION_PANELS = ("coverage", "heldout_predicted")
+
+_MIN_SPREAD = 5
+"""Fewest instances for which the budget curves draw mean ± std; fewer: every value."""
+
 
 def budget_curves(context: OutputContext, common: Mapping[str, float], path: Path) -> Path:
     """Draw every score and cost against the training budget, one line per model.
@@ -732,21 +737,32 @@ def budget_curves(context: OutputContext, common: Mapping[str, float], path: Pat
     cols = 4
     rows = math.ceil(len(panels) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), squeeze=False)
+    n_instances = len({r["instance"] for r in context.records})
+    spread = n_instances >= _MIN_SPREAD  # a std of 2 or 3 values says little: show them
     for ax, (key, title, in_state_units) in zip(axes.ravel(), panels, strict=False):
         scale = factor if in_state_units else 1.0
         for label, budgets in by_model.items():
-            xs, means, stds = [], [], []
+            xs, means, stds, points = [], [], [], []
             for budget in sorted(budgets):
                 values = _values(budgets[budget], key, common)
                 if values:
                     xs.append(budget)
                     means.append(scale * float(np.mean(values)))
                     stds.append(scale * float(np.std(values)))
-            if xs:
+                    points += [(budget, scale * v) for v in values]
+            if not xs:
+                continue
+            if spread:
                 low = np.asarray(stds)
                 if key in _LOG_PANELS:  # a bar below zero has no place on a log axis
                     low = np.minimum(low, 0.9 * np.asarray(means))
                 ax.errorbar(xs, means, yerr=[low, stds], marker="o", capsize=3, label=label)
+            else:
+                (line,) = ax.plot(xs, means, marker="_", markersize=10, label=label)
+                px, py = zip(*points, strict=True)
+                ax.scatter(px, py, s=12, color=line.get_color(), alpha=0.7, linewidths=0)
+        if key in _FRACTION_PANELS:  # from 0: 0.98 against 1.00 is no visible gulf
+            ax.set_ylim(0.0, 1.05)
         ax.set_xscale("log")
         budgets_all = sorted({r["budget"] for r in context.records})
         ax.set_xticks(budgets_all, [str(b) for b in budgets_all])
@@ -770,10 +786,15 @@ def budget_curves(context: OutputContext, common: Mapping[str, float], path: Pat
     else:
         fig.legend(handles, names, loc="upper right", fontsize=8)
     backend = (context.config.get("backend") or {}).get("name", "?")
-    n_instances = len({r["instance"] for r in context.records})
+    shown = (
+        f"mean ± std over n = {n_instances} instances"
+        if spread
+        else f"n = {n_instances} instance{'s' * (n_instances != 1)}: a dot each, "
+        "the line through their means"
+    )
     fig.suptitle(
-        f"Models against the training budget ({backend}; mean ± std over {n_instances} "
-        "instance(s); lower is better except coverage, which should reach the dotted level)"
+        f"Models against the training budget ({backend}; {shown}; lower is better except "
+        "coverage, which should reach the dotted level; fractions on a 0-1 axis)"
     )
     fig.tight_layout()
     return figures._save(fig, path, context.formats)

@@ -547,15 +547,17 @@ def metrics_vs_radius(
     names = _metric_names(stats[0]) if len(stats) else []
     fig, ax = plt.subplots(figsize=(6.5, 4))
     kinds: set[str] = set()
-    spread = 0.012 * (np.ptp(r) if len(r) > 1 else 1.0)  # side by side, not on top
+    counts: set[str] = set()
+    spread = 0.012 * (np.ptp(r) if len(r) > 1 else 1.0)  # bars side by side, not on top
     for j, name in enumerate(names):
         pairs = [_interval(g.get(name, {"mean": None}), interval, name) for g in stats]
         kinds.update(kind for _, kind in pairs)
+        counts.update(_count(p) for p, _ in pairs)
         mean = np.array([p.mean for p, _ in pairs]) * factor
         lo = np.array([p.lo for p, _ in pairs]) * factor
         hi = np.array([p.hi for p, _ in pairs]) * factor
+        (line,) = ax.plot(r, mean, marker="o", label=name)  # markers on the true radii
         x = r + (j - (len(names) - 1) / 2) * spread
-        (line,) = ax.plot(x, mean, marker="o", label=name)
         _whiskers(ax, x, lo, hi, line.get_color(), spread * 0.4)
     radius_unit = "state units" if unit.startswith("norm") else unit
     ax.set_xlabel(f"retrieval radius ({radius_unit})")
@@ -566,7 +568,9 @@ def metrics_vs_radius(
     if names:
         ax.legend()
     what = "; ".join(_INTERVAL_TEXT[k] for k in INTERVALS if k in kinds)
-    _caption_below(ax, f"marker: mean over the units; bar: {what}")
+    counts.discard("")
+    n = f" ({', '.join(sorted(counts))} per radius)" if counts else ""
+    _caption_below(ax, f"marker: mean over the units{n}, at its radius; bar: {what}, set beside it")
     return _save(fig, path, formats)
 
 
@@ -656,7 +660,9 @@ def failures_cases_vs_radius(
     more = twin.get_legend_handles_labels()
     ax.legend(lines[0] + more[0], lines[1] + more[1], fontsize=8)
     ax.set_title(_with_policy(title, policy))
-    _caption_below(ax, f"failures: total over the instances; cases: mean, bar: {what}")
+    counts = sorted({_count(p) for p in pairs} - {""})
+    n = f" ({', '.join(counts)} instances per radius)" if counts else ""
+    _caption_below(ax, f"failures: total over the instances{n}; cases: mean, bar: {what}")
     return _save(fig, path, formats)
 
 
