@@ -130,7 +130,7 @@ def hooks_reference() -> str:
     for name in names:
         func = getattr(hookspecs, name)
         signature = str(inspect.signature(func)).replace("'", "")
-        out += [f"## `{name}`", "", "```python", f"def {name}{signature}", "```", ""]
+        out += [f"## `{name}`", "", "```text", f"def {name}{signature}", "```", ""]
         summary, _, details = (inspect.getdoc(func) or "").partition("\n\n")
         out += [summary, ""]
         if details.strip():

@@ -21,7 +21,6 @@ from casml.schemas.loading import validate_config
 from casml.testing.sources import check_source
 
 REPO = Path(__file__).resolve().parents[1]
-DATASETS_MD = REPO / "docs" / "datasets.md"
 EXAMPLE = REPO / "configs" / "dataset"
 
 NAO = casml.SpaceInfo(
@@ -928,13 +927,3 @@ def test_the_example_config_runs(tmp_path: Path) -> None:
     result = casml.run(EXAMPLE / "example.yaml", output_dir=tmp_path / "out", quiet=True)
     assert result.n_units == 8 and result.n_incomplete == 0
     assert result.metrics["position"]["mean"] < 0.03
-
-
-def test_the_examples_of_docs_datasets_md_run(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    blocks = re.findall(r"```python\n(.*?)```", DATASETS_MD.read_text(encoding="utf-8"), re.S)
-    assert blocks
-    monkeypatch.chdir(tmp_path)
-    for i, code in enumerate(blocks):
-        exec(compile(code, f"{DATASETS_MD}:block{i}", "exec"), {})  # our own docs

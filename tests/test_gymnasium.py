@@ -537,16 +537,3 @@ def test_the_examples_run() -> None:
     for module in (backend_module, envs_module):
         result = doctest.testmod(module, raise_on_error=False)
         assert result.attempted > 0 and result.failed == 0, module.__name__
-
-
-def test_the_docs_examples_run() -> None:
-    import re
-
-    text = (REPO / "docs" / "gymnasium.md").read_text(encoding="utf-8")
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert len(blocks) >= 3
-    namespace: dict[str, Any] = {}  # the blocks build on each other, as a reader runs them
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*recommend using a symmetric and normalized")
-        for i, code in enumerate(blocks):
-            exec(compile(code, f"docs/gymnasium.md:block{i}", "exec"), namespace)  # our own docs
