@@ -305,6 +305,13 @@ class RerunConfig(Section):
         description="gRPC URL of a running Rerun viewer to stream to as well, e.g. "
         "rerun+http://127.0.0.1:9876/proxy; null: file only.",
     )
+    max_trajectories: ConfigIntOrNone = Field(
+        10,
+        ge=1,
+        description="The most sampled (and reference) trajectories logged per work unit, "
+        "the first of each unit's batch; null: all. Bounds the recording's size (fig5, 450 "
+        "units of 50 rollouts: 125 MB with all). Metrics and files are unaffected.",
+    )
 
     @field_validator("path")
     @classmethod

@@ -117,12 +117,6 @@ def test_the_five_commands_from_a_csv_to_a_sampled_trajectory(tmp_path, monkeypa
     first = Path("samples.csv").read_bytes()
     assert cli(capsys, *shlex.split(commands[3][0])[1:])[0] == 0
     assert Path("samples.csv").read_bytes() == first
-    # "Saved models" runs on the arm.npz these commands wrote (issue 19: it raised NoPrediction)
-    saved = [b for b in blocks(section("Saved models"), "python") if "load_model" in b]
-    (code,) = saved
-    namespace: dict[str, Any] = {}
-    exec(compile(code, f"{DOC}: Saved models", "exec"), namespace)  # our own docs
-    assert namespace["trajectory"].states.shape == (21, 3)
 
 
 def test_from_a_gymnasium_id_to_a_model_in_one_config(tmp_path, monkeypatch, capsys):

@@ -198,7 +198,8 @@ def test_case_and_failure_series(any_run: tuple) -> None:
     assert sum(failures.values()) == document["failures"] == result.failures
 
 
-def test_failures_are_labelled_points_where_they_happened(failing: tuple) -> None:
+def test_failures_are_markers_where_they_happened_and_text_in_the_log(failing: tuple) -> None:
+    """Issue 19: 77 overlapping labels buried the 3-D view; the text is in the failure log."""
     result, entities, records = failing
     for record in records:
         path = f"/units/{record['unit']}/failures"
@@ -206,14 +207,15 @@ def test_failures_are_labelled_points_where_they_happened(failing: tuple) -> Non
         if not record["failures"]:
             assert path not in entities
             continue
-        (labels,) = column(entities, path, "Points3D:labels")
+        assert column(entities, path, "Points3D:labels") == []
         (positions,) = column(entities, path, "Points3D:positions")
+        np.testing.assert_allclose(positions, arrays["failure_states"], rtol=1e-6, atol=1e-7)
+        texts = [t for (t,) in column(entities, f"{path}/log", "TextLog:text")]
         expected = [
             f"attempt {a}: no candidate at step {int(s)}"
             for a, s in enumerate(arrays["failure_steps"])
         ]
-        assert labels == expected and len(labels) == record["failures"]
-        np.testing.assert_allclose(positions, arrays["failure_states"], rtol=1e-6, atol=1e-7)
+        assert sorted(texts) == sorted(expected) and len(texts) == record["failures"]
 
 
 def test_incomplete_units_have_no_approximation(failing: tuple) -> None:
@@ -880,3 +882,15 @@ def test_nao_plans_are_3d_line_strips(tmp_path: Path) -> None:
         "3D",
         [f"+ /units/{u}/plans/3d/**" for u in ("cem/model/s00", "random/s00")],
     )
+
+
+@pytest.mark.parametrize("cap", [2, None])
+def test_max_trajectories_bounds_the_sampled_strips_per_unit(tmp_path: Path, cap: Any) -> None:
+    """Issue 19: fig5 wrote 125 MB; the sink logs the first ``cap`` rollouts of a unit."""
+    states = np.cumsum(np.full((6, 5, 3), 0.001), axis=1)  # 1 approximated + 5 sampled
+    sink = NaoSink(tmp_path / "r.rrd", max_trajectories=cap)
+    drive_states(sink, states)
+    (strips,) = column(read_rrd(tmp_path / "r.rrd"), "/units/u0/sampled", "LineStrips3D:strips")
+    assert len(strips) == (5 if cap is None else cap)
+    with pytest.raises(ValueError, match="max_trajectories must be at least 1"):
+        NaoSink(tmp_path / "s.rrd", max_trajectories=0)

@@ -344,6 +344,7 @@ def _run_locked(
             connect=rerun_cfg.get("connect"),
             metadata=space,
             arm_links=_arm_links(resolved, pm.registry, space),
+            max_trajectories=rerun_cfg.get("max_trajectories"),
         )
         registered = pm.register(sink, RERUN_PLUGIN_NAME)
     try:

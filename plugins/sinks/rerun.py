@@ -281,6 +281,12 @@ class RerunSink:
         then logged as a line strip per step under ``units/<unit>/<role>/arm``.
         :func:`nao_arm_links` is the Nao arm's, for states that hold its
         joint angles.
+    max_trajectories : int, optional
+        The most sampled (and reference) trajectories logged per unit, the
+        first ones of its batch; the others are left out of the recording
+        (its size grows with them: fig5's 450 units of 50 rollouts made
+        125 MB).  None: all.  The run takes it from
+        ``logging.rerun.max_trajectories``.
 
     Attributes
     ----------
@@ -319,7 +325,11 @@ class RerunSink:
         flush_timeout: float = 10.0,
         metadata: Any = None,
         arm_links: Callable[[NDArray], ArrayLike | None] | None = None,
+        max_trajectories: int | None = None,
     ) -> None:
+        if max_trajectories is not None and max_trajectories < 1:
+            raise ValueError(f"max_trajectories must be at least 1 or None, got {max_trajectories}")
+        self.max_trajectories = max_trajectories
         self.path = Path(path)
         self.connect = connect
         self.application_id = application_id
@@ -986,11 +996,10 @@ class RerunSink:
             self._at_unit(unit)
             self.recording.log(
                 self._entity(unit, "failures"),
-                rr.Points3D(
+                rr.Points3D(  # markers: the text log says which attempt and step
                     states[:, list(self._position)],
                     radii=0.0015,
                     colors=[_COLORS["failures"]],
-                    labels=labels,
                 ),
             )
 
@@ -1021,6 +1030,7 @@ class RerunSink:
         for role in ("sampled", "reference"):
             batch = pending.get(role)
             if batch:
+                batch = batch[: self.max_trajectories]  # None: all
                 self._log_role(unit, role, [s for s, _ in batch], [a for _, a in batch])
         failures = pending.get("failures")
         if failures:
