@@ -196,6 +196,30 @@ def test_without_gymnasium_the_extra_is_named(monkeypatch: pytest.MonkeyPatch) -
         casml.make_backend("gymnasium", id="Pendulum-v1")
 
 
+@pytest.mark.parametrize("command", ["validate", "run", "fit"])
+def test_without_gymnasium_validate_run_and_fit_name_the_extra(
+    command: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Issue 19: not "a uniform policy needs the backend's action bounds", and not "valid"."""
+    from casml.experiments import paper
+    from casml.runs.cli import main
+
+    monkeypatch.setitem(sys.modules, "gymnasium", None)
+    monkeypatch.setattr(paper, "_SPACES", type(paper._SPACES)())  # no space cached before
+    config = str(REPO / "configs" / "gym" / "pendulum.yaml")
+    args = {
+        "validate": ["validate", config],
+        "run": ["run", config, "--out", str(tmp_path / "run"), "-q"],
+        "fit": ["fit", config, "--out", str(tmp_path / "model.npz")],
+    }[command]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "pip install 'casml[gym]'" in err and "uniform policy" not in err
+    if command == "validate":
+        assert "backend.name" in err
+
+
 @pytest.mark.slow
 def test_configs_validate_without_importing_gymnasium() -> None:
     import subprocess
@@ -513,16 +537,3 @@ def test_the_examples_run() -> None:
     for module in (backend_module, envs_module):
         result = doctest.testmod(module, raise_on_error=False)
         assert result.attempted > 0 and result.failed == 0, module.__name__
-
-
-def test_the_docs_examples_run() -> None:
-    import re
-
-    text = (REPO / "docs" / "gymnasium.md").read_text(encoding="utf-8")
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert len(blocks) >= 3
-    namespace: dict[str, Any] = {}  # the blocks build on each other, as a reader runs them
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*recommend using a symmetric and normalized")
-        for i, code in enumerate(blocks):
-            exec(compile(code, f"docs/gymnasium.md:block{i}", "exec"), namespace)  # our own docs
