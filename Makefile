@@ -1,7 +1,7 @@
 # Two commands on a fresh machine with Python 3.11 and make:
 #   make run    set up, then run the paper's Figure-4 experiment on MuJoCo
 #   make test   set up, then lint and run the test suite
-# The other targets (test-fast, lint, docs, paper, bench, lock, clean) and the
+# The other targets (test-fast, lint, docs, paper, bench, benchmarks, lock, clean) and the
 # set-up's stamp files are described in docs/development.md.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
@@ -22,7 +22,9 @@ TESTENV := $(VENV)/.casml-test.$(subst $(comma),.,$(TEST_EXTRAS)).stamp
 # Reinstall anyway when the link tree is gone (say, after `rm -rf build`).
 LINKS   := $(if $(wildcard build/__editable__.casml-*),,FORCE)
 
-PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
+# Not --quiet: pip's "Collecting ..." and download lines are the first set-up's
+# progress (a few minutes on a new machine); a satisfied set-up prints nothing.
+PIP := $(BIN)/python -m pip --disable-pip-version-check
 # The build dependencies come from the venv (pinned in the lock, installed
 # once), so an install needs no package index when the lock is satisfied.
 # PYTHONWARNINGS hides setuptools' notice, printed on every install, that the
@@ -30,7 +32,7 @@ PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
 INSTALL := PYTHONWARNINGS="$${PYTHONWARNINGS:+$$PYTHONWARNINGS,}ignore:Editable installation" \
 	$(PIP) install --no-build-isolation --config-settings editable_mode=strict
 
-.PHONY: setup run paper test test-fast lint docs docs-fast bench lock clean FORCE
+.PHONY: setup run paper test test-fast lint docs docs-fast bench benchmarks lock clean FORCE
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,11 +52,13 @@ $(MODULES): FORCE | $(BIN)/python
 
 # The package and its runtime dependencies only.
 $(RUNTIME): $(BUILD) pyproject.toml requirements.lock $(MODULES) $(LINKS)
+	@echo "casml: installing casml and its pinned runtime dependencies into $(VENV)"
 	$(INSTALL) -c requirements.lock -e .
 	@touch $@
 
 # The package with the test extras; that also satisfies the runtime set-up.
 $(TESTENV): $(BUILD) pyproject.toml requirements.lock $(MODULES) $(LINKS)
+	@echo "casml: installing casml with the extras $(TEST_EXTRAS) into $(VENV)"
 	$(INSTALL) -c requirements.lock -e ".[$(TEST_EXTRAS)]"
 	@touch $@ $(RUNTIME)
 
@@ -94,6 +98,12 @@ test-fast: $(TESTENV)
 
 bench: $(TESTENV)
 	$(BIN)/python bench/run_all.py
+
+# The benchmark suite (docs/benchmarks.md): each config of configs/benchmarks/
+# is one task, run niced (the machine is shared); BENCHMARKS picks some.
+BENCHMARKS ?= $(sort $(wildcard configs/benchmarks/*.yaml))
+benchmarks: $(TESTENV)
+	for c in $(BENCHMARKS); do nice -n 10 $(BIN)/casml run $$c || exit 1; done
 
 # Pins what pyproject.toml newly needs and keeps the other pins;
 # `make lock UPGRADE=1` moves every pin to the newest release allowed.

@@ -419,10 +419,10 @@ def discarded(finished: dict[str, Any], messages: Messages, unit: str, name: str
 # resumed run (the unit recomputed to the same metrics, the folder trusted again) once there
 # and for every damage in the slow lane: those runs differ only in the file damaged.
 DAMAGED_NPZ = [
-    (b"", "EOFError"),
+    (b"", "File is not a zip file"),
     (b"PK\x03\x04 not really a zip archive", "BadZipFile"),
     ("truncate", "damaged"),
-    (b"garbage, neither zip nor npy", "numpy would have to unpickle it"),
+    (b"garbage, neither zip nor npy", "File is not a zip file"),
     ("pickle", "numpy would have to unpickle it"),
 ]
 
@@ -543,6 +543,26 @@ def test_overwrite_writes_into_a_foreign_folder(
     assert any("overwrite=True" in m for m in messages.warnings())
     # a casml run folder from now on: no flag needed to resume it
     assert run(tiny_config(seed), output_dir=tmp_path).n_computed == 0
+
+
+def test_overwrite_replaces_a_finished_run_instead_of_resuming_it(
+    tmp_path: Path, seed: int
+) -> None:
+    """Issue 19: --overwrite on a casml run folder starts afresh, whatever its config."""
+    first = run(tiny_config(seed), output_dir=tmp_path)
+    assert first.n_computed == 3
+    (tmp_path / "figures").mkdir(exist_ok=True)
+    (tmp_path / "figures" / "old.png").write_bytes(b"a figure of the old run")
+    again = run(tiny_config(seed), output_dir=tmp_path, overwrite=True)
+    assert again.n_computed == 3 and again.metrics == first.metrics
+    assert not (tmp_path / "figures" / "old.png").exists()
+    changed = tiny_config(seed)
+    changed["model"]["retrieval"]["radius"] = 0.003  # refused without the flag (below)
+    assert run(changed, output_dir=tmp_path, overwrite=True).n_computed == 3
+    assert (
+        json.loads((tmp_path / "run.json").read_text())["config"]["model"]["retrieval"]["radius"]
+        == 0.003
+    )
 
 
 def test_an_empty_or_missing_folder_and_a_casml_folder_need_no_flag(

@@ -72,6 +72,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.errors import ModelFileError
+from casml.learner.trajectory import MAX_DIMENSION
+from casml.utils.npz import MemberInfo, NpzMemberError, NpzReader
 
 if TYPE_CHECKING:
     from casml.learner.protocols import SpaceInfo
@@ -96,6 +98,9 @@ FORMAT_VERSION = 1
 
 HEADER = "header"
 """The archive member holding the JSON header."""
+
+MAX_HEADER_BYTES = 16 * 1024**2
+"""Largest JSON header read, bytes (a model's is a few kilobytes)."""
 
 UNIT_PREFIX = "model."
 """The prefix of a model's arrays inside a run unit's ``.npz`` (``save_models: true``)."""
@@ -421,7 +426,7 @@ def save_model(
 
 
 # --------------------------------------------------------------------------- reading
-def _open(path: Path) -> tuple[Any, str]:
+def _open(path: Path) -> tuple[NpzReader, str]:
     """The open archive and the prefix of the model's arrays in it."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such model file")
@@ -434,7 +439,7 @@ def _open(path: Path) -> tuple[Any, str]:
             path, "file", "not a .npz archive (it does not start as a zip file does): not a model"
         )
     try:
-        npz = np.load(path, allow_pickle=False)
+        npz = NpzReader(path)
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise ModelFileError(
             path,
@@ -459,30 +464,38 @@ def _open(path: Path) -> tuple[Any, str]:
     raise ModelFileError(path, HEADER, f"no {HEADER!r} array: not a saved casml model{hint}")
 
 
-def _member(path: Path, npz: Any, key: str, field: str) -> NDArray:
+def _member(
+    path: Path,
+    npz: NpzReader,
+    key: str,
+    field: str,
+    dtype: str | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> NDArray:
+    """One array, its ``.npy`` header checked against ``dtype``/``shape`` before it is read."""
     try:
-        return np.asarray(npz[key])
-    except ValueError as exc:
-        if "pickle" in str(exc):
-            raise ModelFileError(
-                path,
-                field,
-                "an array of Python objects, which loading would have to unpickle; a saved "
-                "model holds numbers and strings only",
-            ) from None
-        raise ModelFileError(path, field, f"cannot be read ({exc}); truncated?") from None
+        return npz.read(key, dtype=dtype, shape=shape)
+    except NpzMemberError as exc:
+        raise ModelFileError(path, field, exc.message) from None
     except Exception as exc:  # zlib.error, BadZipFile, EOFError: a damaged archive
         raise ModelFileError(
             path, field, f"cannot be read ({type(exc).__name__}: {exc}); truncated or damaged?"
         ) from None
 
 
-def _header(path: Path, npz: Any, prefix: str) -> dict[str, Any]:
-    raw = _member(path, npz, prefix + HEADER, HEADER)
-    if raw.dtype != np.uint8 or raw.ndim != 1:
+def _header(path: Path, npz: NpzReader, prefix: str) -> dict[str, Any]:
+    try:
+        info = npz.info(prefix + HEADER)
+    except NpzMemberError as exc:
+        raise ModelFileError(path, HEADER, exc.message) from None
+    if info.dtype != np.uint8 or len(info.shape) != 1 or info.nbytes > MAX_HEADER_BYTES:
         raise ModelFileError(
-            path, HEADER, f"expected a 1-D uint8 array of UTF-8 JSON, got {raw.dtype} {raw.shape}"
+            path,
+            HEADER,
+            f"expected a 1-D uint8 array of UTF-8 JSON of at most {MAX_HEADER_BYTES:,} bytes, "
+            f"got {info.dtype} {info.shape}",
         )
+    raw = _member(path, npz, prefix + HEADER, HEADER)
     try:
         header = json.loads(raw.tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -507,9 +520,57 @@ def _header(path: Path, npz: Any, prefix: str) -> dict[str, Any]:
         if not isinstance(value, kinds) or isinstance(value, bool):
             raise ModelFileError(path, key, f"expected a {kinds.__name__}, got {value!r}")
     for key in ("state_dim", "action_dim"):
-        if header[key] < 1:
-            raise ModelFileError(path, key, f"expected >= 1, got {header[key]}")
+        if not 1 <= header[key] <= MAX_DIMENSION:
+            raise ModelFileError(
+                path,
+                key,
+                f"expected 1 to {MAX_DIMENSION:,} (checked before any allocation), "
+                f"got {header[key]:,}",
+            )
+    _check_header_rest(path, header)
     return header
+
+
+def _check_header_rest(path: Path, header: Mapping[str, Any]) -> None:
+    """The header's other keys, each of its type: nothing later meets a surprise.
+
+    ``metadata`` must rebuild a :class:`casml.SpaceInfo` of the header's
+    dimensions, ``step_seconds`` be null or a finite number > 0, ``info``
+    and ``state`` be objects and ``casml_version`` a string.
+    """
+    from casml.learner.protocols import SpaceInfo
+
+    for key, kind in (("casml_version", str), ("info", dict), ("state", dict)):
+        if key in header and not isinstance(header[key], kind):
+            raise ModelFileError(
+                path,
+                key,
+                f"expected a JSON {'object' if kind is dict else 'string'}, got {header[key]!r}",
+            )
+    step = header.get("step_seconds")
+    if step is not None and (
+        isinstance(step, bool) or not isinstance(step, int | float) or not 0 < step < math.inf
+    ):
+        raise ModelFileError(path, "step_seconds", f"expected null or a number > 0, got {step!r}")
+    metadata = header.get("metadata")
+    if metadata is None:
+        return
+    if not isinstance(metadata, dict):
+        raise ModelFileError(
+            path, "metadata", f"expected null or a JSON object (casml.SpaceInfo), got {metadata!r}"
+        )
+    try:
+        space = SpaceInfo.from_dict(metadata)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(path, "metadata", f"not a casml.SpaceInfo: {exc}") from None
+    dims = (space.state_dim, space.action_dim)
+    if dims != (header["state_dim"], header["action_dim"]):
+        raise ModelFileError(
+            path,
+            "metadata",
+            f"describes {dims[0]}-D states and {dims[1]}-D actions; the header's state_dim and "
+            f"action_dim are {header['state_dim']} and {header['action_dim']}",
+        )
 
 
 def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -538,7 +599,15 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
         return _header(path, npz, prefix)
 
 
-def _arrays(path: Path, npz: Any, prefix: str, header: Mapping[str, Any]) -> dict[str, NDArray]:
+def _arrays(
+    path: Path, npz: NpzReader, prefix: str, header: Mapping[str, Any]
+) -> dict[str, NDArray]:
+    """Every listed array, each member's ``.npy`` header checked against the file's first.
+
+    All headers are checked before any data is read, so a member whose
+    header disagrees with the file's, or declares more than it can hold
+    (:class:`casml.utils.npz.NpzReader`), costs no allocation.
+    """
     listed = header["arrays"]
     present = {k[len(prefix) :] for k in npz.files if k.startswith(prefix)} - {HEADER}
     if not prefix:
@@ -547,21 +616,32 @@ def _arrays(path: Path, npz: Any, prefix: str, header: Mapping[str, Any]) -> dic
             raise ModelFileError(
                 path, unknown[0], "an array the header does not list (an edited file?)"
             )
-    arrays = {}
+    arrays: dict[str, MemberInfo] = {}
     for name, spec in listed.items():
         if name not in present:
             raise ModelFileError(path, name, "listed in the header but missing from the file")
-        if not isinstance(spec, dict) or not isinstance(spec.get("shape"), list):
-            raise ModelFileError(path, f"arrays.{name}", f"expected {{dtype, shape}}, got {spec!r}")
-        array = _member(path, npz, prefix + name, name)
-        if array.dtype.str != spec.get("dtype") or list(array.shape) != spec["shape"]:
+        shape = spec.get("shape") if isinstance(spec, dict) else None
+        if (
+            not isinstance(shape, list)
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)
+            or not isinstance(spec.get("dtype"), str)
+        ):
+            raise ModelFileError(
+                path, f"arrays.{name}", f"expected {{dtype: str, shape: [int, ...]}}, got {spec!r}"
+            )
+        try:
+            info = npz.info(prefix + name)
+        except NpzMemberError as exc:
+            raise ModelFileError(path, name, exc.message) from None
+        if info.dtype.str != spec["dtype"] or list(info.shape) != shape:
             raise ModelFileError(
                 path,
                 name,
-                f"{array.dtype.str} array of shape {tuple(array.shape)}, but the header says "
-                f"{spec.get('dtype')} of shape {tuple(spec['shape'])}",
+                f"{info.dtype.str} array of shape {info.shape}, but the header says "
+                f"{spec['dtype']} of shape {tuple(shape)} (not read)",
             )
-        arrays[name] = array
+        arrays[name] = info
+    return {name: _member(path, npz, prefix + name, name) for name in arrays}
     return arrays
 
 

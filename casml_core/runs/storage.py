@@ -35,6 +35,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -44,8 +45,10 @@ from numpy.typing import NDArray
 
 from casml.errors import CasmlError
 from casml.runs.lock import LOCK_NAME, FolderLock
+from casml.runs.records import record_problem
 from casml.utils.files import TMP_MARKER, atomic_write_bytes, atomic_write_json, create_json
 from casml.utils.hashing import HASHES, array_digest, diff_keys, record_digest
+from casml.utils.npz import NpzReader
 
 __all__ = ["MANIFEST", "UnitStore"]
 
@@ -109,9 +112,12 @@ class UnitStore:
         Parameters
         ----------
         overwrite : bool, default=False
-            Write into an existing folder that is neither empty nor a casml
-            run folder (no casml ``run.json``), replacing the files of the
-            same names there.
+            Replace what the folder holds instead of resuming it: a casml run
+            folder's finished units and figures are deleted (under the lock)
+            and its manifest rewritten for this config, whatever config it
+            held; a folder that is neither empty nor a casml run folder (no
+            casml ``run.json``) is written into, replacing the files of
+            casml's names there.
 
         Raises
         ------
@@ -206,6 +212,9 @@ class UnitStore:
         state, stored, _ = self._manifest()  # again: it may have changed before the lock
         if state == "foreign":
             self._check_owner(overwrite)
+        if state == "casml" and overwrite:
+            self._clear(stored)
+            state, stored = "foreign", None  # the manifest is rewritten below
         if stored is not None and stored.get("config_hash") != self.config_hash:
             changed = diff_keys(stored.get("config", {}), self.config)
             detail = ", ".join(changed) if changed else "the policies' actions"
@@ -243,8 +252,24 @@ class UnitStore:
             atomic_write_json(manifest, document)
         self.units_dir.mkdir(parents=True, exist_ok=True)
 
+    def _clear(self, stored: Mapping[str, Any] | None) -> None:
+        """Delete a casml run's units and figures (``overwrite``; the lock is held)."""
+        theirs = (stored or {}).get("config_hash")
+        n = len(self._finished(theirs)) if isinstance(theirs, str) else 0
+        for folder in (self.units_dir, self.root / "figures"):
+            if folder.is_dir():
+                shutil.rmtree(folder)
+        logger.info("overwrite: removed %d finished unit(s) and the figures of %s", n, self.root)
+
     # ------------------------------------------------------------------ units
     def _paths(self, unit: str) -> tuple[Path, Path]:
+        parts = unit.split("/")
+        if any(part in ("", ".", "..") or "\\" in part for part in parts):
+            # the kinds' configs refuse such labels; a plugin's kind must not get around it
+            raise CasmlError(
+                f"unit id {unit!r}: every '/'-separated part must be a plain name (not empty, "
+                "'.' or '..'), so that the unit's files stay inside units/"
+            )
         base = self.units_dir / unit
         return base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
 
@@ -409,8 +434,9 @@ class UnitStore:
 
     @staticmethod
     def _load_npz(path: Path) -> dict[str, NDArray]:
-        with np.load(path, allow_pickle=False) as data:
-            return {key: data[key] for key in data.files}
+        # every member's header is checked for objects and its size before it is read
+        with NpzReader(path) as data:
+            return {key: data.read(key) for key in data.files}
 
     def load_arrays(self, unit: str) -> dict[str, NDArray]:
         """The arrays of a finished unit, loaded into memory.
@@ -454,6 +480,9 @@ def _record_problem(record: Any, unit: str, config_hash: str | None) -> str | No
         if not isinstance(record[key], types):
             names = " or ".join("null" if t is type(None) else t.__name__ for t in types)
             return f"is not a unit record ({key!r} is {record[key]!r}, expected {names})"
+    problem = record_problem(record)  # every field others read, of its type
+    if problem is not None:
+        return problem
     if record["unit"] != unit:
         return f"holds the record of unit {record['unit']!r}, not of {unit!r}"
     if config_hash is not None and record.get("config_hash") != config_hash:

@@ -79,8 +79,10 @@ start.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import socket
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -281,6 +283,12 @@ class RerunSink:
         then logged as a line strip per step under ``units/<unit>/<role>/arm``.
         :func:`nao_arm_links` is the Nao arm's, for states that hold its
         joint angles.
+    max_trajectories : int, optional
+        The most sampled (and reference) trajectories logged per unit, the
+        first ones of its batch; the others are left out of the recording
+        (its size grows with them: fig5's 450 units of 50 rollouts made
+        125 MB).  None: all.  The run takes it from
+        ``logging.rerun.max_trajectories``.
 
     Attributes
     ----------
@@ -319,7 +327,11 @@ class RerunSink:
         flush_timeout: float = 10.0,
         metadata: Any = None,
         arm_links: Callable[[NDArray], ArrayLike | None] | None = None,
+        max_trajectories: int | None = None,
     ) -> None:
+        if max_trajectories is not None and max_trajectories < 1:
+            raise ValueError(f"max_trajectories must be at least 1 or None, got {max_trajectories}")
+        self.max_trajectories = max_trajectories
         self.path = Path(path)
         self.connect = connect
         self.application_id = application_id
@@ -603,8 +615,14 @@ class RerunSink:
         if rec is None:
             return
         if not streaming:
-            rec.flush()
-            rec.disconnect()
+            try:
+                rec.flush()
+                rec.disconnect()
+            except RuntimeError as exc:  # the file writer died: a full disk, a vanished folder
+                self._publish(False)
+                if publish:
+                    raise self._write_error(exc) from None
+                return  # a run that failed already: its own error is the one to report
             self._publish(publish)
             return
         problems = []
@@ -620,6 +638,28 @@ class RerunSink:
                 f"({'; '.join(problems)}); the recording {self.path} is complete and "
                 "the run's results are unaffected"
             )
+
+    def _write_error(self, exc: Exception) -> OSError:
+        """Rerun's "File-writer thread shut down prematurely", said as the OSError it hides.
+
+        Rerun writes the file in a thread of its own and reports the write
+        error (``No space left on device``) only in its log; the free space
+        of the folder tells a full disk (``errno.ENOSPC``, under 1 MiB free)
+        from other causes (``errno.EIO``).
+        """
+        folder = self.path.parent
+        try:
+            free: int | None = shutil.disk_usage(folder).free
+        except OSError:
+            free = None
+        full = free is not None and free < 2**20
+        cause = "no space left on device" if full else f"Rerun's file writer stopped ({exc})"
+        space = "free space unknown" if free is None else f"{free:,} bytes free"
+        return OSError(
+            errno.ENOSPC if full else errno.EIO,
+            f"the Rerun recording {self.path} could not be written: {cause} ({folder}: "
+            f"{space}); the results and the finished units are saved, the recording is not",
+        )
 
     def _partial_path(self) -> Path:
         """Where the recording is written until it is complete (a hidden temporary file)."""
@@ -986,11 +1026,10 @@ class RerunSink:
             self._at_unit(unit)
             self.recording.log(
                 self._entity(unit, "failures"),
-                rr.Points3D(
+                rr.Points3D(  # markers: the text log says which attempt and step
                     states[:, list(self._position)],
                     radii=0.0015,
                     colors=[_COLORS["failures"]],
-                    labels=labels,
                 ),
             )
 
@@ -1021,6 +1060,7 @@ class RerunSink:
         for role in ("sampled", "reference"):
             batch = pending.get(role)
             if batch:
+                batch = batch[: self.max_trajectories]  # None: all
                 self._log_role(unit, role, [s for s, _ in batch], [a for _, a in batch])
         failures = pending.get("failures")
         if failures:
