@@ -894,3 +894,12 @@ def test_max_trajectories_bounds_the_sampled_strips_per_unit(tmp_path: Path, cap
     assert len(strips) == (5 if cap is None else cap)
     with pytest.raises(ValueError, match="max_trajectories must be at least 1"):
         NaoSink(tmp_path / "s.rrd", max_trajectories=0)
+
+
+def test_the_actions_of_one_open_loop_policy_are_logged_once(tmp_path: Path) -> None:
+    """Every sampled trajectory of the paper's kinds shares its actions: one series, not 50."""
+    states = np.cumsum(np.full((4, 5, 3), 0.001), axis=1)
+    drive_states(NaoSink(tmp_path / "r.rrd"), states)  # three sampled, equal (zero) actions
+    entities = read_rrd(tmp_path / "r.rrd")
+    (rows,) = [c for c in entities["/units/u0/sampled/actions/dx"] if "Scalars:scalars" in c]
+    assert all(len(row) == 1 for row in rows["Scalars:scalars"])

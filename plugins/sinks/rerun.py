@@ -464,6 +464,8 @@ class RerunSink:
         color = _COLORS[role]
         self._log_series(unit, f"{base}/series", states, self._state_names(), color, role)
         actions = [a for a in actions if a.ndim == 2 and len(a) and a.shape[1]]
+        if len(actions) > 1 and all(np.array_equal(a, actions[0]) for a in actions[1:]):
+            actions = actions[:1]  # one open-loop policy (the paper's): its actions once
         if actions:
             self._dims(action_dim=actions[0].shape[1])
             assert self._action is not None
