@@ -25,10 +25,20 @@ every experiment kind, ``Pendulum-v1`` as much as MuJoCo's ``Reacher-v5``.
 Gymnasium is imported when a backend is built, never when casml or the
 config schema is: without it, building one raises
 :class:`casml.BackendUnavailable` naming ``pip install 'casml[gym]'``.
+
+**Ids are data, never code.**  ``gymnasium.make("module:Env-v0")`` imports
+``module`` first, so an id from a config could run any importable file
+(``this:...``, a ``venv.__main__``, a ``.py`` in the working folder).  The
+backend accepts registered ids only (those of Gymnasium and of the installed
+packages that register environments on import of ``gymnasium``); an id of
+the form ``module:Env`` is refused unless the module is listed in the
+environment variable :data:`GYM_MODULES_ENV` (``CASML_GYM_MODULES``,
+comma-separated), which a config cannot set (docs/security.md).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,10 +52,59 @@ from casml.utils.validation import reject_non_number
 
 from .base import BaseBackend, BaseParams
 
-__all__ = ["KNOWN_SPACES", "GymnasiumBackend", "GymnasiumParams", "SpaceNames"]
+__all__ = [
+    "GYM_MODULES_ENV",
+    "KNOWN_SPACES",
+    "GymnasiumBackend",
+    "GymnasiumParams",
+    "SpaceNames",
+    "check_env_id",
+]
 
 INSTALL_HINT = "pip install 'casml[gym]'"
 """How to install what this backend needs (Gymnasium with its MuJoCo environments)."""
+
+GYM_MODULES_ENV = "CASML_GYM_MODULES"
+"""The environment variable that lists, comma-separated, the modules an id may import.
+
+``CASML_GYM_MODULES=my_envs`` lets ``backend.id: "my_envs:MyEnv-v0"`` import
+``my_envs`` (which registers ``MyEnv-v0``); without it such an id is refused.
+It is read from the process environment when a config is validated, so a
+config (or ``--set``) cannot opt itself in.
+"""
+
+
+def check_env_id(env_id: str) -> str:
+    """Refuse an id that would make ``gymnasium.make`` import a module nobody allowed.
+
+    Parameters
+    ----------
+    env_id : str
+        A Gymnasium id, ``"Pendulum-v1"`` or ``"module:Env-v0"``.
+
+    Returns
+    -------
+    str
+        ``env_id``, unchanged.
+
+    Raises
+    ------
+    ValueError
+        For ``"module:Env"`` whose module is not listed in ``CASML_GYM_MODULES``,
+        naming the module and the variable.
+    """
+    module, sep, _ = env_id.partition(":")
+    if not sep:
+        return env_id
+    allowed = {m.strip() for m in os.environ.get(GYM_MODULES_ENV, "").split(",") if m.strip()}
+    if module not in allowed:
+        raise ValueError(
+            f"an id 'module:Env' makes gymnasium.make import the module {module!r}, and a config "
+            "never imports code: use a registered id (e.g. 'Pendulum-v1'), or allow the "
+            f"module with the environment variable {GYM_MODULES_ENV}={module} "
+            "(docs/security.md)"
+        )
+    return env_id
 
 
 @dataclass(frozen=True)
@@ -97,7 +156,9 @@ class GymnasiumParams(BaseParams):
     id: str = Field(
         min_length=1,
         description="The registered Gymnasium environment id, e.g. 'Pendulum-v1' or "
-        "'Reacher-v5'; its observation and action spaces must be Box spaces.",
+        "'Reacher-v5'; its observation and action spaces must be Box spaces. An id "
+        "'module:Env' (which imports the module) is refused unless the module is listed in "
+        "the environment variable CASML_GYM_MODULES.",
     )
     kwargs: dict[str, Any] = Field(
         default_factory=dict,
@@ -111,6 +172,11 @@ class GymnasiumParams(BaseParams):
         "max_episode_steps); null: the environment's registered limit (Pendulum-v1: 200, "
         "Reacher-v5: 50). An episode also ends when the environment terminates it.",
     )
+
+    @field_validator("id")
+    @classmethod
+    def _registered_form(cls, value: str) -> str:
+        return check_env_id(value)
 
     @field_validator("max_episode_steps", mode="before")
     @classmethod
