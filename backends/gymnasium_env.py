@@ -168,7 +168,8 @@ class GymnasiumParams(BaseParams):
     max_episode_steps: int | None = Field(
         None,
         ge=1,
-        description="Time limit of an episode, in steps (gymnasium.make's "
+        le=1_000_000,
+        description="Time limit of an episode, in steps, at most 1,000,000 (gymnasium.make's "
         "max_episode_steps); null: the environment's registered limit (Pendulum-v1: 200, "
         "Reacher-v5: 50). An episode also ends when the environment terminates it.",
     )

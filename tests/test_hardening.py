@@ -67,3 +67,58 @@ def test_module_ids_behind_the_environment_opt_in(tmp_path, evil_module, monkeyp
     config = casml.load_config(_gym_config(tmp_path, f"{name}:Pendulum-v1"))
     assert config.backend.id == f"{name}:Pendulum-v1"
     assert marker.exists()  # the user allowed it: gymnasium.make imported it
+
+
+# --------------------------------------------------------------------------- item 2
+PLANNING = Path(__file__).resolve().parents[1] / "configs" / "planning"
+
+
+@pytest.mark.parametrize(
+    ("override", "field"),
+    [
+        ("experiment.planners.0.planner.horizon=100000000", "horizon"),
+        ("experiment.planners.0.planner.n_candidates=1000000000", "n_candidates"),
+        ("experiment.planners.0.planner.iterations=1000000000", "iterations"),
+        ("experiment.task.max_steps=1000000000", "max_steps"),
+    ],
+)
+def test_planning_counts_are_bounded(override: str, field: str) -> None:
+    with pytest.raises(ConfigError, match=rf"\.{field}\b.*less than or equal"):
+        casml.load_config(PLANNING / "pendulum.yaml", [override])
+
+
+def test_value_iteration_counts_are_bounded() -> None:
+    from casml.planning import ValueIterationPlanner
+
+    for field in ("grid_levels", "max_states", "n_actions", "n_neighbors", "max_iterations"):
+        with pytest.raises(ConfigError, match=rf"planner\.{field}"):
+            ValueIterationPlanner(**{field: 10**9})
+
+
+def test_planned_memory_is_checked_before_the_run_naming_the_field() -> None:
+    # 10^6 sequences x 101 steps x 4 floats: about 18 GiB, each bound alone passes
+    overrides = [
+        "experiment.planners.0.planner.n_candidates=1000000",
+        "experiment.planners.0.planner.horizon=100",
+    ]
+    with pytest.raises(ConfigError, match=r"planner\.n_candidates.*GiB.*n_candidates, horizon"):
+        casml.load_config(PLANNING / "pendulum.yaml", overrides)
+    grid = ["experiment.planners.0.planner.grid_levels=1000"]
+    grid.append("experiment.planners.0.planner.max_states=1000000")
+    with pytest.raises(ConfigError, match=r"planner\.max_states.*GiB.*grid_levels"):
+        casml.load_config(PLANNING / "pendulum_value_iteration.yaml", grid)
+
+
+def test_a_planner_refuses_its_memory_before_allocating() -> None:
+    from casml.planning import CEMPlanner
+    from casml.planning.checks import IntegratorDynamics, TargetTask
+
+    planner = CEMPlanner(n_candidates=1_000_000, horizon=10_000, iterations=1, n_elites=1)
+    with pytest.raises(ValueError, match=r"cem would need about .* GiB.*n_candidates, horizon"):
+        planner.plan(np.zeros(2), IntegratorDynamics(), TargetTask(), np.random.default_rng(0))
+
+
+def test_reach_distances_must_be_ordered() -> None:
+    overrides = ["experiment.task.min_distance=0.5", "experiment.task.max_distance=0.1"]
+    with pytest.raises(ConfigError, match=r"experiment\.task: min_distance .* max_distance"):
+        casml.load_config(PLANNING / "nao_reach.yaml", overrides)

@@ -534,7 +534,8 @@ def _planner(config):
         (
             lambda c: _planner(c).update(horizon=0),
             "experiment.planners[0].planner.horizon",
-            "greater than or equal to 1 (got 0); expected: Steps each sequence looks ahead.",
+            "greater than or equal to 1 (got 0); expected: Steps each sequence looks ahead "
+            "(1 to 10,000).",
         ),
         (
             lambda c: _planner(c).update(horizon=True),

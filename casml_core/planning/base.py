@@ -66,11 +66,29 @@ __all__ = [
     "PlannerPolicy",
     "Successor",
     "action_box",
+    "memory_problem",
     "unroll_returns",
 ]
 
 Successor = Literal["sample", "mean"]
 """How a model's successor distribution becomes one next state: a draw, or its mean."""
+
+MAX_HORIZON = 10_000
+"""Largest look-ahead of a planner, steps."""
+MAX_CANDIDATES = 1_000_000
+"""Most action sequences a sampling planner draws per iteration."""
+MAX_ITERATIONS = 1_000
+"""Most sampling iterations per control step."""
+MAX_STEPS = 100_000
+"""Largest episode cap of a task, steps."""
+MEMORY_BOUND = 2 * 1024**3
+"""Largest working memory a planner may plan for, bytes (2 GiB); checked before a run.
+
+A planner estimates its own (:meth:`Planner.planned_memory`) from its
+parameters and the robot's dimensions, so a config whose arrays could not be
+allocated is refused at validation, naming the fields, instead of growing
+until the kernel kills the process.
+"""
 
 
 def action_box(space: SpaceInfo) -> tuple[NDArray, NDArray]:
@@ -465,6 +483,32 @@ class _CommonParams(PlannerParams):
     )
 
 
+def memory_problem(planner: Planner, state_dim: int, action_dim: int) -> str | None:
+    """Why ``planner`` would need more than :data:`MEMORY_BOUND`, or None if it would not.
+
+    Parameters
+    ----------
+    planner : Planner
+        A built planner.
+    state_dim, action_dim : int
+        The robot's dimensions.
+
+    Returns
+    -------
+    str or None
+        The message, naming the parameters and the bytes, or None.
+    """
+    needed, fields = planner.planned_memory(state_dim, action_dim)
+    if needed <= MEMORY_BOUND:
+        return None
+    return (
+        f"{planner.name} would need about {needed / 1024**3:.3g} GiB of working memory "
+        f"(set by {', '.join(fields)}, with state_dim={state_dim} and "
+        f"action_dim={action_dim}); casml plans for at most {MEMORY_BOUND / 1024**3:g} GiB: "
+        f"lower {' or '.join(fields)}"
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class PlanResult:
     """What one call of :meth:`Planner.plan` found.
@@ -559,6 +603,22 @@ class Planner:
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.params.model_dump().items())
         return f"{type(self).__name__}({args})"
+
+    def planned_memory(self, state_dim: int, action_dim: int) -> tuple[int, tuple[str, ...]]:
+        """The working memory this planner's parameters plan for, and the fields that set it.
+
+        Parameters
+        ----------
+        state_dim, action_dim : int
+            The robot's dimensions.
+
+        Returns
+        -------
+        (int, tuple of str)
+            Bytes (an estimate from the array shapes; the default: 0, a
+            planner without arrays of its own) and the parameters it grows with.
+        """
+        return 0, ()
 
     def reset(self) -> None:
         """Start an episode: forget the warm start (the default keeps nothing)."""

@@ -42,11 +42,15 @@ from numpy.typing import NDArray
 from pydantic import Field, model_validator
 
 from casml.planning.base import (
+    MAX_CANDIDATES,
+    MAX_HORIZON,
+    MAX_ITERATIONS,
     Dynamics,
     PlannerParams,
     PlanResult,
     _CommonParams,
     action_box,
+    memory_problem,
     unroll_returns,
 )
 from casml.planning.base import Planner as _Planner
@@ -61,9 +65,21 @@ _SHOWN = 16
 
 
 class _MPCParams(_CommonParams):
-    n_candidates: int = Field(300, ge=2, description="Action sequences sampled per iteration.")
-    horizon: int = Field(15, ge=1, description="Steps each sequence looks ahead.")
-    iterations: int = Field(3, ge=1, description="Sampling iterations per control step.")
+    n_candidates: int = Field(
+        300,
+        ge=2,
+        le=MAX_CANDIDATES,
+        description="Action sequences sampled per iteration (2 to 1,000,000).",
+    )
+    horizon: int = Field(
+        15, ge=1, le=MAX_HORIZON, description="Steps each sequence looks ahead (1 to 10,000)."
+    )
+    iterations: int = Field(
+        3,
+        ge=1,
+        le=MAX_ITERATIONS,
+        description="Sampling iterations per control step (1 to 1,000).",
+    )
     warm_start: bool = Field(
         True,
         description="Start each step from the previous plan shifted by one step (else from "
@@ -83,6 +99,27 @@ class _SamplingMPC(_Planner):
     def reset(self) -> None:
         """Forget the warm start: the next plan starts from the middle of the action box."""
         self._mean = None
+
+    def planned_memory(self, state_dim: int, action_dim: int) -> tuple[int, tuple[str, ...]]:
+        """One iteration's arrays: ``n_candidates × (horizon + 1) × (state_dim + action_dim)``.
+
+        Measured with ``tracemalloc`` on an exact integrator: a plan's peak is
+        5.0-5.1 times that many float64s (the sequences, the rolled-out
+        states, the rewards and their temporaries); the estimate takes 6.
+
+        Parameters
+        ----------
+        state_dim, action_dim : int
+            The robot's dimensions.
+
+        Returns
+        -------
+        (int, tuple of str)
+            Bytes, and ``("n_candidates", "horizon")``.
+        """
+        p = self.params
+        floats = p.n_candidates * (p.horizon + 1) * (state_dim + action_dim)
+        return 6 * 8 * floats, ("n_candidates", "horizon")
 
     def _initial_mean(self, low: NDArray, high: NDArray) -> NDArray:
         horizon = self.params.horizon
@@ -115,9 +152,19 @@ class _SamplingMPC(_Planner):
         casml.planning.base.PlanResult
             ``extras``: ``failed_fraction`` (rollouts of the last iteration
             with a failed prediction) and ``iterations``.
+
+        Raises
+        ------
+        ValueError
+            When its arrays would exceed :data:`~casml.planning.base.MEMORY_BOUND`
+            (naming ``n_candidates`` and ``horizon``), before any is allocated.
         """
         p = self.params
-        low, high = action_box(dynamics.space)
+        space = dynamics.space
+        problem = memory_problem(self, space.state_dim, space.action_dim)
+        if problem is not None:
+            raise ValueError(problem)
+        low, high = action_box(space)
         half = (high - low) / 2.0
         mean = self._initial_mean(low, high)
         std = self._initial_std(half)
@@ -203,7 +250,9 @@ class CEMPlanner(_SamplingMPC):
     name = "cem"
 
     class Params(_MPCParams):
-        n_elites: int = Field(30, ge=1, description="Best sequences that refit the sampling.")
+        n_elites: int = Field(
+            30, ge=1, description="Best sequences that refit the sampling (<= n_candidates)."
+        )
         init_std: float = Field(
             0.5,
             gt=0,

@@ -31,10 +31,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from casml.errors import ConfigError
-from casml.planning.base import PlannerParams
+from casml.planning.base import MAX_STEPS, PlannerParams
 from casml.utils.validation import issues_from_validation_error
 
 __all__ = [
@@ -256,7 +256,9 @@ class ReachTask(Task):
         tolerance: float = Field(
             0.01, gt=0, allow_inf_nan=False, description="Success radius around the target, m."
         )
-        max_steps: int = Field(100, ge=1, description="Episode cap, steps (>= 1).")
+        max_steps: int = Field(
+            100, ge=1, le=MAX_STEPS, description="Episode cap, steps (1 to 100,000)."
+        )
         target_spread: float = Field(
             0.35,
             gt=0,
@@ -280,6 +282,15 @@ class ReachTask(Task):
         terminate_on_success: bool = Field(
             True, description="End the episode when the hand is within tolerance."
         )
+
+        @model_validator(mode="after")
+        def _distances_ordered(self) -> ReachTask.Params:
+            if self.max_distance is not None and self.min_distance > self.max_distance:
+                raise ValueError(
+                    f"min_distance ({self.min_distance} m) must not exceed max_distance "
+                    f"({self.max_distance} m): no target could be drawn"
+                )
+            return self
 
     params: Params
 
@@ -540,8 +551,9 @@ class GymTask(Task):
         max_steps: int | None = Field(
             None,
             ge=1,
-            description="Episode cap, steps; null: the environment's time limit (Pendulum-v1: "
-            "200).",
+            le=MAX_STEPS,
+            description="Episode cap, steps (1 to 100,000); null: the environment's time limit "
+            "(Pendulum-v1: 200).",
         )
 
     params: Params

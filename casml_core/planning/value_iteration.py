@@ -50,8 +50,14 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
+from casml.planning.base import (
+    MAX_ITERATIONS,
+    PlannerParams,
+    PlanResult,
+    action_box,
+    memory_problem,
+)
 from casml.planning.base import Planner as _Planner
-from casml.planning.base import PlannerParams, PlanResult, action_box
 
 if TYPE_CHECKING:
     from casml.planning.base import Dynamics
@@ -379,17 +385,28 @@ class ValueIterationPlanner(_Planner):
             "n_actions centres) or 'grid' (grid_levels values per action dimension over the "
             "action box).",
         )
-        n_actions: int = Field(15, ge=1, description="k-means centres (actions: kmeans).")
+        n_actions: int = Field(
+            15, ge=1, le=100_000, description="k-means centres (actions: kmeans; <= 100,000)."
+        )
         grid_levels: int = Field(
-            7, ge=2, description="Values per action dimension (actions: grid), ends included."
+            7,
+            ge=2,
+            le=1_000,
+            description="Values per action dimension (actions: grid), ends included (2 to "
+            "1,000; the grid has grid_levels ** action_dim actions).",
         )
         max_states: int = Field(
             3000,
             ge=2,
-            description="Most states of the MDP (the retained states, subsampled when more).",
+            le=1_000_000,
+            description="Most states of the MDP (the retained states, subsampled when more; "
+            "<= 1,000,000).",
         )
         n_neighbors: int = Field(
-            8, ge=1, description="States of the MDP each successor is spread over by the kernel."
+            8,
+            ge=1,
+            le=1_000,
+            description="States of the MDP each successor is spread over by the kernel (<= 1,000).",
         )
         bandwidth: float | None = Field(
             None,
@@ -412,7 +429,12 @@ class ValueIterationPlanner(_Planner):
             allow_inf_nan=False,
             description="Value iteration stops when no value changes by more (reward units).",
         )
-        max_iterations: int = Field(2000, ge=1, description="Most value-iteration sweeps.")
+        max_iterations: int = Field(
+            2000,
+            ge=1,
+            le=1_000 * MAX_ITERATIONS,
+            description="Most value-iteration sweeps (<= 1,000,000).",
+        )
         failure_penalty: float = Field(
             100.0,
             ge=0,
@@ -420,7 +442,10 @@ class ValueIterationPlanner(_Planner):
             description="Reward of a pair the model cannot predict (which stays put), negated.",
         )
         chunk: int = Field(
-            4096, ge=1, description="(state, action) pairs per batch query while building."
+            4096,
+            ge=1,
+            le=1_000_000,
+            description="(state, action) pairs per batch query while building (<= 1,000,000).",
         )
 
     params: Params
@@ -429,6 +454,32 @@ class ValueIterationPlanner(_Planner):
         super().__init__(params, **kwargs)
         self._key: Any = None
         self.stats_: dict[str, Any] = {}
+
+    def planned_memory(self, state_dim: int, action_dim: int) -> tuple[int, tuple[str, ...]]:
+        """The MDP's arrays: ``max_states × n_actions`` pairs of ``n_neighbors`` entries.
+
+        Per pair: ``n_neighbors`` entries of 12 bytes (an int32 index, a
+        float64 weight), the reward, the end probability and the failure
+        flag (17 bytes), and at least one kept candidate successor
+        (``8 × state_dim`` bytes).  With ``actions: grid`` the action count is
+        ``grid_levels ** action_dim``.
+
+        Parameters
+        ----------
+        state_dim, action_dim : int
+            The robot's dimensions.
+
+        Returns
+        -------
+        (int, tuple of str)
+            Bytes, and the parameters they grow with.
+        """
+        p = self.params
+        grid = p.actions == "grid"
+        n_actions = p.grid_levels**action_dim if grid else p.n_actions
+        per_pair = 12 * p.n_neighbors + 17 + 8 * state_dim
+        fields = ("max_states", "grid_levels" if grid else "n_actions", "n_neighbors")
+        return p.max_states * n_actions * per_pair, fields
 
     # -- the MDP ------------------------------------------------------------------------
     def _state_set(self, dynamics: Dynamics, rng: np.random.Generator) -> NDArray:
@@ -484,6 +535,9 @@ class ValueIterationPlanner(_Planner):
         import time
 
         p = self.params
+        problem = memory_problem(self, dynamics.space.state_dim, dynamics.space.action_dim)
+        if problem is not None:
+            raise ValueError(problem)
         state_set = getattr(dynamics, "state_set", None)
         key = (
             id(dynamics),

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, Field
 
 from casml.learner.protocols import SpaceInfo
-from casml.planning.base import MarkovDynamics, Planner, Successor
+from casml.planning.base import MAX_STEPS, MarkovDynamics, Planner, Successor
 from casml.planning.tasks import Task, TaskParams
 
 __all__ = [
@@ -125,7 +125,7 @@ class TargetTask(Task):
 
     class Params(TaskParams):
         target: tuple[float, ...] = Field((0.5, -0.3), description="The point to reach.")
-        max_steps: int = Field(50, ge=1, description="Episode cap, steps.")
+        max_steps: int = Field(50, ge=1, le=MAX_STEPS, description="Episode cap, steps.")
 
     params: Params
 
@@ -228,7 +228,7 @@ class ChainTask(Task):
     name = "chain"
 
     class Params(TaskParams):
-        n: int = Field(5, ge=2, description="Cells of the chain.")
+        n: int = Field(5, ge=2, le=1_000_000, description="Cells of the chain.")
 
     params: Params
 

@@ -76,6 +76,8 @@ class Planning(ExperimentKind):
             Dotted paths and messages of the problems; empty when there are none.
         """
         from casml.errors import ConfigError
+        from casml.experiments.paper import backend_space
+        from casml.planning.base import memory_problem
 
         exp = config.experiment
         problems: list[tuple[str, str]] = []
@@ -84,6 +86,10 @@ class Planning(ExperimentKind):
         except ConfigError as exc:
             problems.extend((i.path, i.message) for i in exc.errors)
         needs_data = False
+        backend = config.backend
+        space = (
+            None if backend is None else backend_space(registry, backend.model_dump(mode="json"))
+        )
         for i, entry in enumerate(exp.planners):
             path = f"experiment.planners[{i}].planner"
             try:
@@ -91,6 +97,11 @@ class Planning(ExperimentKind):
             except ConfigError as exc:
                 problems.extend((issue.path, issue.message) for issue in exc.errors)
                 continue
+            if space is not None:
+                fields = planner.planned_memory(space.state_dim, space.action_dim)[1]
+                problem = memory_problem(planner, space.state_dim, space.action_dim)
+                if problem is not None:
+                    problems.append((f"{path}.{fields[0]}", problem))
             uses = getattr(type(planner), "uses_dynamics", True)
             needs_data |= uses and ("model" in entry.dynamics or type(planner).needs_markov)
         if needs_data and exp.explore_episodes == 0:
