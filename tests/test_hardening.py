@@ -122,3 +122,32 @@ def test_reach_distances_must_be_ordered() -> None:
     overrides = ["experiment.task.min_distance=0.5", "experiment.task.max_distance=0.1"]
     with pytest.raises(ConfigError, match=r"experiment\.task: min_distance .* max_distance"):
         casml.load_config(PLANNING / "nao_reach.yaml", overrides)
+
+
+# --------------------------------------------------------------------------- item 6
+def _walk(n: int = 20, scale: float = 1.0) -> casml.Trajectory:
+    actions = np.random.default_rng(0).normal(0.0, 0.01, (n, 3))
+    return casml.Trajectory(np.vstack([np.zeros(3), np.cumsum(actions, axis=0)]) * scale, actions)
+
+
+@pytest.mark.parametrize("name", ["knn", "radius"])
+@pytest.mark.parametrize("value", [1e-160, 1e-320, 1e200])
+def test_state_scales_are_bounded(name: str, value: float) -> None:
+    retrieval = {"name": name, "state_scale": [value] * 3}
+    retrieval |= {"k": 3} if name == "knn" else {"radius": 0.01}
+    with pytest.raises(ConfigError, match=r"retrieval\.state_scale: each scale must lie in"):
+        casml.CASML(retrieval=retrieval).fit([_walk()])
+
+
+def test_scaled_coordinates_are_checked() -> None:
+    # each bound alone holds: states of 1e130 m, a scale of 1e-30, but 1e160 once scaled
+    retrieval = {"name": "knn", "k": 3, "state_scale": [1e-30] * 3}
+    with pytest.raises(ValueError, match=r"retrieval\.state_scale: .* magnitude 6\.4e\+157"):
+        casml.CASML(retrieval=retrieval).fit([_walk(scale=1e130)])
+    retrieval["state_scale"] = [1e-3] * 3
+    model = casml.CASML(retrieval=retrieval).fit([_walk()])
+    far = np.array([1e149, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"the query divided by the scale .* 1e\+152"):
+        model.successors(far, np.zeros(3))
+    with pytest.raises(ValueError, match=r"one of the queries divided by the scale"):
+        model.successors_batch(far[None], np.zeros((1, 3)))

@@ -38,7 +38,10 @@ or by one ball query per block).  Queries that keep jumping back off from
 building balls.
 
 With a per-dimension :attr:`NeighborIndex.scale`, points and queries are
-divided by it before anything is measured (retrieval's ``state_scale``).
+divided by it before anything is measured (retrieval's ``state_scale``); a
+scaled coordinate beyond :data:`casml.learner.trajectory.MAX_MAGNITUDE` is
+refused (squared distances would overflow), checked only when some scale is
+below 1.
 
 Every query is exact, whatever path serves it (scan, warm-started scan, ball,
 blocks and buffer, single or batch), and all paths return the same answer:
@@ -71,6 +74,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+
+from casml.learner.trajectory import MAX_MAGNITUDE
 
 __all__ = ["NeighborIndex"]
 
@@ -133,6 +138,7 @@ class NeighborIndex:
     def __init__(self, dim: int, brute_force_threshold: int = 16384, capacity: int = 256) -> None:
         self.dim = dim
         self._scale: NDArray | None = None  # per-dimension divisor of the coordinates
+        self._shrinks = False  # some scale < 1: scaled coordinates can outgrow the inputs'
         self.brute_force_threshold = brute_force_threshold
         capacity = max(1, int(capacity))
         self._points = np.empty((capacity, dim))
@@ -174,7 +180,7 @@ class NeighborIndex:
             the original coordinates (divided by :attr:`scale` here).
         """
         if self._scale is not None:
-            point = point / self._scale
+            point = self._divide(point, "a case state")
         n = self._n
         if n == len(self._points):
             points = np.empty((2 * n, self.dim))
@@ -247,9 +253,10 @@ class NeighborIndex:
             scale.flags.writeable = False
         n = self._n
         self._scale = scale
+        self._shrinks = scale is not None and not bool((scale >= 1.0).all())
         scaled = np.asarray(points, dtype=float)[:n]
         if scale is not None:
-            scaled = scaled / scale
+            scaled = self._divide(scaled, "one of the case states")
         self._points[:n] = scaled
         self._aug[: self.dim, :n] = scaled.T
         self._aug[: self.dim, :n] *= -2.0
@@ -346,7 +353,7 @@ class NeighborIndex:
         if self._n == 0:
             return _EMPTY
         if self._scale is not None:
-            q = q / self._scale
+            q = self._divide(q, "the query")
         if not self._blocks:
             return self._within_scan(0, q, radius)
         parts = [self._exact_within(head, q, radius) for head in self._block_balls(q, radius)]
@@ -471,7 +478,7 @@ class NeighborIndex:
         if n == 0:
             return _EMPTY
         if self._scale is not None:
-            q = q / self._scale
+            q = self._divide(q, "the query")
         if k >= n:
             return self._rank(q, np.arange(n), k)
         query = q.tolist()
@@ -610,7 +617,45 @@ class NeighborIndex:
     def _scaled_queries(self, queries: NDArray) -> NDArray:
         """Queries as floats, in the scaled coordinates."""
         queries = np.asarray(queries, dtype=float)
-        return queries if self._scale is None else queries / self._scale
+        return queries if self._scale is None else self._divide(queries, "one of the queries")
+
+    def _divide(self, x: NDArray, what: str) -> NDArray:
+        """``x / scale``, refused when a coordinate outgrows :data:`MAX_MAGNITUDE`.
+
+        Parameters
+        ----------
+        x : ndarray of shape (..., dim)
+            Coordinates, in the original units (each within ``MAX_MAGNITUDE``).
+        what : str
+            What they are, for the message.
+
+        Returns
+        -------
+        ndarray of shape (..., dim)
+
+        Raises
+        ------
+        ValueError
+            Naming ``retrieval.state_scale`` and the magnitude reached.
+        """
+        scaled = x / self._scale
+        if not self._shrinks:
+            return scaled
+        # one query: plain floats (0.6 us for 3-D where numpy's abs and all take 3.4 us)
+        within = (
+            max(map(abs, scaled.tolist())) <= MAX_MAGNITUDE
+            if scaled.ndim == 1
+            else bool((np.abs(scaled) <= MAX_MAGNITUDE).all())
+        )
+        if not within:
+            with np.errstate(invalid="ignore"):
+                reached = float(np.max(np.abs(scaled)))
+            raise ValueError(
+                f"retrieval.state_scale: {what} divided by the scale has a coordinate of "
+                f"magnitude {reached:.3g}; casml accepts at most {MAX_MAGNITUDE:g} (squared "
+                "distances would overflow): use larger scales"
+            )
+        return scaled
 
     @property
     def block_rows(self) -> int:

@@ -38,18 +38,27 @@ from casml.learner import strategies
 from casml.learner.case_base import CaseBase
 from casml.learner.strategies import Strategy
 
-__all__ = ["KNNRetrieval", "RadiusRetrieval"]
+__all__ = ["MAX_SCALE", "MIN_SCALE", "KNNRetrieval", "RadiusRetrieval"]
 
 StateScale = (
     None | Literal["standardize"] | tuple[Annotated[float, Field(gt=0, allow_inf_nan=False)], ...]
 )
 """The type of ``state_scale``; the values are checked by :class:`_StateScaleParams`."""
 
+MIN_SCALE, MAX_SCALE = 1e-30, 1e30
+"""The range of each given ``state_scale`` value, in state units.
+
+Wide enough for any unit (a scale of 1e-30 m is far below an atom), narrow
+enough that subnormal or absurd scales (1e-160, 1e-320) are a config error
+rather than an overflow in the distances; the index also checks the scaled
+coordinates themselves (:class:`casml.neighbors.NeighborIndex`).
+"""
+
 _STATE_SCALE_DESCRIPTION = (
     "Divides each state dimension before distances are measured: null (none: distances in "
     "state units), 'standardize' (by each dimension's standard deviation over the observed "
-    "states: distances in standard deviations) or a list of positive numbers, one per state "
-    "dimension (distances in units of the scales)."
+    "states: distances in standard deviations) or a list of positive numbers in [1e-30, "
+    "1e30], one per state dimension (distances in units of the scales)."
 )
 
 
@@ -79,6 +88,12 @@ class _StateScaleParams(strategies.Params):
             )
             if not number or not math.isfinite(item) or item <= 0:
                 raise ValueError(f"{expected}; entry {i} is {item!r}")
+            if not MIN_SCALE <= item <= MAX_SCALE:
+                raise ValueError(
+                    f"each scale must lie in [{MIN_SCALE:g}, {MAX_SCALE:g}] (in state units); "
+                    f"entry {i} is {item!r}: coordinates divided by it would overflow (or "
+                    "vanish in) the squared distances"
+                )
         return tuple(float(item) for item in values)
 
     @model_serializer(mode="wrap")
