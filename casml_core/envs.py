@@ -61,6 +61,7 @@ except ImportError as exc:  # pragma: no cover - the extra is installed in the t
 
 from casml.errors import NoPrediction
 from casml.learner.protocols import SpaceInfo, TransitionModel
+from casml.learner.trajectory import real_dtype_problem
 
 __all__ = ["ModelEnv", "ModelVectorEnv", "data_bounds", "spaces_from_metadata"]
 
@@ -199,6 +200,40 @@ class _Bounds:
         return np.asarray(((x < self.low) | (x > self.high)).any(axis=-1))
 
 
+def _refuse_non_real(value: Any, name: str) -> NDArray:
+    """``value`` as an array, refused (naming ``name``) unless it holds real numbers.
+
+    Booleans, numeric strings and complex numbers would convert to floats
+    (the last with only a warning); the learner refuses them, and so does
+    the environment (:func:`casml.trajectory.real_dtype_problem`).
+
+    Parameters
+    ----------
+    value : array-like
+        An action, actions or a start state, as given.
+    name : str
+        The argument, for the message.
+
+    Returns
+    -------
+    ndarray
+        ``numpy.asarray(value)``, of a real dtype.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the dtype.
+    """
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    problem = real_dtype_problem(array.dtype, name)
+    if problem is not None:
+        raise ValueError(problem)
+    return array
+
+
 def _check_steps(max_episode_steps: Any) -> int | None:
     if max_episode_steps is None:
         return None
@@ -308,6 +343,7 @@ class ModelEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
         super().reset(seed=seed)
         given = (options or {}).get("state")
         if given is not None:
+            _refuse_non_real(given, "options['state']")
             state = np.array(given, dtype=np.float64)
             if state.shape != self.observation_space.shape or not np.isfinite(state).all():
                 raise ValueError(
@@ -354,7 +390,7 @@ class ModelEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
                 if state is None
                 else "ModelEnv.step: the episode has ended (terminated or truncated); call reset()"
             )
-        a = np.asarray(action, dtype=np.float64)
+        a = np.asarray(_refuse_non_real(action, "action"), dtype=np.float64)
         if a.shape != self._action_shape:
             raise ValueError(f"action must have shape {self._action_shape}, got {a.shape}")
         values = a.tolist()  # plain floats: the checks below cost less than numpy's on a vector
@@ -578,7 +614,7 @@ class ModelVectorEnv(VectorEnv[NDArray[np.float64], NDArray[np.float64], NDArray
         """
         if not self._started:
             raise RuntimeError("ModelVectorEnv.step: call reset() first")
-        A = np.asarray(actions, dtype=np.float64)
+        A = np.asarray(_refuse_non_real(actions, "actions"), dtype=np.float64)
         if A.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {A.shape}")
         if not np.isfinite(A).all():

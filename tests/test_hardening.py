@@ -151,3 +151,38 @@ def test_scaled_coordinates_are_checked() -> None:
         model.successors(far, np.zeros(3))
     with pytest.raises(ValueError, match=r"one of the queries divided by the scale"):
         model.successors_batch(far[None], np.zeros((1, 3)))
+
+
+# --------------------------------------------------------------------------- item 7
+@pytest.fixture(scope="module")
+def line_env():
+    from casml.envs import ModelEnv, ModelVectorEnv
+
+    actions = np.full((12, 3), 0.1)
+    states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
+    model = casml.CASML(
+        retrieval={"name": "knn", "k": 1}, retention={"name": "casml", "tau": 0.0, "sigma": 0.0}
+    ).fit([casml.Trajectory(states, actions)])
+    return ModelEnv(model), ModelVectorEnv(model, num_envs=2)
+
+
+@pytest.mark.parametrize(
+    ("action", "what"),
+    [
+        (np.array([True, False, True]), "booleans"),
+        (["0.1", "0.1", "0.1"], "text"),
+        (np.array([0.1, 0.1, 0.1]) + 1j, "complex numbers"),
+    ],
+    ids=["bool", "str", "complex"],
+)
+def test_model_env_refuses_non_real_input_naming_the_argument(line_env, action, what) -> None:
+    env, vector = line_env
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"^action must be a numeric array .*{what}"):
+        env.step(action)
+    with pytest.raises(ValueError, match=rf"^options\['state'\] must .*{what}"):
+        env.reset(options={"state": action})
+    vector.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"^actions must be a numeric array .*{what}"):
+        vector.step(np.array([action, action]))
+    assert env.step(np.array([0.1, 0.1, 0.1]))[0].shape == (3,)  # real input still steps
