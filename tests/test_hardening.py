@@ -186,3 +186,34 @@ def test_model_env_refuses_non_real_input_naming_the_argument(line_env, action, 
     with pytest.raises(ValueError, match=rf"^actions must be a numeric array .*{what}"):
         vector.step(np.array([action, action]))
     assert env.step(np.array([0.1, 0.1, 0.1]))[0].shape == (3,)  # real input still steps
+
+
+# --------------------------------------------------------------------------- item 8
+@pytest.mark.parametrize(
+    "dataset_id",
+    ["../outside/secret/ds-v0", "ns/../../outside/secret/ds-v0", "./ds-v0", "ns\\..\\ds-v0"],
+)
+def test_minari_ids_cannot_leave_the_root(tmp_path, monkeypatch, dataset_id: str) -> None:
+    from casml.datasets import DatasetError
+    from casml.datasets.minari import data_folder
+
+    root = tmp_path / "root"
+    (root / "ns").mkdir(parents=True)
+    secret = tmp_path / "outside" / "secret" / "ds-v0" / "data"
+    secret.mkdir(parents=True)
+    (secret / "metadata.json").write_text("{}")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    with pytest.raises(DatasetError, match=r"dataset_id.*is not a dataset name"):
+        data_folder(f"minari:{dataset_id}")
+    (root / "link-v0").symlink_to(secret.parent)
+    with pytest.raises(DatasetError, match=r"leads outside the root"):
+        data_folder("minari:link-v0")
+    assert data_folder(secret.parent) == secret  # by path: the user's own choice
+
+
+def test_an_overlong_minari_id_is_a_clear_error(tmp_path) -> None:
+    from casml.datasets import DatasetError
+    from casml.datasets.minari import data_folder
+
+    with pytest.raises(DatasetError, match=r"dataset_id.*300 characters long.*at most 200"):
+        data_folder("minari:" + "a" * 297 + "-v0", root=tmp_path)

@@ -20,6 +20,7 @@ Needs ``pip install 'casml[minari]'``.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,37 @@ MINARI_PREFIX = "minari:"
 """The prefix of a Minari dataset id in :func:`casml.datasets.load` and configs."""
 
 _METADATA = "metadata.json"
+
+MAX_ID_LENGTH = 200
+"""Longest dataset id accepted, characters (Minari's are a few dozen)."""
+
+_ID_PART = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+"""One ``/``-separated part of an id: letters, digits, ``_ . -``; not ``.`` or ``..``."""
+
+
+def _check_id(text: str, dataset_id: str) -> None:
+    """Refuse an id that could leave the root, or that no file system could hold.
+
+    Minari ids are ``[namespace/]name-v<N>`` (namespaces may nest); each
+    ``/``-separated part must start with a letter, digit or ``_`` and hold
+    only letters, digits and ``_ . -``, so ``..``, an absolute path, a
+    backslash or a drive never reach the file system.
+    """
+    if len(dataset_id) > MAX_ID_LENGTH:
+        raise DatasetError(
+            text,
+            "dataset_id",
+            f"{len(dataset_id)} characters long; a Minari dataset id has at most {MAX_ID_LENGTH}",
+        )
+    bad = [part for part in dataset_id.split("/") if not _ID_PART.fullmatch(part)]
+    if bad:
+        raise DatasetError(
+            text,
+            "dataset_id",
+            f"the part {bad[0]!r} is not a dataset name: a Minari id is "
+            "[namespace/]name-v<N>, each part letters, digits, '_', '.' and '-' (not '..'), "
+            "and always inside the root; give a folder by path instead of an id",
+        )
 
 
 def minari_root(root: str | os.PathLike[str] | None = None) -> Path:
@@ -96,8 +128,16 @@ def data_folder(source: str | os.PathLike[str], root: str | os.PathLike[str] | N
         dataset_id = text[len(MINARI_PREFIX) :].strip().strip("/")
         if not dataset_id:
             raise DatasetError(text, "dataset_id", "empty; write minari:<dataset_id>")
+        _check_id(text, dataset_id)
         base = minari_root(root)
         data = base / dataset_id / "data"
+        if (data / _METADATA).is_file() and not data.resolve().is_relative_to(base.resolve()):
+            raise DatasetError(
+                text,
+                "dataset_id",
+                f"{data} leads outside the root {base} (through a link); an id is always "
+                "read inside the root: give the folder by path to read it",
+            )
         if not (data / _METADATA).is_file():
             local = _local_ids(base)
             listed = f" (local datasets there: {', '.join(local)})" if local else ""
