@@ -92,6 +92,10 @@ _MERGE_TAG = "tag:yaml.org,2002:merge"
 def load_yaml_value(text: str) -> Any:
     """One YAML value, as a ``--set`` override or a config file has it (see :class:`ConfigLoader`).
 
+    The value is read as a config file is (:func:`read_yaml`), with the same
+    limits: at most :data:`MAX_YAML_DEPTH` levels of nesting and
+    :data:`MAX_YAML_VALUES` values, no recursive alias, no duplicate key.
+
     Parameters
     ----------
     text : str
@@ -104,11 +108,11 @@ def load_yaml_value(text: str) -> Any:
 
     Raises
     ------
-    yaml.YAMLError
-        If the text is not YAML.
+    casml.ConfigError
+        If the text is not YAML, or is beyond those limits.
     """
     # a SafeLoader subclass: no Python tags
-    return yaml.load(text, Loader=ConfigLoader) if text.strip() else None
+    return read_yaml(text)[0] if text.strip() else None
 
 
 MAX_YAML_VALUES = 100_000
@@ -405,14 +409,24 @@ def _parse_overrides(overrides: Any) -> tuple[list[tuple[Loc, Any, str]], list[C
                 )
             )
             continue
+        if len(loc) > MAX_YAML_DEPTH:
+            issues.append(
+                ConfigIssue(
+                    label[:60] + "...",
+                    f"override key of {len(loc)} parts: a config is nested at most "
+                    f"{MAX_YAML_DEPTH} levels deep",
+                )
+            )
+            continue
         if from_text:
             text = str(value)
             try:
                 value = load_yaml_value(text)
-            except yaml.YAMLError as exc:
-                problem = getattr(exc, "problem", None) or str(exc)
+            except ConfigError as exc:
+                problem = exc.errors[0].message.removeprefix("invalid YAML: ")
+                shown = text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
                 issues.append(
-                    ConfigIssue(label, f"override value {value!r} is not valid YAML: {problem}")
+                    ConfigIssue(label, f"override value {shown!r} is not valid YAML: {problem}")
                 )
                 continue
         parsed.append((loc, value, key))

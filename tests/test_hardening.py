@@ -217,3 +217,21 @@ def test_an_overlong_minari_id_is_a_clear_error(tmp_path) -> None:
 
     with pytest.raises(DatasetError, match=r"dataset_id.*300 characters long.*at most 200"):
         data_folder("minari:" + "a" * 297 + "-v0", root=tmp_path)
+
+
+# --------------------------------------------------------------------------- item 10
+SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("model.x=" + "[" * 5000 + "]" * 5000, r"model\.x: override value .* nested too deeply"),
+        ("model.x=" + "{a: " * 5000 + "}" * 5000, r"model\.x: override value .* nested too"),
+        ("a." * 5000 + "b=1", r"override key of 5001 parts: .* at most 100 levels"),
+    ],
+    ids=["list", "mapping", "key"],
+)
+def test_deeply_nested_overrides_are_a_clear_error(override: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        casml.load_config(SMOKE, [override])
