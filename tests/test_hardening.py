@@ -235,3 +235,19 @@ SMOKE = Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml"
 def test_deeply_nested_overrides_are_a_clear_error(override: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         casml.load_config(SMOKE, [override])
+
+
+# --------------------------------------------------------------------------- item 11
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.mark.parametrize("label", ["..", ".", ".hidden"])
+def test_labels_that_name_folders_cannot_climb(label: str) -> None:
+    with pytest.raises(ConfigError, match=r"experiment\.labels: labels are .* starting with"):
+        casml.load_config(
+            CONFIGS / "compare" / "pendulum.yaml", [f"experiment.labels=['{label}', b, c, d]"]
+        )
+    with pytest.raises(ConfigError, match=r"experiment\.planners\[0\]\.label"):
+        casml.load_config(
+            CONFIGS / "planning" / "pendulum.yaml", [f"experiment.planners.0.label='{label}'"]
+        )

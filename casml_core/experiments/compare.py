@@ -116,7 +116,8 @@ COMPARE_METRICS = (
 """The scores a unit records, in the table's order (``action`` only for displacements)."""
 
 _BUDGET = strict_scalars(Annotated[int, Field(ge=1, le=100_000)])
-_LABEL = re.compile(r"^[A-Za-z0-9_.+-]{1,40}$")
+_LABEL = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,39}$")
+"""A label names unit folders (``units/<label>/...``): it never starts with ``.`` (no ``..``)."""
 DEFAULT_MODELS = [
     {"name": "casml"},
     {"name": "knn_gaussian"},
@@ -146,8 +147,8 @@ class CompareSection(Section):
     labels: list[str] | None = Field(
         None,
         description="Names of the models in units, tables and figures, one per model "
-        "(letters, digits, _ . + -; at most 40 characters); null: their names, a repeated "
-        "one numbered (casml, casml-2).",
+        "(letters, digits, _ . + -, not starting with .; at most 40 characters); null: their "
+        "names, a repeated one numbered (casml, casml-2).",
     )
     n_instances: ConfigInt = Field(
         5,
@@ -310,7 +311,8 @@ class Compare(PaperExperiment):
                 problems.append(
                     (
                         "experiment.labels",
-                        f"labels are 1 to 40 letters, digits, _ . + or -, got {bad}",
+                        f"labels are 1 to 40 letters, digits, _ . + or -, starting with a letter, "
+                        f"digit or _ (a label names a folder), got {bad}",
                     )
                 )
         labels = model_labels(exp.models, exp.labels)

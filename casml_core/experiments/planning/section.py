@@ -46,9 +46,9 @@ class PlannerEntry(Section):
     label: str | None = Field(
         None,
         min_length=1,
-        pattern=r"^[A-Za-z0-9_.-]+$",
-        description="Name of the variant(s) in the results ('<label>/<on>'); null: the "
-        "planner's name.",
+        pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$",
+        description="Name of the variant(s) in the results ('<label>/<on>', also their unit "
+        "folders): letters, digits, _ . -, not starting with '.'; null: the planner's name.",
     )
 
 
