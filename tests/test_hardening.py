@@ -251,3 +251,62 @@ def test_labels_that_name_folders_cannot_climb(label: str) -> None:
         casml.load_config(
             CONFIGS / "planning" / "pendulum.yaml", [f"experiment.planners.0.label='{label}'"]
         )
+
+
+def _pendulum_run(tmp_path: Path, out: Path) -> Path:
+    path = tmp_path / "run.yaml"
+    path.write_text(
+        textwrap.dedent(
+            f"""\
+            experiment: {{kind: approximation, n_instances: 2, n_train: 5}}
+            backend: {{name: gymnasium, id: Pendulum-v1}}
+            policies: {{policy: {{kind: uniform, n_steps: 50, seed: 0}}}}
+            model: {{retrieval: {{name: knn, k: 3}}}}
+            executor: {{backend: sequential}}
+            logging: {{progress: false, rerun: {{enabled: true, path: rerun/run.rrd}}}}
+            seed: 0
+            output: {out}
+            """
+        )
+    )
+    return path
+
+
+def test_a_link_in_the_output_folder_cannot_move_the_recording_outside(tmp_path) -> None:
+    pytest.importorskip("rerun", reason="the Rerun sink needs rerun-sdk")
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    elsewhere.mkdir()
+    (out / "rerun").symlink_to(elsewhere)
+    with pytest.raises(ConfigError, match=r"logging\.rerun\.path: .* outside the output folder"):
+        casml.run(casml.load_config(_pendulum_run(tmp_path, out)), overwrite=True)
+    assert list(elsewhere.iterdir()) == []
+
+
+@pytest.fixture
+def full_disk(tmp_path: Path):
+    """A 64 KiB tmpfs: a real file system that fills up (needs root and mount; else skipped)."""
+    import shutil
+    import subprocess
+
+    folder = tmp_path / "small"
+    folder.mkdir()
+    mount = shutil.which("mount")
+    done = mount and subprocess.run(
+        [mount, "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)], capture_output=True
+    )
+    if not done or done.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)
+
+
+def test_a_full_disk_is_reported_as_such_not_as_rerun_s_writer_message(tmp_path, full_disk):
+    import errno
+
+    pytest.importorskip("rerun", reason="the Rerun sink needs rerun-sdk")
+    config = casml.load_config(_pendulum_run(tmp_path, full_disk / "out"))
+    with pytest.raises(OSError) as caught:
+        casml.run(config)
+    assert caught.value.errno == errno.ENOSPC, caught.value
+    assert "File-writer" not in str(caught.value)

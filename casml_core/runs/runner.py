@@ -337,7 +337,7 @@ def _run_locked(
     if rerun_cfg["enabled"]:
         from casml.plugins.sinks.rerun import RerunSink
 
-        recording = out / rerun_cfg["path"]
+        recording = _inside_output(out, rerun_cfg["path"])
         space = kind.space(resolved, pm.registry)
         sink = RerunSink(
             recording,
@@ -422,6 +422,48 @@ def _run_locked(
             sink.close(publish=False)  # a no-op after run_end; else drops the unfinished file
             pm.unregister(registered)
     return result
+
+
+def _inside_output(out: Path, relative: str) -> Path:
+    """``out / relative``, refused when a link inside ``out`` leads it outside.
+
+    The config's path is relative and has no ``..`` (checked by the schema),
+    but a folder of it may be a symbolic link that an earlier run, or anyone
+    who could write into the output folder, left there.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The run's output folder.
+    relative : str
+        ``logging.rerun.path``.
+
+    Returns
+    -------
+    pathlib.Path
+        The recording's path, ``out / relative``.
+
+    Raises
+    ------
+    casml.ConfigError
+        Naming ``logging.rerun.path`` and where the link leads.
+    """
+    from casml.errors import ConfigError, ConfigIssue
+
+    path = out / relative
+    folder = path.parent.resolve()
+    if not folder.is_relative_to(out.resolve()):
+        raise ConfigError(
+            [
+                ConfigIssue(
+                    "logging.rerun.path",
+                    f"{path.parent} leads to {folder}, outside the output folder {out} (through "
+                    "a symbolic link); the recording is written inside the output folder only",
+                )
+            ],
+            source="casml.run",
+        )
+    return path
 
 
 # --------------------------------------------------------------------------- signals

@@ -79,8 +79,10 @@ start.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import socket
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -603,8 +605,14 @@ class RerunSink:
         if rec is None:
             return
         if not streaming:
-            rec.flush()
-            rec.disconnect()
+            try:
+                rec.flush()
+                rec.disconnect()
+            except RuntimeError as exc:  # the file writer died: a full disk, a vanished folder
+                self._publish(False)
+                if publish:
+                    raise self._write_error(exc) from None
+                return  # a run that failed already: its own error is the one to report
             self._publish(publish)
             return
         problems = []
@@ -620,6 +628,28 @@ class RerunSink:
                 f"({'; '.join(problems)}); the recording {self.path} is complete and "
                 "the run's results are unaffected"
             )
+
+    def _write_error(self, exc: Exception) -> OSError:
+        """Rerun's "File-writer thread shut down prematurely", said as the OSError it hides.
+
+        Rerun writes the file in a thread of its own and reports the write
+        error (``No space left on device``) only in its log; the free space
+        of the folder tells a full disk (``errno.ENOSPC``, under 1 MiB free)
+        from other causes (``errno.EIO``).
+        """
+        folder = self.path.parent
+        try:
+            free: int | None = shutil.disk_usage(folder).free
+        except OSError:
+            free = None
+        full = free is not None and free < 2**20
+        cause = "no space left on device" if full else f"Rerun's file writer stopped ({exc})"
+        space = "free space unknown" if free is None else f"{free:,} bytes free"
+        return OSError(
+            errno.ENOSPC if full else errno.EIO,
+            f"the Rerun recording {self.path} could not be written: {cause} ({folder}: "
+            f"{space}); the results and the finished units are saved, the recording is not",
+        )
 
     def _partial_path(self) -> Path:
         """Where the recording is written until it is complete (a hidden temporary file)."""
