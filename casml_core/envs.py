@@ -205,7 +205,7 @@ def _refuse_non_real(value: Any, name: str) -> NDArray:
 
     Booleans, numeric strings and complex numbers would convert to floats
     (the last with only a warning); the learner refuses them, and so does
-    the environment (:func:`casml.trajectory.real_dtype_problem`).
+    the environment (:func:`casml.learner.trajectory.real_dtype_problem`).
 
     Parameters
     ----------

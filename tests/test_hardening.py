@@ -111,7 +111,7 @@ def test_planned_memory_is_checked_before_the_run_naming_the_field() -> None:
 
 def test_a_planner_refuses_its_memory_before_allocating() -> None:
     from casml.planning import CEMPlanner
-    from casml.planning.checks import IntegratorDynamics, TargetTask
+    from casml.testing.planning import IntegratorDynamics, TargetTask
 
     planner = CEMPlanner(n_candidates=1_000_000, horizon=10_000, iterations=1, n_elites=1)
     with pytest.raises(ValueError, match=r"cem would need about .* GiB.*n_candidates, horizon"):

@@ -51,7 +51,7 @@ MIN_SCALE, MAX_SCALE = 1e-30, 1e30
 Wide enough for any unit (a scale of 1e-30 m is far below an atom), narrow
 enough that subnormal or absurd scales (1e-160, 1e-320) are a config error
 rather than an overflow in the distances; the index also checks the scaled
-coordinates themselves (:class:`casml.neighbors.NeighborIndex`).
+coordinates themselves (:class:`casml.learner.neighbors.NeighborIndex`).
 """
 
 _STATE_SCALE_DESCRIPTION = (
