@@ -310,3 +310,112 @@ def test_a_full_disk_is_reported_as_such_not_as_rerun_s_writer_message(tmp_path,
         casml.run(config)
     assert caught.value.errno == errno.ENOSPC, caught.value
     assert "File-writer" not in str(caught.value)
+
+
+# --------------------------------------------------------------------------- items 3, 4, 9
+def _npy_header(shape: tuple[int, ...], dtype: str = "<f8") -> bytes:
+    import io
+
+    from numpy.lib import format as npy_format
+
+    buffer = io.BytesIO()
+    npy_format.write_array_header_1_0(
+        buffer, {"descr": dtype, "fortran_order": False, "shape": shape}
+    )
+    return buffer.getvalue()
+
+
+def _rewrite(src: Path, dst: Path, replace: dict[str, tuple[bytes, int]]) -> None:
+    """Copy an archive, replacing members by a header plus that many zero bytes (deflated)."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as old, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as new:
+        for info in old.infolist():
+            name = info.filename.removesuffix(".npy")
+            if name not in replace:
+                new.writestr(info.filename, old.read(info))
+                continue
+            head, zeros = replace[name]
+            with new.open(info.filename, "w", force_zip64=True) as member:
+                member.write(head)
+                chunk = bytes(8 * 2**20)
+                for start in range(0, zeros, len(chunk)):
+                    member.write(chunk[: min(len(chunk), zeros - start)])
+
+
+def _peak_bytes(call) -> tuple[int, BaseException | None]:
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        call()
+        caught = None
+    except Exception as exc:  # the test looks at it
+        caught = exc
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak, caught
+
+
+@pytest.fixture(scope="module")
+def saved_model(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("model") / "walk.npz"
+    casml.CASML(retrieval={"name": "knn", "k": 3}).fit([_walk()]).save(path)
+    return path
+
+
+def _edit_header(src: Path, dst: Path, edit) -> None:
+    """Copy a saved model with its JSON header changed by ``edit(header)``."""
+    import json
+
+    from casml.learner.model_file import read_header
+
+    header = read_header(src)
+    edit(header)
+    raw = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    import io
+
+    buffer = io.BytesIO()
+    np.lib.format.write_array(buffer, raw)
+    data = buffer.getvalue()
+    _rewrite(src, dst, {"header": (data, 0)})
+
+
+BOMB_ROWS = 8_388_608  # x 3 float64: 201 MB of zeros, 0.2 MB deflated
+
+
+def test_a_zip_bomb_in_a_model_file_is_refused_before_it_is_read(saved_model, tmp_path) -> None:
+    from casml.errors import ModelFileError
+
+    shape = (BOMB_ROWS, 3)
+    forged = tmp_path / "forged.npz"  # the header agrees with the bomb: both forged
+    _edit_header(
+        saved_model, forged, lambda h: h["arrays"]["case_deltas"].update(shape=list(shape))
+    )
+    bomb = tmp_path / "bomb.npz"
+    _rewrite(forged, bomb, {"case_deltas": (_npy_header(shape), BOMB_ROWS * 3 * 8)})
+    assert bomb.stat().st_size < 2_000_000
+    peak, caught = _peak_bytes(lambda: casml.load_model(bomb))
+    assert isinstance(caught, ModelFileError), caught
+    assert "case_deltas" in str(caught) and "zip bomb" in str(caught)
+    assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"
+    # the header honest, the member not: refused on the header's shape, before reading
+    lying = tmp_path / "lying.npz"
+    _rewrite(saved_model, lying, {"case_deltas": (_npy_header(shape), BOMB_ROWS * 3 * 8)})
+    peak, caught = _peak_bytes(lambda: casml.load_model(lying))
+    assert isinstance(caught, ModelFileError) and "case_deltas" in str(caught), caught
+    assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"
+
+
+def test_a_zip_bomb_in_a_dataset_is_refused_before_it_is_read(tmp_path) -> None:
+    from casml import datasets
+    from casml.datasets import DatasetError
+
+    path = tmp_path / "data.npz"
+    datasets.save(path, [_walk(), _walk()])
+    bomb = tmp_path / "bomb.npz"
+    _rewrite(path, bomb, {"states": (_npy_header((BOMB_ROWS, 3)), BOMB_ROWS * 3 * 8)})
+    peak, caught = _peak_bytes(lambda: datasets.load(bomb))
+    assert isinstance(caught, DatasetError), caught
+    assert "states" in str(caught)
+    assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"

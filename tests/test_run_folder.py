@@ -419,10 +419,10 @@ def discarded(finished: dict[str, Any], messages: Messages, unit: str, name: str
 # resumed run (the unit recomputed to the same metrics, the folder trusted again) once there
 # and for every damage in the slow lane: those runs differ only in the file damaged.
 DAMAGED_NPZ = [
-    (b"", "EOFError"),
+    (b"", "File is not a zip file"),
     (b"PK\x03\x04 not really a zip archive", "BadZipFile"),
     ("truncate", "damaged"),
-    (b"garbage, neither zip nor npy", "numpy would have to unpickle it"),
+    (b"garbage, neither zip nor npy", "File is not a zip file"),
     ("pickle", "numpy would have to unpickle it"),
 ]
 

@@ -1,4 +1,8 @@
-"""The ``.npz`` layout of a data set: arrays only, read with ``allow_pickle=False``.
+"""The ``.npz`` layout of a data set: arrays only, never Python objects.
+
+Every member's ``.npy`` header is checked (dtype, shape against
+``episode_lengths``, and size: :class:`casml.utils.npz.NpzReader`) before
+its data is read, so a zip bomb costs no memory.
 
 ``format_version``; ``states`` (sum of ``T_k + 1`` rows, ``state_dim``);
 ``actions`` (sum of ``T_k`` rows, ``action_dim``); ``episode_lengths``
@@ -29,7 +33,8 @@ from casml.datasets.fields import (
     space_info,
     unknown_field,
 )
-from casml.learner.trajectory import Trajectory
+from casml.learner.trajectory import MAX_DIMENSION, Trajectory
+from casml.utils.npz import MemberInfo, NpzMemberError, NpzReader
 
 __all__ = ["NPZ_ARRAYS"]
 
@@ -74,16 +79,22 @@ def npz_bytes(data: Dataset) -> bytes:
     return buffer.getvalue()
 
 
-def _npz_array(path: Path, npz: Any, key: str) -> NDArray:
+def _npz_array(path: Path, npz: NpzReader, key: str) -> NDArray:
+    """One member, read once its ``.npy`` header passed :class:`~casml.utils.npz.NpzReader`."""
     try:
-        return np.asarray(npz[key])
-    except ValueError as exc:  # an object array, refused by allow_pickle=False
-        raise DatasetError(
-            path,
-            key,
-            f"cannot be read without unpickling Python objects ({exc}); a data set "
-            "holds numbers and unicode strings only",
-        ) from None
+        return npz.read(key)
+    except NpzMemberError as exc:
+        raise DatasetError(path, key, exc.message) from None
+    except Exception as exc:  # a damaged member of the archive
+        raise DatasetError(path, key, f"cannot be read: {type(exc).__name__}: {exc}") from None
+
+
+def _member_info(path: Path, npz: NpzReader, key: str) -> MemberInfo:
+    """A member's declared dtype and shape, checked for its size; no data is read."""
+    try:
+        return npz.info(key)
+    except NpzMemberError as exc:
+        raise DatasetError(path, key, exc.message) from None
     except Exception as exc:  # a damaged member of the archive
         raise DatasetError(path, key, f"cannot be read: {type(exc).__name__}: {exc}") from None
 
@@ -96,16 +107,23 @@ def _scalar(path: Path, key: str, value: NDArray, kinds: str, what: str) -> Any:
     return value.reshape(()).item()
 
 
-def _numeric_2d(path: Path, key: str, value: NDArray) -> NDArray:
-    if value.dtype.kind not in "fiu":
+def _check_2d(path: Path, key: str, info: MemberInfo) -> None:
+    """Refuse, from its header, a member that is no 2-D array of real numbers."""
+    if info.dtype.kind not in "fiu":
         raise DatasetError(
-            path, key, f"expected real numbers (a float or integer dtype), got dtype {value.dtype}"
+            path, key, f"expected real numbers (a float or integer dtype), got dtype {info.dtype}"
         )
-    if value.ndim != 2 or value.shape[1] < 1:
+    if len(info.shape) != 2 or info.shape[1] < 1:
         raise DatasetError(
-            path, key, f"expected a 2-D array (rows, columns >= 1), got shape {value.shape}"
+            path, key, f"expected a 2-D array (rows, columns >= 1), got shape {info.shape}"
         )
-    return value.astype(np.float64)
+    if info.shape[1] > MAX_DIMENSION:
+        raise DatasetError(
+            path,
+            key,
+            f"{info.shape[1]:,} columns; casml takes at most {MAX_DIMENSION:,} state or action "
+            "dimensions",
+        )
 
 
 def _check_finite(
@@ -128,15 +146,16 @@ def _check_finite(
 
 
 def load_npz(path: Path) -> Dataset:
+    with path.open("rb") as fh:
+        single = fh.read(6) == b"\x93NUMPY"
+    if single:
+        raise DatasetError(path, "file", "holds a single array (ndarray), not an .npz archive")
     try:
-        npz = np.load(path, allow_pickle=False)
+        npz = NpzReader(path)
     except Exception as exc:
         raise DatasetError(
             path, "file", f"not a readable .npz archive ({type(exc).__name__}: {exc})"
         ) from None
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        npz_type = type(npz).__name__
-        raise DatasetError(path, "file", f"holds a single array ({npz_type}), not an .npz archive")
     with npz:
         keys = list(npz.files)
         for key in keys:
@@ -150,51 +169,56 @@ def load_npz(path: Path) -> Dataset:
                     f"missing array; a data set .npz holds {', '.join(_REQUIRED)}"
                     + (" (format_version = 1)" if key == "format_version" else ""),
                 )
-        values = {key: _npz_array(path, npz, key) for key in keys}
-    version = _scalar(path, "format_version", values["format_version"], "iu", "an integer")
-    if version != FORMAT_VERSION:
-        raise DatasetError(
-            path,
-            "format_version",
-            f"unknown format version {version}; this casml reads version {FORMAT_VERSION} "
-            "(a newer casml wrote the file?)",
-        )
-    states = _numeric_2d(path, "states", values["states"])
-    actions = _numeric_2d(path, "actions", values["actions"])
-    lengths = values["episode_lengths"]
-    if lengths.dtype.kind not in "iu" or lengths.ndim != 1:
-        raise DatasetError(
-            path,
-            "episode_lengths",
-            f"expected a 1-D integer array (the actions of each episode), got dtype "
-            f"{lengths.dtype} shape {lengths.shape}",
-        )
-    if len(lengths) == 0:
-        raise DatasetError(path, "episode_lengths", "holds no episode")
-    short = np.flatnonzero(lengths < 1)
-    if short.size:
-        k = int(short[0])
-        raise DatasetError(
-            path,
-            "episode_lengths",
-            f"episode {k} has {int(lengths[k])} actions; an episode needs at least one",
-            row=k,
-        )
-    lengths = lengths.astype(np.int64)
-    n_actions, n_states = int(lengths.sum()), int((lengths + 1).sum())
-    if len(actions) != n_actions:
-        raise DatasetError(
-            path,
-            "actions",
-            f"{len(actions)} rows, but episode_lengths add up to {n_actions} actions",
-        )
-    if len(states) != n_states:
-        raise DatasetError(
-            path,
-            "states",
-            f"{len(states)} rows, but {len(lengths)} episodes of episode_lengths + 1 states "
-            f"add up to {n_states}",
-        )
+        infos = {key: _member_info(path, npz, key) for key in keys}  # every header first
+        big = ("states", "actions")
+        values = {key: _npz_array(path, npz, key) for key in keys if key not in big}
+        version = _scalar(path, "format_version", values["format_version"], "iu", "an integer")
+        if version != FORMAT_VERSION:
+            raise DatasetError(
+                path,
+                "format_version",
+                f"unknown format version {version}; this casml reads version {FORMAT_VERSION} "
+                "(a newer casml wrote the file?)",
+            )
+        _check_2d(path, "states", infos["states"])
+        _check_2d(path, "actions", infos["actions"])
+        lengths = values["episode_lengths"]
+        if lengths.dtype.kind not in "iu" or lengths.ndim != 1:
+            raise DatasetError(
+                path,
+                "episode_lengths",
+                f"expected a 1-D integer array (the actions of each episode), got dtype "
+                f"{lengths.dtype} shape {lengths.shape}",
+            )
+        if len(lengths) == 0:
+            raise DatasetError(path, "episode_lengths", "holds no episode")
+        short = np.flatnonzero(lengths < 1)
+        if short.size:
+            k = int(short[0])
+            raise DatasetError(
+                path,
+                "episode_lengths",
+                f"episode {k} has {int(lengths[k])} actions; an episode needs at least one",
+                row=k,
+            )
+        lengths = lengths.astype(np.int64)
+        n_actions, n_states = int(lengths.sum()), int((lengths + 1).sum())
+        if infos["actions"].shape[0] != n_actions:
+            raise DatasetError(
+                path,
+                "actions",
+                f"{infos['actions'].shape[0]} rows, but episode_lengths add up to {n_actions} "
+                "actions",
+            )
+        if infos["states"].shape[0] != n_states:
+            raise DatasetError(
+                path,
+                "states",
+                f"{infos['states'].shape[0]} rows, but {len(lengths)} episodes of "
+                f"episode_lengths + 1 states add up to {n_states}",
+            )
+        states = _npz_array(path, npz, "states").astype(np.float64)
+        actions = _npz_array(path, npz, "actions").astype(np.float64)
     ds, da = states.shape[1], actions.shape[1]
     meta_kwargs: dict[str, Any] = {}
     for key, dim, space in zip(

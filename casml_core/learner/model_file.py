@@ -72,6 +72,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.errors import ModelFileError
+from casml.utils.npz import MemberInfo, NpzMemberError, NpzReader
 
 if TYPE_CHECKING:
     from casml.learner.protocols import SpaceInfo
@@ -96,6 +97,9 @@ FORMAT_VERSION = 1
 
 HEADER = "header"
 """The archive member holding the JSON header."""
+
+MAX_HEADER_BYTES = 16 * 1024**2
+"""Largest JSON header read, bytes (a model's is a few kilobytes)."""
 
 UNIT_PREFIX = "model."
 """The prefix of a model's arrays inside a run unit's ``.npz`` (``save_models: true``)."""
@@ -421,7 +425,7 @@ def save_model(
 
 
 # --------------------------------------------------------------------------- reading
-def _open(path: Path) -> tuple[Any, str]:
+def _open(path: Path) -> tuple[NpzReader, str]:
     """The open archive and the prefix of the model's arrays in it."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such model file")
@@ -434,7 +438,7 @@ def _open(path: Path) -> tuple[Any, str]:
             path, "file", "not a .npz archive (it does not start as a zip file does): not a model"
         )
     try:
-        npz = np.load(path, allow_pickle=False)
+        npz = NpzReader(path)
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise ModelFileError(
             path,
@@ -459,30 +463,38 @@ def _open(path: Path) -> tuple[Any, str]:
     raise ModelFileError(path, HEADER, f"no {HEADER!r} array: not a saved casml model{hint}")
 
 
-def _member(path: Path, npz: Any, key: str, field: str) -> NDArray:
+def _member(
+    path: Path,
+    npz: NpzReader,
+    key: str,
+    field: str,
+    dtype: str | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> NDArray:
+    """One array, its ``.npy`` header checked against ``dtype``/``shape`` before it is read."""
     try:
-        return np.asarray(npz[key])
-    except ValueError as exc:
-        if "pickle" in str(exc):
-            raise ModelFileError(
-                path,
-                field,
-                "an array of Python objects, which loading would have to unpickle; a saved "
-                "model holds numbers and strings only",
-            ) from None
-        raise ModelFileError(path, field, f"cannot be read ({exc}); truncated?") from None
+        return npz.read(key, dtype=dtype, shape=shape)
+    except NpzMemberError as exc:
+        raise ModelFileError(path, field, exc.message) from None
     except Exception as exc:  # zlib.error, BadZipFile, EOFError: a damaged archive
         raise ModelFileError(
             path, field, f"cannot be read ({type(exc).__name__}: {exc}); truncated or damaged?"
         ) from None
 
 
-def _header(path: Path, npz: Any, prefix: str) -> dict[str, Any]:
-    raw = _member(path, npz, prefix + HEADER, HEADER)
-    if raw.dtype != np.uint8 or raw.ndim != 1:
+def _header(path: Path, npz: NpzReader, prefix: str) -> dict[str, Any]:
+    try:
+        info = npz.info(prefix + HEADER)
+    except NpzMemberError as exc:
+        raise ModelFileError(path, HEADER, exc.message) from None
+    if info.dtype != np.uint8 or len(info.shape) != 1 or info.nbytes > MAX_HEADER_BYTES:
         raise ModelFileError(
-            path, HEADER, f"expected a 1-D uint8 array of UTF-8 JSON, got {raw.dtype} {raw.shape}"
+            path,
+            HEADER,
+            f"expected a 1-D uint8 array of UTF-8 JSON of at most {MAX_HEADER_BYTES:,} bytes, "
+            f"got {info.dtype} {info.shape}",
         )
+    raw = _member(path, npz, prefix + HEADER, HEADER)
     try:
         header = json.loads(raw.tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -538,7 +550,15 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
         return _header(path, npz, prefix)
 
 
-def _arrays(path: Path, npz: Any, prefix: str, header: Mapping[str, Any]) -> dict[str, NDArray]:
+def _arrays(
+    path: Path, npz: NpzReader, prefix: str, header: Mapping[str, Any]
+) -> dict[str, NDArray]:
+    """Every listed array, each member's ``.npy`` header checked against the file's first.
+
+    All headers are checked before any data is read, so a member whose
+    header disagrees with the file's, or declares more than it can hold
+    (:class:`casml.utils.npz.NpzReader`), costs no allocation.
+    """
     listed = header["arrays"]
     present = {k[len(prefix) :] for k in npz.files if k.startswith(prefix)} - {HEADER}
     if not prefix:
@@ -547,21 +567,32 @@ def _arrays(path: Path, npz: Any, prefix: str, header: Mapping[str, Any]) -> dic
             raise ModelFileError(
                 path, unknown[0], "an array the header does not list (an edited file?)"
             )
-    arrays = {}
+    arrays: dict[str, MemberInfo] = {}
     for name, spec in listed.items():
         if name not in present:
             raise ModelFileError(path, name, "listed in the header but missing from the file")
-        if not isinstance(spec, dict) or not isinstance(spec.get("shape"), list):
-            raise ModelFileError(path, f"arrays.{name}", f"expected {{dtype, shape}}, got {spec!r}")
-        array = _member(path, npz, prefix + name, name)
-        if array.dtype.str != spec.get("dtype") or list(array.shape) != spec["shape"]:
+        shape = spec.get("shape") if isinstance(spec, dict) else None
+        if (
+            not isinstance(shape, list)
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)
+            or not isinstance(spec.get("dtype"), str)
+        ):
+            raise ModelFileError(
+                path, f"arrays.{name}", f"expected {{dtype: str, shape: [int, ...]}}, got {spec!r}"
+            )
+        try:
+            info = npz.info(prefix + name)
+        except NpzMemberError as exc:
+            raise ModelFileError(path, name, exc.message) from None
+        if info.dtype.str != spec["dtype"] or list(info.shape) != shape:
             raise ModelFileError(
                 path,
                 name,
-                f"{array.dtype.str} array of shape {tuple(array.shape)}, but the header says "
-                f"{spec.get('dtype')} of shape {tuple(spec['shape'])}",
+                f"{info.dtype.str} array of shape {info.shape}, but the header says "
+                f"{spec['dtype']} of shape {tuple(shape)} (not read)",
             )
-        arrays[name] = array
+        arrays[name] = info
+    return {name: _member(path, npz, prefix + name, name) for name in arrays}
     return arrays
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MAX_MAGNITUDE", "Trajectory", "as_finite_array", "real_dtype_problem"]
+__all__ = ["MAX_DIMENSION", "MAX_MAGNITUDE", "Trajectory", "as_finite_array", "real_dtype_problem"]
 
 MAX_MAGNITUDE = 1e150
 """Largest magnitude of a state or action coordinate casml accepts.
@@ -16,6 +16,14 @@ Squared distances, norms and variances of coordinates beyond about 1e154
 overflow float64 (an ``IndexError`` in ranking, scikit-learn's ``reg_covar``
 error, an infinite metric); below 1e150 a sum of squares of thousands of
 coordinates stays finite.
+"""
+
+MAX_DIMENSION = 10_000
+"""Largest state or action dimension casml reads from a file.
+
+A model's scorer keeps ``state_dim × state_dim`` covariances per HMM state
+(10,000 dimensions: 0.8 GB each), so a data set, a CSV file or a model
+header with more columns is refused before anything is allocated.
 """
 
 _DTYPE_KINDS = {

@@ -46,6 +46,7 @@ from casml.errors import CasmlError
 from casml.runs.lock import LOCK_NAME, FolderLock
 from casml.utils.files import TMP_MARKER, atomic_write_bytes, atomic_write_json, create_json
 from casml.utils.hashing import HASHES, array_digest, diff_keys, record_digest
+from casml.utils.npz import NpzReader
 
 __all__ = ["MANIFEST", "UnitStore"]
 
@@ -409,8 +410,9 @@ class UnitStore:
 
     @staticmethod
     def _load_npz(path: Path) -> dict[str, NDArray]:
-        with np.load(path, allow_pickle=False) as data:
-            return {key: data[key] for key in data.files}
+        # every member's header is checked for objects and its size before it is read
+        with NpzReader(path) as data:
+            return {key: data.read(key) for key in data.files}
 
     def load_arrays(self, unit: str) -> dict[str, NDArray]:
         """The arrays of a finished unit, loaded into memory.

@@ -25,7 +25,7 @@ def _bounds_lines(names: Sequence[str], units: Sequence[str], low: Any, high: An
 
 def _describe_model(path: str, header: dict[str, Any]) -> dict[str, Any]:
     """What ``casml inspect`` reports of a saved model, as JSON-able data."""
-    import numpy as np
+    from casml.utils.npz import NpzReader
 
     space = _space_of_header(header)
     state = header.get("state") or {}
@@ -49,8 +49,8 @@ def _describe_model(path: str, header: dict[str, Any]) -> dict[str, Any]:
     scale: Any = None
     if "state_scale" in header["arrays"]:
         prefix = "model." if not _npz_has(path, "header") else ""
-        with np.load(path, allow_pickle=False) as npz:
-            scale = npz[prefix + "state_scale"].tolist()
+        with NpzReader(path) as npz:
+            scale = npz.read(prefix + "state_scale", shape=(header["state_dim"],)).tolist()
     report.update(
         {
             "n_cases": state.get("n_cases"),
