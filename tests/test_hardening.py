@@ -419,3 +419,64 @@ def test_a_zip_bomb_in_a_dataset_is_refused_before_it_is_read(tmp_path) -> None:
     assert isinstance(caught, DatasetError), caught
     assert "states" in str(caught)
     assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"
+
+
+def _npy(array: np.ndarray) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.lib.format.write_array(buffer, array)
+    return buffer.getvalue()
+
+
+def _space(state_dim: int, action_dim: int) -> dict:
+    """A header's ``metadata``: a SpaceInfo's fields, the bounds left out (unbounded)."""
+    from casml.learner.protocols import SpaceInfo
+
+    data = SpaceInfo(state_dim, action_dim).to_dict()
+    return {k: v for k, v in data.items() if not k.endswith(("_low", "_high"))}
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "message"),
+    [
+        (lambda h: h.update(state_dim=10**7), "state_dim", "expected 1 to 10,000"),
+        (lambda h: h.update(action_dim=10**9), "action_dim", "expected 1 to 10,000"),
+        (lambda h: h.update(metadata=[1, 2]), "metadata", "expected null or a JSON object"),
+        (lambda h: h.update(metadata={"x": 1}), "metadata", "not a casml.SpaceInfo"),
+        (lambda h: h.update(metadata=_space(4, 3)), "metadata", "describes 4-D states"),
+        (lambda h: h.update(step_seconds="fast"), "step_seconds", "expected null or a number"),
+        (lambda h: h.update(info=[]), "info", "expected a JSON object"),
+    ],
+    ids=[
+        "state_dim",
+        "action_dim",
+        "metadata-list",
+        "metadata-dict",
+        "metadata-dims",
+        "step",
+        "info",
+    ],
+)
+def test_the_whole_model_header_is_checked_on_load(saved_model, tmp_path, edit, field, message):
+    from casml.errors import ModelFileError
+
+    bad = tmp_path / "bad.npz"
+    _edit_header(saved_model, bad, edit)
+    peak, caught = _peak_bytes(lambda: casml.load_model(bad))
+    assert isinstance(caught, ModelFileError), caught
+    assert f": {field}: {message}" in str(caught), caught
+    assert peak < 20_000_000
+
+
+def test_a_transition_matrix_must_be_stochastic(saved_model, tmp_path) -> None:
+    from casml.errors import ModelFileError
+
+    bad = tmp_path / "bad.npz"
+    _rewrite(
+        saved_model, bad, {"scoring.transmat": (_npy(np.array([[2.0, -1.0], [-1.0, 2.0]])), 0)}
+    )
+    with pytest.raises(
+        ModelFileError, match=r"scoring.*transmat.*probabilities must lie in \[0, 1\]"
+    ):
+        casml.load_model(bad)

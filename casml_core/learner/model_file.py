@@ -72,6 +72,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casml.errors import ModelFileError
+from casml.learner.trajectory import MAX_DIMENSION
 from casml.utils.npz import MemberInfo, NpzMemberError, NpzReader
 
 if TYPE_CHECKING:
@@ -519,9 +520,57 @@ def _header(path: Path, npz: NpzReader, prefix: str) -> dict[str, Any]:
         if not isinstance(value, kinds) or isinstance(value, bool):
             raise ModelFileError(path, key, f"expected a {kinds.__name__}, got {value!r}")
     for key in ("state_dim", "action_dim"):
-        if header[key] < 1:
-            raise ModelFileError(path, key, f"expected >= 1, got {header[key]}")
+        if not 1 <= header[key] <= MAX_DIMENSION:
+            raise ModelFileError(
+                path,
+                key,
+                f"expected 1 to {MAX_DIMENSION:,} (checked before any allocation), "
+                f"got {header[key]:,}",
+            )
+    _check_header_rest(path, header)
     return header
+
+
+def _check_header_rest(path: Path, header: Mapping[str, Any]) -> None:
+    """The header's other keys, each of its type: nothing later meets a surprise.
+
+    ``metadata`` must rebuild a :class:`casml.SpaceInfo` of the header's
+    dimensions, ``step_seconds`` be null or a finite number > 0, ``info``
+    and ``state`` be objects and ``casml_version`` a string.
+    """
+    from casml.learner.protocols import SpaceInfo
+
+    for key, kind in (("casml_version", str), ("info", dict), ("state", dict)):
+        if key in header and not isinstance(header[key], kind):
+            raise ModelFileError(
+                path,
+                key,
+                f"expected a JSON {'object' if kind is dict else 'string'}, got {header[key]!r}",
+            )
+    step = header.get("step_seconds")
+    if step is not None and (
+        isinstance(step, bool) or not isinstance(step, int | float) or not 0 < step < math.inf
+    ):
+        raise ModelFileError(path, "step_seconds", f"expected null or a number > 0, got {step!r}")
+    metadata = header.get("metadata")
+    if metadata is None:
+        return
+    if not isinstance(metadata, dict):
+        raise ModelFileError(
+            path, "metadata", f"expected null or a JSON object (casml.SpaceInfo), got {metadata!r}"
+        )
+    try:
+        space = SpaceInfo.from_dict(metadata)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(path, "metadata", f"not a casml.SpaceInfo: {exc}") from None
+    dims = (space.state_dim, space.action_dim)
+    if dims != (header["state_dim"], header["action_dim"]):
+        raise ModelFileError(
+            path,
+            "metadata",
+            f"describes {dims[0]}-D states and {dims[1]}-D actions; the header's state_dim and "
+            f"action_dim are {header['state_dim']} and {header['action_dim']}",
+        )
 
 
 def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:

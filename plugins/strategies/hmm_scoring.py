@@ -221,6 +221,12 @@ class HMMScorer(Strategy):
                 raise ValueError(f"array {name!r}: expected float of shape {shape}, got {got}")
             if not np.isfinite(value).all():
                 raise ValueError(f"array {name!r}: not finite")
+        for name in ("startprob", "transmat"):  # hmmlearn checks the sums, not the signs
+            value = arrays[name]
+            if not ((value >= 0.0) & (value <= 1.0)).all():
+                raise ValueError(
+                    f"array {name!r}: probabilities must lie in [0, 1], got {value.tolist()}"
+                )
         hmm = RegularizedGaussianHMM(
             n_components=k,
             covariance_type=kind,
