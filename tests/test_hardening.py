@@ -480,3 +480,55 @@ def test_a_transition_matrix_must_be_stochastic(saved_model, tmp_path) -> None:
         ModelFileError, match=r"scoring.*transmat.*probabilities must lie in \[0, 1\]"
     ):
         casml.load_model(bad)
+
+
+# --------------------------------------------------------------------------- item 5
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        (lambda r: r.update(failures="4"), "'failures' is '4': input should be a valid integer"),
+        (
+            lambda r: r["metrics"].update(action="abc"),
+            "'metrics.action' is 'abc': expected a number",
+        ),
+        (
+            lambda r: r["timings"].update(total_s=True),
+            "'timings.total_s' is True: expected a number",
+        ),
+        (lambda r: r.update(n_cases=-3), "'n_cases' is -3: input should be greater than"),
+    ],
+    ids=["failures", "metric", "timing", "n_cases"],
+)
+def test_a_forged_record_with_a_recomputed_hash_is_an_unfinished_unit(
+    tmp_path, caplog, change, says
+):
+    import json
+    import logging
+
+    from casml.runs.storage import UnitStore
+    from casml.utils.hashing import HASHES, record_digest
+
+    store = UnitStore(tmp_path / "out", "abc123", {"seed": 0})
+    store.open()
+    try:
+        record = {
+            "unit": "i00",
+            "group": "all",
+            "complete": True,
+            "failures": 0,
+            "n_cases": 5,
+            "metrics": {"action": 0.1},
+            "timings": {"total_s": 1.0},
+        }
+        store.write("i00", record, {"approximated": np.zeros((3, 2))})
+        path = tmp_path / "out" / "units" / "i00.json"
+        forged = json.loads(path.read_text())
+        change(forged)
+        forged[HASHES]["record"] = record_digest(forged)  # anyone can recompute it
+        path.write_text(json.dumps(forged))
+        with caplog.at_level(logging.WARNING, logger="casml"):
+            assert store.load("i00") is None
+        assert f"{path} is not a unit record ({says}" in caplog.text, caplog.text
+        assert not path.exists()  # discarded: recomputed by the next run
+    finally:
+        store.close()

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from casml.errors import CasmlError
 from casml.runs.lock import LOCK_NAME, FolderLock
+from casml.runs.records import record_problem
 from casml.utils.files import TMP_MARKER, atomic_write_bytes, atomic_write_json, create_json
 from casml.utils.hashing import HASHES, array_digest, diff_keys, record_digest
 from casml.utils.npz import NpzReader
@@ -456,6 +457,9 @@ def _record_problem(record: Any, unit: str, config_hash: str | None) -> str | No
         if not isinstance(record[key], types):
             names = " or ".join("null" if t is type(None) else t.__name__ for t in types)
             return f"is not a unit record ({key!r} is {record[key]!r}, expected {names})"
+    problem = record_problem(record)  # every field others read, of its type
+    if problem is not None:
+        return problem
     if record["unit"] != unit:
         return f"holds the record of unit {record['unit']!r}, not of {unit!r}"
     if config_hash is not None and record.get("config_hash") != config_hash:
