@@ -532,3 +532,27 @@ def test_a_forged_record_with_a_recomputed_hash_is_an_unfinished_unit(
         assert not path.exists()  # discarded: recomputed by the next run
     finally:
         store.close()
+
+
+# --------------------------------------------------------------------------- item 10 (CSV)
+def test_a_csv_with_100k_columns_is_refused_at_its_header(tmp_path) -> None:
+    from casml import datasets
+    from casml.datasets import DatasetError
+
+    n = 100_000
+    path = tmp_path / "wide.csv"
+    header = ["episode", "step", *(f"state.s{i}" for i in range(n)), "action.a"]
+    rows = [["0", "0", *["0"] * n, "0.1"], ["0", "1", *["0.1"] * n, ""]]
+    path.write_text("\n".join(",".join(r) for r in [header, *rows]) + "\n")
+    with pytest.raises(DatasetError, match=r"wide\.csv.*line 1.*100,000 state columns.*10,000"):
+        datasets.load(path)
+
+
+def test_a_csv_value_beyond_the_magnitude_bound_names_file_and_line(tmp_path) -> None:
+    from casml import datasets
+    from casml.datasets import DatasetError
+
+    path = tmp_path / "huge.csv"
+    path.write_text("episode,step,state.x,action.a\n0,0,0.0,0.1\n0,1,1e300,\n")
+    with pytest.raises(DatasetError, match=r"huge\.csv.*line 3.*'1e300'.*magnitudes up to 1e\+150"):
+        datasets.load(path)

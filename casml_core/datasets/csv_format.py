@@ -24,7 +24,7 @@ from casml.datasets.fields import (
     space_info,
     unknown_field,
 )
-from casml.learner.trajectory import Trajectory
+from casml.learner.trajectory import MAX_DIMENSION, MAX_MAGNITUDE, Trajectory
 
 _CSV_KEYS = ("format_version", "action_is_displacement", "step_seconds", *BOUND_FIELDS)
 
@@ -187,6 +187,15 @@ def load_csv(path: Path) -> Dataset:
             )
         role, name, unit = parsed
         columns[role].append((i, name, unit))
+    for role in ("state", "action"):
+        if len(columns[role]) > MAX_DIMENSION:
+            raise DatasetError(
+                path,
+                "header",
+                f"{len(columns[role]):,} {role} columns; casml takes at most {MAX_DIMENSION:,} "
+                f"{role} dimensions",
+                line=header_line,
+            )
     for required in ("episode", "step"):
         if required not in lead:
             raise DatasetError(
@@ -228,6 +237,14 @@ def load_csv(path: Path) -> Dataset:
             raise DatasetError(path, names[col], f"{cell!r} is not an integer", line=line)
         if not math.isfinite(value):
             raise DatasetError(path, names[col], f"{cell!r}: values must be finite", line=line)
+        if abs(value) > MAX_MAGNITUDE:
+            raise DatasetError(
+                path,
+                names[col],
+                f"{cell!r}: casml takes magnitudes up to {MAX_MAGNITUDE:g} (squared distances "
+                "would overflow); rescale the data",
+                line=line,
+            )
         return value
 
     episodes: list[Trajectory] = []
