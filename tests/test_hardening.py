@@ -381,7 +381,7 @@ def _edit_header(src: Path, dst: Path, edit) -> None:
     _rewrite(src, dst, {"header": (data, 0)})
 
 
-BOMB_ROWS = 8_388_608  # x 3 float64: 201 MB of zeros, 0.2 MB deflated
+BOMB_ROWS = 3_000_000  # x 3 float64: 72 MB of zeros (past the 64 MiB read freely), 70 kB deflated
 
 
 def test_a_zip_bomb_in_a_model_file_is_refused_before_it_is_read(saved_model, tmp_path) -> None:
@@ -401,7 +401,7 @@ def test_a_zip_bomb_in_a_model_file_is_refused_before_it_is_read(saved_model, tm
     assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"
     # the header honest, the member not: refused on the header's shape, before reading
     lying = tmp_path / "lying.npz"
-    _rewrite(saved_model, lying, {"case_deltas": (_npy_header(shape), BOMB_ROWS * 3 * 8)})
+    _rewrite(saved_model, lying, {"case_deltas": (_npy_header(shape), 0)})
     peak, caught = _peak_bytes(lambda: casml.load_model(lying))
     assert isinstance(caught, ModelFileError) and "case_deltas" in str(caught), caught
     assert peak < 20_000_000, f"{peak:,} bytes allocated before the refusal"
@@ -556,3 +556,65 @@ def test_a_csv_value_beyond_the_magnitude_bound_names_file_and_line(tmp_path) ->
     path.write_text("episode,step,state.x,action.a\n0,0,0.0,0.1\n0,1,1e300,\n")
     with pytest.raises(DatasetError, match=r"huge\.csv.*line 3.*'1e300'.*magnitudes up to 1e\+150"):
         datasets.load(path)
+
+
+# --------------------------------------------------------------------------- item 11 (temporaries)
+def test_temporaries_of_a_killed_writer_are_removed_by_the_next_write(tmp_path) -> None:
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from casml.utils.files import STALE_UNOWNED_SECONDS, atomic_write_bytes
+
+    target = tmp_path / "arm.npz"
+    killed = subprocess.run(  # a writer killed between its temporary file and the rename
+        [
+            sys.executable,
+            "-c",
+            "import os, signal, sys; from pathlib import Path; from casml.utils import files; "
+            "fd, tmp = files._temporary(Path(sys.argv[1])); os.write(fd, b'half'); "
+            "print(tmp, flush=True); os.kill(os.getpid(), signal.SIGKILL)",
+            str(target),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert killed.returncode == -signal.SIGKILL
+    left = Path(killed.stdout.strip())
+    assert left.exists() and left.name.startswith(".arm.npz.casml-tmp-")
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        host = left.name.split("-")[3]  # this host's tag, as the killed writer wrote it
+        writing = tmp_path / f".arm.npz.casml-tmp-{live.pid}-{host}-abc"
+        writing.write_bytes(b"a live writer's")
+        old = tmp_path / ".arm.npz.casml-tmp-k3j2h1"  # an older casml's: no writer named
+        old.write_bytes(b"old")
+        past = time.time() - STALE_UNOWNED_SECONDS - 60
+        os.utime(old, (past, past))
+        recent = tmp_path / ".arm.npz.casml-tmp-q9w8e7"
+        recent.write_bytes(b"recent")
+        mine = tmp_path / ".other.npz.casml-tmp-1-00000000-x"  # another file's: not touched
+        mine.write_bytes(b"other")
+        atomic_write_bytes(target, b"model")
+        assert target.read_bytes() == b"model"
+        assert not left.exists() and not old.exists()
+        assert writing.exists() and recent.exists() and mine.exists()
+        assert sorted(p.name for p in tmp_path.iterdir() if "casml-tmp" in p.name) == sorted(
+            [writing.name, recent.name, mine.name]
+        )
+    finally:
+        live.kill()
+        live.wait()
+
+
+def test_a_write_error_names_the_file(tmp_path, full_disk) -> None:
+    import errno
+
+    from casml.utils.files import atomic_write_bytes
+
+    target = full_disk / "model.npz"
+    with pytest.raises(OSError) as caught:
+        atomic_write_bytes(target, bytes(200_000))
+    assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(target)
+    assert not [p for p in full_disk.iterdir() if "casml-tmp" in p.name]

@@ -7,9 +7,14 @@ with :func:`os.replace`.  A leaf module: it imports nothing of casml.
 
 from __future__ import annotations
 
+import glob
+import hashlib
 import json
 import os
+import re
+import socket
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,14 +25,83 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_text",
     "create_json",
+    "remove_stale_temporaries",
 ]
 
 TMP_MARKER = ".casml-tmp-"
 """Infix of the temporary files written before an atomic rename.
 
-A temporary file is named ``.<name>.casml-tmp-<random>``: hidden, and
-distinct enough that cleaning up after a killed run never touches a user's
-own files."""
+A temporary file is named ``.<name>.casml-tmp-<pid>-<host>-<random>``
+(``<host>``: 8 hex digits of the host name's SHA-256): hidden, distinct
+enough that cleaning up never touches a user's own files, and telling which
+process wrote it, so that a later write of the same file removes what a
+killed writer left (:func:`remove_stale_temporaries`)."""
+
+STALE_UNOWNED_SECONDS = 24 * 3600.0
+"""Age after which a temporary file that names no writer (an older casml's) is stale."""
+
+_HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host (one of another user's counts)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Remove the temporary files of ``path`` that a killed writer left; return them.
+
+    A temporary file of ``path`` (``.<name>.casml-tmp-*`` beside it) is
+    stale when the process it names ran on this host and runs no more, or,
+    for a file that names no writer (an older casml's), when it is older
+    than :data:`STALE_UNOWNED_SECONDS`.  One that another host wrote (a
+    shared file system) is left alone, and so is a live writer's.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file whose temporaries are looked for.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files removed.
+    """
+    owned = re.compile(rf"^\.{re.escape(path.name)}{re.escape(TMP_MARKER)}(\d+)-([0-9a-f]{{8}})-")
+    removed: list[Path] = []
+    try:
+        candidates = list(path.parent.glob(f".{glob.escape(path.name)}{TMP_MARKER}*"))
+    except OSError:
+        return removed
+    now = time.time()
+    for tmp in candidates:
+        match = owned.match(tmp.name)
+        try:
+            if match is not None:
+                stale = match.group(2) == _HOST and not _alive(int(match.group(1)))
+            else:
+                stale = now - tmp.stat().st_mtime > STALE_UNOWNED_SECONDS
+            if stale:
+                tmp.unlink()
+                removed.append(tmp)
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    return removed
+
+
+def _temporary(path: Path) -> tuple[int, str]:
+    """A new temporary file beside ``path``, after removing the stale ones of killed writers."""
+    remove_stale_temporaries(path)
+    prefix = f".{path.name}{TMP_MARKER}{os.getpid()}-{_HOST}-"
+    return tempfile.mkstemp(prefix=prefix, dir=path.parent)
 
 
 def _file_mode() -> int:
@@ -51,7 +125,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         The whole content.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)
+    fd, tmp = _temporary(path)
     try:
         os.fchmod(fd, FILE_MODE)  # mkstemp's 0600 would survive the rename
         with os.fdopen(fd, "wb") as fh:
@@ -59,6 +133,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.filename is not None or exc.errno is None:
+            raise
+        # a write error (ENOSPC, EIO) names no file: say which one could not be written
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -122,7 +202,7 @@ def create_json(path: Path, value: Any) -> None:
         If ``path`` exists.
     """
     data = (json.dumps(value, indent=2, allow_nan=False) + "\n").encode()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TMP_MARKER}", dir=path.parent)
+    fd, tmp = _temporary(path)
     try:
         os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as fh:
