@@ -618,3 +618,19 @@ def test_a_write_error_names_the_file(tmp_path, full_disk) -> None:
         atomic_write_bytes(target, bytes(200_000))
     assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(target)
     assert not [p for p in full_disk.iterdir() if "casml-tmp" in p.name]
+
+
+@pytest.mark.parametrize("unit", ["../escape", "a/../../escape", "a//b", "./i00"])
+def test_the_unit_store_keeps_every_unit_inside_units(tmp_path, unit: str) -> None:
+    from casml.errors import CasmlError
+    from casml.runs.storage import UnitStore
+
+    store = UnitStore(tmp_path / "out", "abc123", {"seed": 0})
+    store.open()
+    try:
+        record = {"unit": unit, "group": "g", "complete": True, "metrics": None, "timings": {}}
+        with pytest.raises(CasmlError, match=r"unit id .* plain name"):
+            store.write(unit, record, {"a": np.zeros(2)})
+    finally:
+        store.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

@@ -247,6 +247,13 @@ class UnitStore:
 
     # ------------------------------------------------------------------ units
     def _paths(self, unit: str) -> tuple[Path, Path]:
+        parts = unit.split("/")
+        if any(part in ("", ".", "..") or "\\" in part for part in parts):
+            # the kinds' configs refuse such labels; a plugin's kind must not get around it
+            raise CasmlError(
+                f"unit id {unit!r}: every '/'-separated part must be a plain name (not empty, "
+                "'.' or '..'), so that the unit's files stay inside units/"
+            )
         base = self.units_dir / unit
         return base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
 
