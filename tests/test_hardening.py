@@ -634,3 +634,20 @@ def test_the_unit_store_keeps_every_unit_inside_units(tmp_path, unit: str) -> No
     finally:
         store.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_the_security_docs_examples_run_and_the_readme_links_them() -> None:
+    import contextlib
+    import io
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "security.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert blocks
+    out = io.StringIO()
+    with contextlib.chdir(root), contextlib.redirect_stdout(out):
+        for i, code in enumerate(blocks):
+            exec(compile(code, f"docs/security.md:block{i}", "exec"), {})  # our own docs
+    assert out.getvalue().startswith("header - no 'header' array")
+    assert "(docs/security.md)" in (root / "README.md").read_text(encoding="utf-8")
