@@ -243,10 +243,13 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 @pytest.mark.parametrize("label", ["..", ".", ".hidden"])
 def test_labels_that_name_folders_cannot_climb(label: str) -> None:
+    import yaml
+
+    compare = CONFIGS / "compare" / "pendulum.yaml"
+    n_models = len(yaml.safe_load(compare.read_text())["experiment"]["models"])
+    labels = ", ".join([f"'{label}'", *(f"m{i}" for i in range(1, n_models))])
     with pytest.raises(ConfigError, match=r"experiment\.labels: labels are .* starting with"):
-        casml.load_config(
-            CONFIGS / "compare" / "pendulum.yaml", [f"experiment.labels=['{label}', b, c, d]"]
-        )
+        casml.load_config(compare, [f"experiment.labels=[{labels}]"])
     with pytest.raises(ConfigError, match=r"experiment\.planners\[0\]\.label"):
         casml.load_config(
             CONFIGS / "planning" / "pendulum.yaml", [f"experiment.planners.0.label='{label}'"]
