@@ -39,8 +39,9 @@ building balls.
 
 With a per-dimension :attr:`NeighborIndex.scale`, points and queries are
 divided by it before anything is measured (retrieval's ``state_scale``); a
-scaled coordinate beyond :data:`casml.learner.trajectory.MAX_MAGNITUDE` is refused
-(squared distances would overflow), checked only when some scale is below 1.
+scaled coordinate beyond :data:`casml.learner.trajectory.MAX_MAGNITUDE` is
+refused (squared distances would overflow), checked only when some scale is
+below 1.
 
 Every query is exact, whatever path serves it (scan, warm-started scan, ball,
 blocks and buffer, single or batch), and all paths return the same answer:

@@ -135,7 +135,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        if exc.filename is not None:
+        if exc.filename is not None or exc.errno is None:
             raise
         # a write error (ENOSPC, EIO) names no file: say which one could not be written
         raise OSError(exc.errno, exc.strerror, str(path)) from exc
