@@ -34,7 +34,14 @@ extensions = [
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build", "_templates", "_intersphinx", "gallery", "auto_examples/*.ipynb"]
+exclude_patterns = [
+    "_build",
+    "_templates",
+    "_intersphinx",
+    "gallery",
+    "auto_examples/*.ipynb",
+    "figures/**/*.md",  # the runs' own tables, shown in benchmarks.md
+]
 templates_path = ["_templates"]
 
 # --- the API reference
