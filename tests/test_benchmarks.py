@@ -156,21 +156,23 @@ def test_models_plan_the_same_episodes(tmp_path):
     from casml.schemas.loading import validate_config
 
     config = _tiny(ROOT / "configs" / "benchmarks" / "pendulum.yaml", tmp_path)
-    config["experiment"]["models"] = config["experiment"]["models"][:2]
-    config["experiment"]["labels"] = config["experiment"]["labels"][:2]
+    exp = config["experiment"]
+    keep = [exp["labels"].index(label) for label in ("casml_plus", "knn_gaussian")]
+    exp["models"] = [exp["models"][i] for i in keep]
+    exp["labels"] = [exp["labels"][i] for i in keep]
     resolved = validate_config(config).model_dump(mode="json")
     kind, registry = Benchmark(), builtin_registry()
     units = {u.id: u for u in kind.plan(resolved, registry)}
-    ids = ["cem/casml_plus/s00", "cem/knn_gaussian/s00", "cem/oracle/s00", "random/s00"]
-    assert list(units) == ids
-    assert units["cem/knn_gaussian/s00"].sections["model"]["name"] == "knn_gaussian"
+    plus, knn = "cem/casml_plus/s00", "cem/knn_gaussian/s00"
+    assert list(units) == [plus, knn, "cem/oracle/s00", "random/s00"]
+    assert units[knn].sections["model"]["name"] == "knn_gaussian"
     runs = {u: load_planning_unit(kind.run_unit(units[u], registry).arrays) for u in units}
     first = {u: [s[0] for s in d["states"]] for u, d in runs.items()}
-    np.testing.assert_array_equal(first["cem/casml_plus/s00"], first["cem/knn_gaussian/s00"])
-    np.testing.assert_array_equal(first["cem/casml_plus/s00"][-1], first["cem/oracle/s00"][-1])
+    np.testing.assert_array_equal(first[plus], first[knn])
+    np.testing.assert_array_equal(first[plus][-1], first["cem/oracle/s00"][-1])
     np.testing.assert_array_equal(
-        runs["cem/casml_plus/s00"]["actions"][0], runs["cem/knn_gaussian/s00"]["actions"][0]
-    )  # the same random exploration
+        runs[plus]["actions"][0], runs[knn]["actions"][0]
+    )  # same exploration
 
 
 def test_benchmark_metrics():
@@ -195,18 +197,23 @@ def test_benchmark_metrics():
     assert "steps_to_threshold" not in never and "return_after" not in never
 
 
+def _model(config: dict, label: str) -> dict:
+    exp = config["experiment"]
+    return exp["models"][exp["labels"].index(label)]
+
+
 @pytest.mark.parametrize(
     ("change", "path", "message"),
     [
         (lambda c: c.update(model={"name": "gp"}), "model", "takes its models from"),
         (
-            lambda c: c["experiment"]["models"][1].update(name="knn_gauss"),
-            "experiment.models.1.name",
+            lambda c: _model(c, "knn_gaussian").update(name="knn_gauss"),
+            "experiment.models.2.name",
             "did you mean 'knn_gaussian'?",
         ),
         (
-            lambda c: c["experiment"]["models"][1].update(k=0),
-            "experiment.models.1.k",
+            lambda c: _model(c, "knn_gaussian").update(k=0),
+            "experiment.models.2.k",
             "greater than or equal to 1",
         ),
         (lambda c: c["experiment"]["labels"].pop(), "experiment.labels", "one label per model"),

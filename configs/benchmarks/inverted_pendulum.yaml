@@ -33,6 +33,13 @@ experiment:
       dynamics: [model, oracle]
     - planner: {name: random}
   models:
+    # casml_plus: issue 17's best CASML (/work/notes/casml_plus.md, docs/comparison.md)
+    - name: casml
+      retrieval: {name: knn, k: 12, state_scale: standardize}
+      reuse: {name: local_regression}
+      retention: {name: all}
+      scoring: {name: uniform}
+    # casml_local_linear: the learner the committed numbers measured (docs/benchmarks.md)
     - name: casml
       retrieval: {name: knn, k: 5, state_scale: standardize}
       reuse: {name: local_linear, n_neighbors: 20}
@@ -41,7 +48,7 @@ experiment:
     - {name: knn_gaussian, k: 10, n_candidates: 4}
     - {name: gp, max_train: 300, n_candidates: 4}
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
-  labels: [casml_plus, knn_gaussian, gp, mlp_ensemble]
+  labels: [casml_plus, casml_local_linear, knn_gaussian, gp, mlp_ensemble]
 backend:
   name: gymnasium
   id: InvertedPendulum-v5

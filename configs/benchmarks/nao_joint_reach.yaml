@@ -40,7 +40,13 @@ experiment:
       dynamics: [model, oracle]
     - planner: {name: random}
   models:
-    # casml_plus: configs/planning/nao_reach_joint.yaml's learner, standardised retrieval
+    # casml_plus: issue 17's best CASML (/work/notes/casml_plus.md, docs/comparison.md)
+    - name: casml
+      retrieval: {name: knn, k: 12, state_scale: standardize}
+      reuse: {name: local_regression}
+      retention: {name: all}
+      scoring: {name: uniform}
+    # casml_local_linear: the learner the committed numbers measured (docs/benchmarks.md)
     - name: casml
       retrieval: {name: knn, k: 5, state_scale: standardize}
       reuse: {name: local_linear, n_neighbors: 30, neighborhood: state}
@@ -57,7 +63,7 @@ experiment:
     # one GP kernel for every state dimension: one fit per refit (8-10 were too slow here)
     - {name: gp, max_train: 300, n_candidates: 4, shared_kernel: true}
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
-  labels: [casml_plus, casml_paper, knn_gaussian, gp, mlp_ensemble]
+  labels: [casml_plus, casml_local_linear, casml_paper, knn_gaussian, gp, mlp_ensemble]
 backend:
   name: mujoco
   control: joint

@@ -31,8 +31,13 @@ experiment:
       dynamics: [model, oracle]
     - planner: {name: random}
   models:
-    # casml_plus: configs/planning/pendulum.yaml's learner with standardised retrieval
-    # (issue 17's local_regression reuse is not on main yet; docs/benchmarks.md)
+    # casml_plus: issue 17's best CASML (/work/notes/casml_plus.md, docs/comparison.md)
+    - name: casml
+      retrieval: {name: knn, k: 12, state_scale: standardize}
+      reuse: {name: local_regression}
+      retention: {name: all}
+      scoring: {name: uniform}
+    # casml_local_linear: the learner the committed numbers measured (docs/benchmarks.md)
     - name: casml
       retrieval: {name: knn, k: 5, state_scale: standardize}
       reuse: {name: local_linear, n_neighbors: 12}
@@ -41,7 +46,7 @@ experiment:
     - {name: knn_gaussian, k: 10, n_candidates: 4}
     - {name: gp, max_train: 300, n_candidates: 4}
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
-  labels: [casml_plus, knn_gaussian, gp, mlp_ensemble]
+  labels: [casml_plus, casml_local_linear, knn_gaussian, gp, mlp_ensemble]
 backend:
   name: gymnasium
   id: Pendulum-v1
