@@ -30,10 +30,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, cast
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from casml.experiments.base import OutputContext, UnitOutcome, WorkUnit
-from casml.experiments.compare import _LABEL, model_labels
+from casml.experiments.compare import model_labels, model_list_problems
 from casml.experiments.planning.kind import Planning
 from casml.experiments.planning.section import (
     PlanningSection,
@@ -159,9 +159,6 @@ class Benchmark(Planning):
         list of (str, str)
             Dotted paths and messages of the problems; empty when there are none.
         """
-        from casml.schemas.issues import closest, issues_from_error
-        from casml.schemas.run import model_section
-
         problems = super().check_config(config, registry)
         exp = config.experiment
         if "model" in config.model_fields_set:
@@ -172,43 +169,7 @@ class Benchmark(Planning):
                     "remove the top-level model section",
                 )
             )
-        names = registry.names("model")
-        for i, section in enumerate(exp.models):
-            name = section.get("name", "casml")
-            if name not in names:
-                close = closest(name, list(names))
-                hint = f" (did you mean {close!r}?)" if close is not None else ""
-                problems.append(
-                    (
-                        f"experiment.models.{i}.name",
-                        f"unknown model {name!r}{hint}; expected one of "
-                        + ", ".join(repr(n) for n in names),
-                    )
-                )
-                continue
-            cls = model_section(name, registry)
-            try:
-                cls.model_validate(section)
-            except ValidationError as exc:
-                for issue in issues_from_error(exc, cls):
-                    path = f"experiment.models.{i}" + (f".{issue.path}" if issue.path else "")
-                    problems.append((path, issue.message))
-        if exp.labels is not None:
-            if len(exp.labels) != len(exp.models):
-                problems.append(
-                    (
-                        "experiment.labels",
-                        f"one label per model: {len(exp.models)} models, {len(exp.labels)} labels",
-                    )
-                )
-            bad = [label for label in exp.labels if not _LABEL.match(label)]
-            if bad:
-                problems.append(
-                    (
-                        "experiment.labels",
-                        f"labels are 1 to 40 letters, digits, _ . + or -, got {bad}",
-                    )
-                )
+        problems += model_list_problems(exp.models, exp.labels, registry)
         labels = model_labels(exp.models, exp.labels)
         reserved = sorted(set(labels) & {"oracle", "none"})
         if len(set(labels)) != len(labels) or reserved:

@@ -233,6 +233,73 @@ def model_size(model: Any) -> tuple[int, int]:
     return int(n_cases), int(n_parameters)
 
 
+def model_list_problems(
+    models: Sequence[Mapping[str, Any]], labels: Sequence[str] | None, registry: Registry
+) -> list[tuple[str, str]]:
+    """The problems of an ``experiment.models`` list and its ``labels`` (compare, benchmark).
+
+    Each model section is validated by its registered model's section class;
+    labels, when given, are one per model and safe as folder names.
+
+    Parameters
+    ----------
+    models : sequence of mapping
+        The model sections (``{name: ..., **params}``).
+    labels : sequence of str or None
+        Their labels.
+    registry : casml.registry.Registry
+        Where the models are looked up.
+
+    Returns
+    -------
+    list of (str, str)
+        Dotted paths and messages; empty when the list fits.
+    """
+    from casml.schemas.issues import closest, issues_from_error
+    from casml.schemas.run import model_section
+
+    problems: list[tuple[str, str]] = []
+    names = registry.names("model")
+    for i, section in enumerate(models):
+        name = section.get("name", "casml")
+        if name not in names:
+            close = closest(name, list(names))
+            hint = f" (did you mean {close!r}?)" if close is not None else ""
+            problems.append(
+                (
+                    f"experiment.models.{i}.name",
+                    f"unknown model {name!r}{hint}; expected one of "
+                    + ", ".join(repr(n) for n in names),
+                )
+            )
+            continue
+        cls = model_section(name, registry)
+        try:
+            cls.model_validate(section)
+        except ValidationError as exc:
+            for issue in issues_from_error(exc, cls):
+                path = f"experiment.models.{i}" + (f".{issue.path}" if issue.path else "")
+                problems.append((path, issue.message))
+    if labels is not None:
+        if len(labels) != len(models):
+            problems.append(
+                (
+                    "experiment.labels",
+                    f"one label per model: {len(models)} models, {len(labels)} labels",
+                )
+            )
+        bad = [label for label in labels if not _LABEL.match(label)]
+        if bad:
+            problems.append(
+                (
+                    "experiment.labels",
+                    f"labels are 1 to 40 letters, digits, _ . + or -, starting with a letter, "
+                    f"digit or _ (a label names a folder), got {bad}",
+                )
+            )
+    return problems
+
+
 class Compare(PaperExperiment):
     """Models against each other on the same data, against the training budget."""
 
@@ -256,9 +323,6 @@ class Compare(PaperExperiment):
         list of (str, str)
             Dotted paths and messages; empty when the config fits.
         """
-        from casml.schemas.issues import issues_from_error
-        from casml.schemas.run import model_section
-
         problems = super().check_config(config, registry)
         exp = config.experiment
         if "model" in config.model_fields_set:
@@ -275,46 +339,7 @@ class Compare(PaperExperiment):
             )
         if len(set(exp.budgets)) != len(exp.budgets):
             problems.append(("experiment.budgets", f"budgets must differ, got {exp.budgets}"))
-        names = registry.names("model")
-        for i, section in enumerate(exp.models):
-            name = section.get("name", "casml")
-            if name not in names:
-                from casml.schemas.issues import closest
-
-                close = closest(name, list(names))
-                hint = f" (did you mean {close!r}?)" if close is not None else ""
-                problems.append(
-                    (
-                        f"experiment.models.{i}.name",
-                        f"unknown model {name!r}{hint}; expected one of "
-                        + ", ".join(repr(n) for n in names),
-                    )
-                )
-                continue
-            cls = model_section(name, registry)
-            try:
-                cls.model_validate(section)
-            except ValidationError as exc:
-                for issue in issues_from_error(exc, cls):
-                    path = f"experiment.models.{i}" + (f".{issue.path}" if issue.path else "")
-                    problems.append((path, issue.message))
-        if exp.labels is not None:
-            if len(exp.labels) != len(exp.models):
-                problems.append(
-                    (
-                        "experiment.labels",
-                        f"one label per model: {len(exp.models)} models, {len(exp.labels)} labels",
-                    )
-                )
-            bad = [label for label in exp.labels if not _LABEL.match(label)]
-            if bad:
-                problems.append(
-                    (
-                        "experiment.labels",
-                        f"labels are 1 to 40 letters, digits, _ . + or -, starting with a letter, "
-                        f"digit or _ (a label names a folder), got {bad}",
-                    )
-                )
+        problems += model_list_problems(exp.models, exp.labels, registry)
         labels = model_labels(exp.models, exp.labels)
         if len(set(labels)) != len(labels):
             problems.append(("experiment.labels", f"labels must differ, got {labels}"))
