@@ -11,7 +11,7 @@ from typing import Any
 
 from casml.experiments.base import WorkUnit
 
-__all__ = ["PLANNED_BYTES_LIMIT", "planned_bytes"]
+__all__ = ["PLANNED_BYTES_LIMIT", "backend_class", "planned_bytes"]
 
 PLANNED_BYTES_LIMIT = 32 * 2**30
 """Most bytes of trajectory states a run may plan (32 GiB; :func:`planned_bytes`).
@@ -125,6 +125,32 @@ def _human(n: float) -> str:
     return f"{n:,.0f} bytes" if i == 0 else f"{n:,.1f} {units[i]}"
 
 
+def backend_class(resolved: Mapping[str, Any], registry: Any) -> Any:
+    """The class of the config's backend, or None (no backend section, or not importable).
+
+    An unavailable simulator is reported when the backend is built; before
+    that, the run only asks the class what it declares.
+
+    Parameters
+    ----------
+    resolved : mapping
+        The resolved run config.
+    registry : casml.registry.Registry
+        Where the backend name is looked up.
+
+    Returns
+    -------
+    type or None
+    """
+    name = (resolved.get("backend") or {}).get("name")
+    if name is None:
+        return None
+    try:
+        return registry.load("backend", name, "backend.name")
+    except Exception:
+        return None
+
+
 def _check_planned_size(
     resolved: Mapping[str, Any],
     units: Sequence[WorkUnit] | None,
@@ -137,14 +163,9 @@ def _check_planned_size(
     huge policy is refused before the kind makes its actions) and after it.
     """
     state_dim = None
-    backend = (resolved.get("backend") or {}).get("name")
-    if backend is not None:
-        try:
-            declared = getattr(registry.load("backend", backend, "backend.name"), "state_dim", None)
-        except Exception:  # an unavailable simulator is reported when the backend is built
-            declared = None
-        if isinstance(declared, int) and not isinstance(declared, bool) and declared > 0:
-            state_dim = declared
+    declared = getattr(backend_class(resolved, registry), "state_dim", None)
+    if isinstance(declared, int) and not isinstance(declared, bool) and declared > 0:
+        state_dim = declared
     kind = registry.load("experiment", resolved["experiment"]["kind"], "experiment.kind")
     total, formula = planned_bytes(
         resolved, None if units is None else len(units), inputs, state_dim, kind=kind

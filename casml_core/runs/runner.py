@@ -38,7 +38,7 @@ from casml.errors import CasmlError
 from casml.experiments.base import ExperimentKind, OutputContext, WorkUnit
 from casml.reports.summaries import summarize
 from casml.runs.executor import PluginSpec, execute, uses_processes
-from casml.runs.plan_size import _check_planned_size
+from casml.runs.plan_size import _check_planned_size, backend_class
 from casml.runs.reporting import write_csvs, write_results
 from casml.runs.storage import UnitStore
 from casml.utils.hashing import config_hash
@@ -501,14 +501,7 @@ def _arm_links(resolved: Mapping[str, Any], registry: Any, space: Any) -> Any:
     A backend class with ``link_points_for(space)`` (the Nao arm's) says
     whether its states fix a pose; other runs record no links.
     """
-    name = (resolved.get("backend") or {}).get("name")
-    if name is None:
-        return None
-    try:
-        cls = registry.load("backend", name, "backend.name")
-    except Exception:  # an unavailable simulator is reported when the backend is built
-        return None
-    link_points_for = getattr(cls, "link_points_for", None)
+    link_points_for = getattr(backend_class(resolved, registry), "link_points_for", None)
     return link_points_for(space) if callable(link_points_for) else None
 
 
