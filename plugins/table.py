@@ -28,6 +28,7 @@ BUILTINS: tuple[tuple[str, str, str], ...] = (
     ("reuse", "cosine", f"{_STRATEGIES}.reuse:CosineReuse"),
     ("reuse", "local_linear", f"{_STRATEGIES}.local_reuse:LocalLinearReuse"),
     ("reuse", "local_regression", f"{_STRATEGIES}.local_regression:LocalRegressionReuse"),
+    ("reuse", "auto", f"{_STRATEGIES}.auto_reuse:AutoReuse"),
     ("retention", "casml", f"{_STRATEGIES}.retention:CASMLRetention"),
     ("retention", "all", f"{_STRATEGIES}.retention:KeepAllRetention"),
     ("revision", "competence", f"{_STRATEGIES}.revision:CompetenceRevision"),

@@ -35,6 +35,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 from typing_extensions import TypeAliasType
 
+from casml.learner.presets import DEFAULT_PRESET, PRESETS, apply_preset, preset_sections
 from casml.learner.strategies import STRATEGY_KINDS, Strategy
 from casml.registry import registry_of
 from casml.schemas.sections import (
@@ -88,11 +89,9 @@ def _summary(obj: object) -> str:
 
 
 def default_strategy_names() -> dict[str, str]:
-    """The strategy of each kind a model section defaults to: ``casml.CASML``'s defaults."""
-    from casml.learner.model import CASML
-
-    parameters = inspect.signature(CASML.__init__).parameters
-    return {kind: parameters[kind].default for kind in STRATEGY_KINDS}
+    """The strategy of each kind a model section defaults to: the default preset's."""
+    sections = preset_sections(DEFAULT_PRESET)
+    return {kind: sections[kind]["name"] for kind in STRATEGY_KINDS}
 
 
 def _strict_fields(params: type[BaseModel]) -> dict[str, Any]:
@@ -154,12 +153,30 @@ def strategy_section(kind: str, cls: type[Strategy], plugin: str = "casml") -> t
 
 
 class CASMLModelSection(Section):
-    """Base of the ``casml`` model's section: ``revision: null`` is left out of its dump.
+    """Base of the ``casml`` model's section: the preset applied, ``revision: null`` left out.
 
-    So a config without revision dumps (and hashes: a run folder's
-    ``config_hash``) exactly as before the revision kind existed, and a
-    resumed run of an older config finds its units.
+    ``preset`` (default ``default``) gives every strategy section the config
+    leaves out; a section without ``name`` changes the preset's parameters
+    (:func:`casml.learner.presets.apply_preset`).  The dump holds every
+    section and no ``preset``, so it rebuilds the same model under any preset.
+    ``revision: null`` is left out of the dump, so a config without revision
+    dumps (and hashes: a run folder's ``config_hash``) exactly as before the
+    revision kind existed, and a resumed run of an older config finds its units.
     """
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        preset = data.get("preset", DEFAULT_PRESET)
+        if not isinstance(preset, str) or preset not in PRESETS:
+            return data  # the preset field reports it
+        sections = preset_sections(preset)
+        return {
+            **data,
+            **{kind: apply_preset(kind, data.get(kind), sections) for kind in STRATEGY_KINDS},
+        }
 
     @model_serializer(mode="wrap")
     def _no_revision(self, handler: SerializerFunctionWrapHandler) -> Any:
@@ -197,7 +214,21 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
         If a strategy's ``Params`` model has a field called ``name``.
     """
     defaults = default_strategy_names()
-    fields: dict[str, Any] = {}
+    fields: dict[str, Any] = {
+        "preset": (
+            Literal[tuple(PRESETS)],
+            Field(
+                DEFAULT_PRESET,
+                exclude=True,
+                description="The settings of the strategy sections left out: 'default' (any "
+                "robot, no number in the robot's units: knn k 12 on standardised states, "
+                "local_regression reuse, retention all, uniform scoring) or 'paper' (the "
+                "paper's Figure-4 model, metres: radius 1 mm, cosine rho 0.97, tau 5 mm, sigma "
+                "1 mm, a 2-state HMM). A section with a name replaces the preset's, one "
+                "without changes its parameters.",
+            ),
+        )
+    }
     for kind in STRATEGY_KINDS:
         members = {
             e.name: strategy_section(kind, e.load(), e.plugin) for e in registry.entries(kind)
@@ -209,7 +240,7 @@ def build_model_config(registry: Registry) -> type[BaseModel]:
                 default_factory=members[default],
                 description=f"The {kind} strategy: {{name: ..., ...parameters}}, one of "
                 + ", ".join(repr(n) for n in members)
-                + f"; default {default!r} with its default parameters.",
+                + "; default: the preset's.",
             ),
         )
     revisions = {

@@ -17,7 +17,9 @@ from sklearn.utils.validation import check_is_fitted
 
 from casml.errors import ConfigError, ConfigIssue
 from casml.learner.case_base import CaseBase
+from casml.learner.distances import FitData, is_relative
 from casml.learner.episodes import ObservedEpisodes
+from casml.learner.presets import DEFAULT_PRESET, apply_preset, preset_sections
 from casml.learner.strategies import (
     ALL_STRATEGY_KINDS,
     STRATEGY_KINDS,
@@ -53,22 +55,41 @@ class CASML(BaseEstimator):
     section (``{"name": "radius", "radius": 0.001}``) or a strategy object;
     it is resolved and validated on the first :meth:`fit` or :meth:`observe`,
     so :func:`sklearn.base.clone` and ``set_params`` work as for any
-    estimator.  The defaults are the paper's Figure-4 settings.
+    estimator.  A strategy left out (None) is the ``preset``'s; a mapping
+    without ``name`` changes the preset's parameters (``retrieval={"k": 20}``).
+
+    The default preset works on any robot with no number in the robot's
+    units: the 12 nearest cases in standardised states, each adapted to the
+    query by a local regression and widened into a Gaussian kernel by the case
+    base's leave-one-out residuals, every experience kept, equal weights
+    (``casml_plus`` in docs/comparison.md).  The paper's Figure-4 model, in
+    metres for the Nao arm, is :meth:`paper` (``preset="paper"``).  A distance
+    parameter may be relative to the data (``radius="2 nn"``,
+    :mod:`casml.learner.distances`); :meth:`fit` resolves it.
 
     Parameters
     ----------
-    retrieval : str, mapping or Strategy, default="radius"
-        Finds cases near a state: ``radius`` (radius 1 mm) or ``knn``.
-    reuse : str, mapping or Strategy, default="cosine"
-        Keeps cases with similar actions: ``cosine`` (rho 0.97).
-    retention : str, mapping or Strategy, default="casml"
-        Decides what to keep: ``casml`` (tau 5 mm, sigma 1 mm).
-    scoring : str, mapping or Strategy, default="hmm"
-        Weighs candidates: ``hmm`` (2 states, full covariances).
+    retrieval : None, str, mapping or Strategy, default=None
+        Finds cases near a state: ``knn`` or ``radius``.  None: the preset's
+        (``default``: ``{"name": "knn", "k": 12, "state_scale": "standardize"}``;
+        ``paper``: ``{"name": "radius", "radius": 0.001}``).
+    reuse : None, str, mapping or Strategy, default=None
+        Keeps (and adapts) the cases with similar actions: ``local_regression``,
+        ``cosine``, ``local_linear`` or ``auto`` (chosen from the action type
+        at fit).  None: the preset's (``local_regression``; ``paper``:
+        ``cosine`` with rho 0.97).
+    retention : None, str, mapping or Strategy, default=None
+        Decides what to keep: ``all`` or ``casml``.  None: the preset's
+        (``all``; ``paper``: ``casml`` with tau 5 mm and sigma 1 mm).
+    scoring : None, str, mapping or Strategy, default=None
+        Weighs candidates: ``uniform``, ``hmm``, ...  None: the preset's
+        (``uniform``; ``paper``: ``hmm`` with 2 states).
     revision : None, str, mapping, Strategy or list of them, default=None
         Revises the case base after retention, once per learned batch
         (``competence``, ``merge``, ``replace``; ``docs/revision.md``); a list
         runs its strategies in order.  None: no revision, the paper's learner.
+    preset : {"default", "paper"}, default="default"
+        The settings of the strategies left out (:mod:`casml.learner.presets`).
     random_state : int, default=0
         Seed of every random choice made while fitting (the HMM's mixture
         initialisation).  Sampling takes its own ``rng`` argument.
@@ -92,6 +113,11 @@ class CASML(BaseEstimator):
         Experiences observed (retained or not).
     n_revisions_ : int
         Revisions run (batches revised); 0 without a revision strategy.
+    distances_ : dict of str to float
+        The absolute value of every distance given relative to the data,
+        ``{"retrieval.radius": 0.021, ...}``, resolved by :meth:`fit`; empty
+        when none is relative.  ``retrieval_`` and the other fitted
+        strategies hold these values (and ``reuse_`` the choice of ``auto``).
     state_dim_, action_dim_ : int
         Dimensions fixed by the first experience.
 
@@ -104,7 +130,7 @@ class CASML(BaseEstimator):
     >>> import numpy as np, casml
     >>> actions = np.full((20, 3), 0.002)
     >>> states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
-    >>> model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(
+    >>> model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(
     ...     [casml.Trajectory(states, actions)])
     >>> model.successors(states[3], actions[3]).states.round(3)
     array([[0.008, 0.008, 0.008]])
@@ -115,11 +141,12 @@ class CASML(BaseEstimator):
     def __init__(
         self,
         *,
-        retrieval: Any = "radius",
-        reuse: Any = "cosine",
-        retention: Any = "casml",
-        scoring: Any = "hmm",
+        retrieval: Any = None,
+        reuse: Any = None,
+        retention: Any = None,
+        scoring: Any = None,
         revision: Any = None,
+        preset: str = DEFAULT_PRESET,
         random_state: int = 0,
         brute_force_threshold: int = 16384,
         registry: Any = None,
@@ -132,11 +159,39 @@ class CASML(BaseEstimator):
             # at its default, the class attribute answers: a subclass whose __init__
             # predates the parameter (and clone or get_params on it) sees no new attribute
             self.revision = revision
+        self.preset = preset
         self.random_state = random_state
         self.brute_force_threshold = brute_force_threshold
         self.registry = registry
 
     # -- construction ------------------------------------------------------------
+    @classmethod
+    def paper(cls, **kwargs: Any) -> CASML:
+        """The paper's Figure-4 model: ``CASML(preset="paper", **kwargs)``.
+
+        Radius retrieval (1 mm), cosine reuse (rho 0.97), the paper's
+        retention (tau 5 mm, sigma 1 mm) and a 2-state HMM scorer: distances
+        in metres, for the Nao arm's hand positions.
+
+        Parameters
+        ----------
+        **kwargs
+            Further constructor arguments; a strategy given replaces (or,
+            a mapping without ``name``, changes) the paper's.
+
+        Returns
+        -------
+        CASML
+            An unfitted model.
+
+        Examples
+        --------
+        >>> import casml
+        >>> casml.CASML.paper(retrieval={"radius": 0.015}).get_config()["retrieval"]
+        {'name': 'radius', 'radius': 0.015}
+        """
+        return cls(preset="paper", **kwargs)
+
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | BaseModel, **kwargs: Any) -> CASML:
         """Build a model from the ``model`` section of a run config.
@@ -144,8 +199,9 @@ class CASML(BaseEstimator):
         Parameters
         ----------
         config : mapping or pydantic model
-            ``{retrieval: {name, ...}, reuse: ..., retention: ..., scoring: ...,
-            revision: ...}``; missing sections take the defaults (no revision).
+            ``{preset: ..., retrieval: {name, ...}, reuse: ..., retention: ...,
+            scoring: ..., revision: ...}``; missing sections take the preset's
+            (``default`` unless ``preset`` says otherwise; no revision).
         **kwargs
             Further constructor arguments (``random_state``, ``registry``, ...).
         """
@@ -161,14 +217,14 @@ class CASML(BaseEstimator):
                     )
                 ]
             )
-        unknown = set(config) - set(ALL_STRATEGY_KINDS)
+        unknown = set(config) - {*ALL_STRATEGY_KINDS, "preset"}
         if unknown:
             raise ConfigError(
                 [
                     ConfigIssue(
                         f"model.{k}",
-                        "unknown section; expected retrieval, reuse, retention, scoring or "
-                        "revision",
+                        "unknown section; expected preset, retrieval, reuse, retention, "
+                        "scoring or revision",
                     )
                     for k in sorted(unknown)
                 ]
@@ -197,9 +253,13 @@ class CASML(BaseEstimator):
                 ]
             )
         built: dict[str, Strategy] = {}
+        try:
+            sections = preset_sections(getattr(self, "preset", DEFAULT_PRESET), prefix + "preset")
+        except ConfigError as exc:
+            raise ConfigError(exc.errors) from None
         for kind in STRATEGY_KINDS:
             try:
-                spec = getattr(self, kind)
+                spec = apply_preset(kind, getattr(self, kind), sections)
                 built[kind] = registry.create_strategy(kind, spec, path=prefix + kind)
             except ConfigError as exc:
                 issues.extend(exc.errors)
@@ -260,7 +320,59 @@ class CASML(BaseEstimator):
         self.episodes_ = ObservedEpisodes(state_dim)  # every observed state, for the scorer
         self._scorer_stale = True
         self.n_revisions_ = 0
+        self.distances_: dict[str, float] = {}
         self._pending = None if self.revision_ is None else _PendingBatch(state_dim, action_dim)
+
+    def _data_dependent(self) -> list[str]:
+        """The kinds whose strategy :meth:`fit` must resolve from the data, in order."""
+        kinds = []
+        for kind in (*STRATEGY_KINDS, "revision"):
+            strategy = getattr(self, kind + "_", None)
+            steps = getattr(strategy, "steps", (strategy,))
+            for step in steps:
+                if step is None:
+                    continue
+                params = getattr(step, "params", None)
+                relative = any(is_relative(getattr(params, n, None)) for n in step.distances)
+                if relative or callable(getattr(step, "choose", None)):
+                    kinds.append(kind)
+                    break
+        return kinds
+
+    def _resolve_for_data(self, data: FitData, kinds: list[str]) -> None:
+        """Replace the strategies of ``kinds`` by their forms for this data.
+
+        A strategy with ``choose(data)`` (``reuse: auto``) becomes the
+        strategy of the section it chooses; every relative distance becomes
+        absolute (``distances_``).  Validated before anything is assigned.
+        """
+        from casml.registry import builtin_registry
+
+        registry = self.registry if self.registry is not None else builtin_registry()
+        resolved: dict[str, Any] = {}
+        distances: dict[str, float] = {}
+
+        def one(strategy: Any, kind: str, path: str) -> Any:
+            choose = getattr(strategy, "choose", None)
+            if callable(choose):
+                strategy = registry.create_strategy(kind, choose(data), path=path)
+            strategy, values = strategy.resolved(data)
+            distances.update({path + key[len(kind) :]: v for key, v in values.items()})
+            return strategy
+
+        for kind in kinds:
+            strategy = getattr(self, kind + "_")
+            if isinstance(strategy, RevisionSequence):
+                steps = [one(s, kind, f"{kind}[{i}]") for i, s in enumerate(strategy.steps)]
+                resolved[kind] = RevisionSequence(steps)
+            else:
+                resolved[kind] = one(strategy, kind, kind)
+            check = getattr(resolved[kind], "validate_dimensions", None)
+            if check is not None:
+                check(self.state_dim_, self.action_dim_)
+        for kind, strategy in resolved.items():
+            setattr(self, kind + "_", strategy)
+        self.distances_ = distances
 
     # -- learning ------------------------------------------------------------------
     def fit(self, trajectories: Iterable[Trajectory]) -> CASML:
@@ -301,10 +413,21 @@ class CASML(BaseEstimator):
                     f"({episodes[0].state_dim}, {episodes[0].action_dim})"
                 )
         self._initialize(episodes[0].state_dim, episodes[0].action_dim)
+        kinds = self._data_dependent()
+        if self.case_base_.state_scale_pending or kinds:
+            every = np.concatenate([episode.states for episode in episodes])
+        if kinds:
+            # relative distances and chosen strategies are resolved from all the fit's
+            # data, once, before any of it is learned
+            data = FitData(
+                states=every,
+                actions=np.concatenate([episode.actions for episode in episodes]),
+                deltas=np.concatenate([np.diff(episode.states, axis=0) for episode in episodes]),
+            )
+            self._resolve_for_data(data, kinds)
         if self.case_base_.state_scale_pending:
             # a scale estimated from the data ("standardize") is fixed from every state
             # of the fit before any is learned, so retention sees the final distances
-            every = np.concatenate([episode.states for episode in episodes])
             self._update_state_scale(final=True, states=every)
         for episode in episodes:
             self._learn_episode(episode.states, episode.actions)
@@ -363,6 +486,20 @@ class CASML(BaseEstimator):
             )
         if first:
             self._initialize(len(s), len(a))
+            kinds = self._data_dependent()
+            if kinds:
+                del self.case_base_  # unfitted again: the next call starts over
+                raise ConfigError(
+                    [
+                        ConfigIssue(
+                            kind,
+                            "relative to the data (a relative distance, or reuse 'auto'), "
+                            "which fit(trajectories) resolves from its data: call fit before "
+                            "observe, or give absolute values",
+                        )
+                        for kind in kinds
+                    ]
+                )
         starts = first or (not continues if new_episode is None else bool(new_episode))
         if starts:
             if self._pending is not None and len(self._pending):

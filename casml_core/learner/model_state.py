@@ -89,6 +89,9 @@ def casml_state(model: CASML) -> tuple[dict[str, Any], dict[str, NDArray]]:
         "state_scale_pending": bool(cb.state_scale_pending),
         "state_scale_count": cb.scale_count,
         "strategies": strategy_meta,
+        # the absolute values of the distances given relative to the data (the strategies
+        # above hold them); left out when none is, so older files read the same
+        **({"distances": dict(model.distances_)} if getattr(model, "distances_", None) else {}),
         **(
             {"n_revisions": int(model.n_revisions_)}
             if getattr(model, "revision_", None) is not None
@@ -215,6 +218,13 @@ def casml_from_state(model_class: type[CASML], state: SavedState) -> CASML:
     )
     model.episodes_ = ObservedEpisodes.from_arrays(observed, lengths)
     model.n_observations_ = n_obs_exp
+    distances = state.meta.get("distances", {})
+    if not isinstance(distances, dict) or not all(
+        isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
+        for k, v in distances.items()
+    ):
+        raise state.error("state.distances", f"expected a mapping of names to numbers, got {distances!r}")
+    model.distances_ = {k: float(v) for k, v in distances.items()}
     model._scorer_stale = strategy_meta.get("scoring") is None
     _restore_revision(model, state, n)
     return model

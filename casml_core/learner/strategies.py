@@ -17,11 +17,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from casml.errors import ConfigError
+from casml.errors import ConfigError, ConfigIssue
+from casml.learner.distances import FitData, is_relative, resolve_distance
 from casml.utils.validation import issues_from_validation_error, numbers_only
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
+    from collections.abc import Callable, Mapping
 
     from casml.learner.case_base import CaseBase
 
@@ -91,6 +92,9 @@ class Strategy:
     kind: ClassVar[str] = ""
     name: ClassVar[str] = ""
     Params: ClassVar[type[Params]] = Params
+    distances: ClassVar[Mapping[str, str]] = {}
+    """The parameters that are distances (:data:`casml.learner.distances.Distance`), each
+    with what it compares: ``"states"`` or ``"state_changes"``."""
 
     def __init__(self, params: BaseModel | None = None, /, **kwargs: Any) -> None:
         if params is not None and kwargs:
@@ -134,6 +138,70 @@ class Strategy:
     def get_config(self) -> dict[str, Any]:
         """The config section that rebuilds this strategy: ``{"name": ..., **params}``."""
         return {"name": self.name, **self.params.model_dump()}
+
+    def distance_scale(self, states: NDArray) -> NDArray | None:
+        """The per-dimension divisor of states before this strategy measures distances.
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_observations, state_dim)
+            The fit's states.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,) or None
+            None (the default): distances in state units.
+        """
+        return None
+
+    def resolved(self, data: FitData) -> tuple[Strategy, dict[str, float]]:
+        """This strategy for one fit's data: every relative distance made absolute.
+
+        Called by :meth:`casml.CASML.fit` once, before anything is learned.
+
+        Parameters
+        ----------
+        data : casml.learner.distances.FitData
+            Every state, action and state change of the fit.
+
+        Returns
+        -------
+        strategy : Strategy
+            ``self`` when no parameter is relative, else a new strategy of
+            the same class with absolute values.
+        values : dict of str to float
+            ``{"<kind>.<parameter>": absolute value}`` of each resolved one.
+
+        Raises
+        ------
+        casml.ConfigError
+            Naming ``<kind>.<parameter>`` when a distance resolves to a value
+            its parameter refuses (0 for a radius, on data that does not vary).
+        """
+        relative = {n: c for n, c in self.distances.items() if is_relative(getattr(self.params, n))}
+        if not relative:
+            return self, {}
+        scale = self.distance_scale(data.states)
+        values = {
+            n: resolve_distance(getattr(self.params, n), data, c, scale=scale)  # type: ignore[arg-type]
+            for n, c in relative.items()
+        }
+        try:
+            strategy = type(self)(**{**self.params.model_dump(), **values})
+        except ConfigError as exc:
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        issue.path,
+                        f"{issue.message}: the relative distance "
+                        f"'{getattr(self.params, issue.path.rpartition('.')[2], '')}' resolves "
+                        f"to {values.get(issue.path.rpartition('.')[2], float('nan')):g} on "
+                        "this data (its vectors do not vary); give an absolute value",
+                    )
+                    for issue in exc.errors
+                ]
+            ) from None
+        return strategy, {f"{self.kind}.{n}": v for n, v in values.items()}
 
     def __eq__(self, other: object) -> bool:
         return type(other) is type(self) and other.params == self.params  # type: ignore[attr-defined]

@@ -78,9 +78,11 @@ def _strategy_checks(tags: StrategyTags) -> Iterator[tuple[str, _StrategyCheck]]
     yield "check_params_frozen", plain(_check_params_frozen)
     yield "check_unknown_parameter_rejected", plain(_check_unknown_parameter_rejected)
     yield "check_value_semantics", plain(_check_value_semantics)
-    yield "check_protocol", plain(_check_protocol)
     yield "check_get_config_round_trip", plain(_check_get_config_round_trip)
     yield "check_in_model", plain(_check_in_model)
+    if tags.chosen_at_fit:  # replaced by the strategy it chooses: no protocol of its own
+        return
+    yield "check_protocol", plain(_check_protocol)
     if tags.kind == "retrieval":
         yield "check_retrieve_output", _check_retrieve_output
     if tags.retrieve_batch:

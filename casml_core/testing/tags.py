@@ -49,6 +49,10 @@ class StrategyTags:
     batch_scoring : bool, default=False
         A scorer whose ``log_likelihood`` takes ``query_index`` (the ``Scorer``
         protocol requires it; the learner's batch path passes it).
+    chosen_at_fit : bool, default=False
+        A strategy with ``choose(data)``, which ``CASML.fit`` replaces by the
+        strategy of the section it chooses (``reuse: auto``): only the checks
+        of its parameters and of a model with it run, not its kind's protocol.
     """
 
     kind: str
@@ -58,6 +62,7 @@ class StrategyTags:
     adapt: bool = False
     adapt_at: bool = False
     batch_scoring: bool = False
+    chosen_at_fit: bool = False
 
 
 def strategy_tags(strategy_cls: type[Strategy]) -> StrategyTags:
@@ -105,6 +110,7 @@ def strategy_tags(strategy_cls: type[Strategy]) -> StrategyTags:
         adapt=kind == "reuse" and has("adapt"),
         adapt_at=kind == "reuse" and has("adapt_at"),
         batch_scoring=batch_scoring,
+        chosen_at_fit=has("choose"),
     )
 
 

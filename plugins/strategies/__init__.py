@@ -1,7 +1,8 @@
 """The CASML learner's built-in strategies: one module per concept.
 
 ``retrieval`` (radius, knn), ``reuse`` (cosine), ``local_reuse``
-(local_linear), ``local_regression`` (local_regression), ``retention``
+(local_linear), ``local_regression`` (local_regression), ``auto_reuse``
+(auto: one of them chosen from the action type at fit), ``retention``
 (casml, all), ``revision`` (competence, merge,
 replace), ``hmm_scoring`` (the paper's HMM scorer) and ``scorers`` (uniform,
 delta_kde, hmm_joint).  Each registers through :data:`casml.plugins.table.BUILTINS`.
@@ -9,6 +10,7 @@ delta_kde, hmm_joint).  Each registers through :data:`casml.plugins.table.BUILTI
 
 from __future__ import annotations
 
+from casml.plugins.strategies.auto_reuse import AutoReuse
 from casml.plugins.strategies.hmm_scoring import HMMScorer
 from casml.plugins.strategies.local_regression import LocalRegressionReuse
 from casml.plugins.strategies.local_reuse import LocalLinearReuse
@@ -26,6 +28,7 @@ from casml.registry import load_target
 
 __all__ = [
     "BUILTIN_REVISIONS",
+    "AutoReuse",
     "BUILTIN_STRATEGIES",
     "CASMLRetention",
     "CompetenceRevision",

@@ -10,6 +10,7 @@ from pydantic import Field
 
 from casml.learner import strategies
 from casml.learner.case_base import CaseBase
+from casml.learner.distances import Distance
 from casml.learner.strategies import Strategy
 
 __all__ = ["CASMLRetention", "KeepAllRetention"]
@@ -42,29 +43,34 @@ class CASMLRetention(Strategy):
         The fields of ``CASMLRetention.Params``, validated at construction; an
         invalid value raises ``casml.ConfigError`` naming ``retention.<field>``.
 
-        tau : float, default=0.005
-            State-distance threshold in metres, >= 0.
-        sigma : float, default=0.001
-            Transition-error threshold in metres, >= 0.
+        tau : float or relative distance, default=0.005
+            State-distance threshold, >= 0: absolute in state units (metres
+            for the Nao arm), or relative to the fitted states
+            (:data:`casml.learner.distances.Distance`, e.g. ``"1 nn"``).
+        sigma : float or relative distance, default=0.001
+            Transition-error threshold, >= 0: absolute in state units, or
+            relative to the fitted state changes (e.g. ``"0.2 sd"``).
     """
 
     kind = "retention"
     name = "casml"
+    distances = {"tau": "states", "sigma": "state_changes"}
 
     class Params(strategies.Params):
-        tau: float = Field(
+        tau: Distance = Field(
             0.005,
-            ge=0,
-            allow_inf_nan=False,
             description="Distance within which the nearest reused case counts as the same "
-            "state, absolute: in state units (metres for the Nao arm; >= 0).",
+            "state (>= 0): a number is absolute, in state units (metres for the Nao arm; the "
+            "paper's 5 mm is 0.005); '1 nn' or {relative: 1, statistic: nn} is relative to the "
+            "observed states, resolved once by fit.",
         )
-        sigma: float = Field(
+        sigma: Distance = Field(
             0.001,
-            ge=0,
-            allow_inf_nan=False,
             description="Error within which a reused case's state change predicts the new "
-            "one, absolute: in state units (metres for the Nao arm; >= 0).",
+            "one (>= 0): a number is absolute, in state units (metres for the Nao arm; the "
+            "paper's 1 mm is 0.001); '0.2 sd' or {relative: 0.2} is relative to the observed "
+            "state changes (their root-mean-square distance from their mean), resolved once "
+            "by fit.",
         )
 
     params: Params  # the model above, so that type checkers know its fields

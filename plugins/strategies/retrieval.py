@@ -36,6 +36,7 @@ from pydantic import Field, SerializerFunctionWrapHandler, field_validator, mode
 from casml.errors import ConfigError, ConfigIssue
 from casml.learner import strategies
 from casml.learner.case_base import CaseBase
+from casml.learner.distances import PositiveDistance
 from casml.learner.strategies import Strategy
 
 __all__ = ["MAX_SCALE", "MIN_SCALE", "KNNRetrieval", "RadiusRetrieval"]
@@ -138,6 +139,22 @@ class _ScaledRetrieval(Strategy):
                 ]
             )
 
+    def distance_scale(self, states: NDArray) -> NDArray | None:
+        """The divisor of states before distances are measured (:meth:`state_scale_for`).
+
+        Parameters
+        ----------
+        states : ndarray of shape (n_observations, state_dim)
+            The fit's states.
+
+        Returns
+        -------
+        ndarray of shape (state_dim,) or None
+            As :meth:`state_scale_for`: a relative radius is resolved in
+            the scaled units.
+        """
+        return self.state_scale_for(states)
+
     @property
     def state_scale_needs_data(self) -> bool:
         """Whether the scale is estimated from the observed states (``"standardize"``)."""
@@ -186,10 +203,13 @@ class RadiusRetrieval(_ScaledRetrieval):
         The fields of ``RadiusRetrieval.Params``, validated at construction; an
         invalid value raises ``casml.ConfigError`` naming ``retrieval.<field>``.
 
-        radius : float, default=0.001
-            Euclidean radius in state units (metres for the Nao arm), or in
-            the scaled units with a ``state_scale``; > 0.  The paper uses 1 mm
-            (Figure 4) and 15 mm (Figures 6-7).
+        radius : float or relative distance, default=0.001
+            Euclidean radius, > 0: absolute, in state units (metres for the
+            Nao arm), or in the scaled units with a ``state_scale``; or
+            relative to the data (:data:`casml.learner.distances.Distance`,
+            e.g. ``"2 nn"``: twice the median distance between a state and
+            its nearest observed neighbour), resolved by ``fit``.  The
+            paper uses 1 mm (Figure 4) and 15 mm (Figures 6-7).
         state_scale : None, "standardize" or list of float, default=None
             Divides each state dimension before distances are measured (see
             :mod:`casml.plugins.strategies.retrieval`).
@@ -203,15 +223,18 @@ class RadiusRetrieval(_ScaledRetrieval):
 
     kind = "retrieval"
     name = "radius"
+    distances = {"radius": "states"}
 
     class Params(_StateScaleParams):
-        radius: float = Field(
+        radius: PositiveDistance = Field(
             0.001,
-            gt=0,
-            allow_inf_nan=False,
-            description="Retrieval radius, absolute: in state units (metres for the Nao arm); "
-            "relative with state_scale 'standardize' (standard deviations of the observed "
-            "states) or in the units of a state_scale list (> 0).",
+            description="Retrieval radius (> 0). A number is absolute: in state units (metres "
+            "for the Nao arm; the paper's 1 mm is 0.001), in standard deviations of each state "
+            "dimension with state_scale 'standardize', or in the units of a state_scale list. "
+            "Relative to the fitted data: '2 nn' (twice the median nearest-neighbour distance "
+            "of the observed states), '0.1 sd' (a tenth of their root-mean-square distance "
+            "from their mean) or {relative: 2, statistic: nn, quantile: 0.9}; measured after "
+            "state_scale, resolved once by fit.",
         )
         state_scale: StateScale = Field(None, description=_STATE_SCALE_DESCRIPTION)
         fallback_k: int | None = Field(

@@ -10,6 +10,7 @@ from pydantic import Field, model_validator
 
 from casml.learner import strategies
 from casml.learner.case_base import CaseBase
+from casml.learner.distances import Distance
 from casml.learner.strategies import CaseEdit, Experiences, RevisionContext, Strategy
 from casml.plugins.strategies.revision.common import _PAIR_BLOCK, _check_array, _row_norms
 
@@ -64,9 +65,10 @@ class CompetenceRevision(Strategy):
             At least one of ``max_cases`` and ``fraction`` must be set.
         low_water : float, default=0.9
             Fraction of the budget a deletion brings the case base down to, in (0, 1].
-        tolerance : float, default=0.001
-            Largest prediction error (state units, metres for the Nao arm)
-            of a case that solves a problem, >= 0.
+        tolerance : float or relative distance, default=0.001
+            Largest prediction error of a case that solves a problem, >= 0:
+            absolute in state units (metres for the Nao arm), or relative to
+            the fitted state changes (:data:`casml.learner.distances.Distance`).
         max_problems : int, default=10000
             Size of the reservoir of problems (>= 1).
         rounds : int, default=4
@@ -79,6 +81,7 @@ class CompetenceRevision(Strategy):
 
     kind = "revision"
     name = "competence"
+    distances = {"tolerance": "state_changes"}
 
     class Params(strategies.Params):
         max_cases: int | None = Field(
@@ -100,12 +103,11 @@ class CompetenceRevision(Strategy):
             description="Fraction of the budget a deletion brings the case base down to, "
             "in (0, 1] (hysteresis).",
         )
-        tolerance: float = Field(
+        tolerance: Distance = Field(
             0.001,
-            ge=0,
-            allow_inf_nan=False,
-            description="Largest prediction error (state units: metres for the Nao arm) of a "
-            "case that solves a problem (>= 0).",
+            description="Largest prediction error of a case that solves a problem (>= 0): a "
+            "number is absolute, in state units (metres for the Nao arm); '0.2 sd' or "
+            "{relative: ...} is relative to the observed state changes, resolved once by fit.",
         )
         max_problems: int = Field(
             10_000,

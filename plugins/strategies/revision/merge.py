@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 
 from casml.learner import strategies
 from casml.learner.case_base import CaseBase
+from casml.learner.distances import Distance
 from casml.learner.strategies import CaseEdit, Experiences, RevisionContext, Strategy
 from casml.plugins.strategies.revision.common import _check_array, _row_norms
 
@@ -122,13 +123,15 @@ class MergeRevision(_PerCaseState):
         The fields of ``MergeRevision.Params``; an invalid value raises
         ``casml.ConfigError`` naming ``revision.<field>``.
 
-        radius : float, default=0.001
-            Largest distance between the states of near-duplicates (state
-            units, metres for the Nao arm), >= 0.
+        radius : float or relative distance, default=0.001
+            Largest distance between the states of near-duplicates, >= 0:
+            absolute in state units (metres for the Nao arm), or relative to
+            the fitted states (:data:`casml.learner.distances.Distance`).
         rho : float, default=0.97
             Smallest cosine between their actions, in [-1, 1].
-        tolerance : float, default=0.002
-            Largest distance between their changes (state units), >= 0.
+        tolerance : float or relative distance, default=0.002
+            Largest distance between their changes, >= 0: absolute in state
+            units, or relative to the fitted state changes.
 
     Attributes
     ----------
@@ -139,14 +142,14 @@ class MergeRevision(_PerCaseState):
     kind = "revision"
     name = "merge"
     _columns = ("count",)
+    distances = {"radius": "states", "tolerance": "state_changes"}
 
     class Params(strategies.Params):
-        radius: float = Field(
+        radius: Distance = Field(
             0.001,
-            ge=0,
-            allow_inf_nan=False,
-            description="Largest distance between near-duplicate states (state units: metres "
-            "for the Nao arm; >= 0).",
+            description="Largest distance between near-duplicate states (>= 0): a number is "
+            "absolute, in state units (metres for the Nao arm); '1 nn' or {relative: ...} is "
+            "relative to the observed states, resolved once by fit.",
         )
         rho: float = Field(
             0.97,
@@ -155,12 +158,11 @@ class MergeRevision(_PerCaseState):
             allow_inf_nan=False,
             description="Smallest cosine similarity of near-duplicate actions, in [-1, 1].",
         )
-        tolerance: float = Field(
+        tolerance: Distance = Field(
             0.002,
-            ge=0,
-            allow_inf_nan=False,
-            description="Largest distance between near-duplicate state changes (state units; "
-            ">= 0).",
+            description="Largest distance between near-duplicate state changes (>= 0): a "
+            "number is absolute, in state units; '0.2 sd' or {relative: ...} is relative to "
+            "the observed state changes, resolved once by fit.",
         )
 
     params: Params
