@@ -49,6 +49,7 @@ VECTOR_TARGET = 50_000.0
 N_COPIES = 1000
 N_EPISODES, N_STEPS = 25, 200
 MODEL = {
+    "preset": "paper",  # the HMM scorer
     "retrieval": {"name": "knn", "k": 10, "state_scale": "standardize"},
     "reuse": {"name": "cosine", "rho": 0.9},
     "retention": {"name": "casml", "tau": 0.0, "sigma": 0.0},

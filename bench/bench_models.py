@@ -48,11 +48,13 @@ N_EPISODES, N_STEPS = 50, 100
 RETAIN_ALL = {"name": "casml", "tau": 0.0, "sigma": 0.0}
 MODELS = {
     "radius, HMM 2 states": {
+        "reuse": {"name": "cosine", "rho": 0.97},
         "retrieval": {"name": "radius", "radius": 0.01},
         "retention": RETAIN_ALL,
         "scoring": {"name": "hmm", "n_states": 2},
     },
     "knn standardized, HMM 10 states": {
+        "reuse": {"name": "cosine", "rho": 0.97},
         "retrieval": {"name": "knn", "k": 10, "state_scale": "standardize"},
         "retention": RETAIN_ALL,
         "scoring": {"name": "hmm", "n_states": 10},

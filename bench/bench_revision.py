@@ -31,14 +31,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="fits per setting (best kept)")
     args = parser.parse_args()
     train, _ = synthetic_benchmark(n_train=50, n_states=100, seed=0)
-    casml.CASML().fit(train[:2])  # imports and first calls out of the timings
+    casml.CASML.paper().fit(train[:2])  # imports and first calls out of the timings
     print("| radius (mm) | revision | cases | revisions | fit (s) |")
     print("|---|---|---|---|---|")
     for radius in (0.001, 0.005):
         for revision in REVISIONS:
             best = float("inf")
             for _ in range(args.repeats):
-                model = casml.CASML(
+                model = casml.CASML.paper(
                     retrieval={"name": "radius", "radius": radius}, revision=revision
                 )
                 t0 = time.perf_counter()

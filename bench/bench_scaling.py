@@ -52,6 +52,7 @@ DIMS = (3, 11)
 STEPS = 100  # experiences per episode
 N_QUERIES = 10_000
 MODEL = {
+    "preset": "paper",  # cosine reuse and the HMM scorer
     "retrieval": {"name": "knn", "k": 5},
     "retention": {"name": "casml", "tau": 1e-5, "sigma": 1e-5},
 }

@@ -29,7 +29,8 @@ Examples
 >>> from casml.envs import ModelEnv
 >>> actions = np.full((20, 2), 0.1)
 >>> states = np.vstack([np.zeros(2), np.cumsum(actions, axis=0)])
->>> model = casml.CASML(retrieval={"name": "knn", "k": 3}).fit([casml.Trajectory(states, actions)])
+>>> model = casml.CASML.paper(retrieval={"name": "knn", "k": 3})
+>>> model = model.fit([casml.Trajectory(states, actions)])
 >>> env = ModelEnv(model, reward_fn=lambda s, a, s2: -np.linalg.norm(s2, axis=-1),
 ...                max_episode_steps=10)
 >>> obs, info = env.reset(seed=0)

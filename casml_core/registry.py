@@ -12,7 +12,7 @@ The registry never imports the plugin manager.  The manager
 (:class:`casml.hooks.manager.PluginManager`) creates a registry and lets
 every plugin's ``casml_register`` hook fill it, the built-in plugin first,
 the way tox's ``REGISTER.populate(manager)`` fills its environment register.
-Code that runs without a manager (``casml.CASML(retrieval="radius")``,
+Code that runs without a manager (``casml.CASML()``,
 ``casml.make_backend("mujoco")``) uses :func:`builtin_registry`: the same
 built-in plugin modules, their ``casml_register`` called directly, with no
 entry point loaded.
@@ -773,7 +773,7 @@ def builtin_registry() -> Registry:
     """The registry of the built-in plugins only: no entry point is ever loaded.
 
     Built once per process and frozen.  It is what a model or backend uses
-    when no registry is passed (``casml.CASML(retrieval="radius")``,
+    when no registry is passed (``casml.CASML()``,
     ``casml.make_backend("mujoco")``).  The built-in plugins register through
     the same ``casml_register`` function the plugin manager calls.
 

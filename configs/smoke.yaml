@@ -9,6 +9,7 @@ backend:
 policies:
   policy: {kind: scripted, name: reach_forward}
 model:
+  preset: paper   # the paper's Figure-4 model (its HMM scorer); the sections below as it has them
   retrieval: {name: radius, radius: 0.001}
   reuse: {name: cosine, rho: 0.97}
   retention: {name: casml, tau: 0.005, sigma: 0.001}

@@ -150,8 +150,8 @@ def test_radius_fallback_answers_empty_queries_and_says_so() -> None:
     episodes = noisy_linear(3, seed=2, n_steps=40)
     base = {"name": "radius", "radius": 0.05}
     reuse = {"name": "local_linear", "adaptation": "none"}  # reuses every retrieved case
-    strict = casml.CASML(retrieval=base, reuse=reuse).fit(episodes)
-    loose = casml.CASML(retrieval={**base, "fallback_k": 3}, reuse=reuse).fit(episodes)
+    strict = casml.CASML.paper(retrieval=base, reuse=reuse).fit(episodes)
+    loose = casml.CASML.paper(retrieval={**base, "fallback_k": 3}, reuse=reuse).fit(episodes)
     far, near = np.full(3, 5.0), episodes[0].states[5]
     assert strict.successors(far, np.zeros(2)).empty
     assert not strict.successors(far, np.zeros(2)).fallback
@@ -169,7 +169,7 @@ def test_radius_fallback_answers_empty_queries_and_says_so() -> None:
 
 def test_keep_all_retention_keeps_every_experience() -> None:
     episodes = noisy_linear(2, seed=3)
-    model = casml.CASML(retention="all").fit(episodes)
+    model = casml.CASML.paper(retention="all").fit(episodes)
     assert len(model.case_base) == sum(t.n_steps for t in episodes)
 
 

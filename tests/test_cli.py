@@ -77,7 +77,7 @@ def test_validate_show_prints_a_resolved_config_that_validates(tiny, tmp_path, c
     assert main(["validate", str(tiny), "--show", "--set", "model.scoring.n_states=3"]) == 0
     resolved = yaml.safe_load(capsys.readouterr().out)
     assert resolved["model"]["scoring"] == {
-        **casml.CASML().get_config()["scoring"],
+        **casml.CASML.paper().get_config()["scoring"],
         "n_states": 3,
     }
     again = tmp_path / "resolved.yaml"

@@ -165,7 +165,7 @@ def test_fit_from_a_data_set(tmp_path, capsys, data_file):
     assert header["metadata"]["action_is_displacement"] is True
     # the same model as from Python
     data = datasets.load(data_file)
-    direct = casml.CASML(retrieval={"name": "radius", "radius": 0.005}, random_state=3)
+    direct = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.005}, random_state=3)
     direct.fit(data.episodes)
     S = np.concatenate([e.states[:-1] for e in data.episodes])
     A = np.concatenate([e.actions for e in data.episodes])

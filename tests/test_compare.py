@@ -256,7 +256,7 @@ def test_the_table_of_records():
 
 def test_model_size_of_casml_and_the_baselines():
     episodes = toy_trajectories()
-    model = casml.CASML(retrieval={"name": "knn", "k": 3}).fit(episodes)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 3}).fit(episodes)
     model.successors(episodes[0].states[0], episodes[0].actions[0])
     n_cases, n_parameters = model_size(model)
     hmm = model.hmm

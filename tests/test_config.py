@@ -82,12 +82,7 @@ def test_missing_model_and_backend_take_defaults(tmp_path, manager):
     assert config.backend.name == "mujoco"
     assert [
         getattr(config.model, k).name for k in ("retrieval", "reuse", "retention", "scoring")
-    ] == [
-        "radius",
-        "cosine",
-        "casml",
-        "hmm",
-    ]
+    ] == ["knn", "local_regression", "all", "uniform"]  # the default preset
     # the model section's defaults are the learner's: a CASML built from it has the default config
     assert casml.CASML.from_config(config.model).get_config() == casml.CASML().get_config()
 

@@ -683,7 +683,7 @@ def test_a_local_minari_dataset_by_id_or_folder(
 def test_a_model_learns_from_a_minari_dataset(minari_root: Path) -> None:
     data = datasets.load(f"minari:{MINARI_ID}", minari_root=minari_root)
     train, test = data.split(1, seed=0)
-    model = casml.CASML(retrieval={"name": "knn", "k": 8}, random_state=0).fit(train.episodes)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 8}, random_state=0).fit(train.episodes)
     held = test[0]
     batch = casml.approximate_many(
         model,

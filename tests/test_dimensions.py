@@ -256,7 +256,7 @@ def drift_data() -> tuple[NDArray, list[casml.Trajectory], list[casml.Trajectory
 
 def _model(train: list[casml.Trajectory]) -> casml.CASML:
     knn = {"name": "knn", "k": 30}
-    return casml.CASML(retrieval=knn, reuse={"name": "cosine", "rho": 0.7}).fit(train)
+    return casml.CASML.paper(retrieval=knn, reuse={"name": "cosine", "rho": 0.7}).fit(train)
 
 
 def test_casml_learns_7d_states_with_2d_actions(drift_data) -> None:
@@ -308,7 +308,7 @@ def test_pendulum_end_to_end() -> None:
         meta = backend.metadata
         actions = random_policy(meta, 60, np.random.default_rng(0), smoothness=0.9)
         train = sample_trajectories(backend, actions, 10, seed=0)
-    model = casml.CASML(retrieval={"name": "knn", "k": 5}).fit(train)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 5}).fit(train)
     assert (model.state_dim_, model.action_dim_) == (3, 1)
     batch = casml.approximate_many(model, actions, 5, np.random.default_rng(0))
     complete = batch.states[batch.complete]

@@ -179,7 +179,7 @@ def test_batch_equals_the_single_scores_and_marks_failures():
 
 def test_batch_accepts_a_models_successors():
     episodes = toy_trajectories()
-    model = casml.CASML(retrieval={"name": "knn", "k": 5}).fit(episodes[:3])
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 5}).fit(episodes[:3])
     held = episodes[3]
     batch = model.successors_batch(held.states[:-1], held.actions)
     result = energy_score_batch(batch, held.states[1:])
@@ -306,7 +306,7 @@ def test_coverage_batch_matches_single_and_marks_failures():
 
 def test_heldout_scores_of_a_fitted_model():
     episodes = toy_trajectories(n_episodes=5)
-    model = casml.CASML(retrieval={"name": "knn", "k": 5}).fit(episodes[:4])
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 5}).fit(episodes[:4])
     scores = heldout_scores(model, episodes[4:])
     assert list(scores) == list(metrics.SUCCESSOR_METRICS)
     held = episodes[4]
@@ -318,7 +318,7 @@ def test_heldout_scores_of_a_fitted_model():
 
 def test_heldout_scores_without_predictions_have_the_fraction_only():
     episodes = toy_trajectories(n_episodes=2)
-    model = casml.CASML(retrieval={"name": "radius", "radius": 1e-9}).fit(episodes[:1])
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 1e-9}).fit(episodes[:1])
     far = casml.Trajectory(episodes[1].states + 1.0, episodes[1].actions)
     assert heldout_scores(model, [far]) == {"heldout_predicted": 0.0}
 

@@ -138,8 +138,8 @@ def test_the_example_changes_a_models_predictions(manager):
     train, held_out = synthetic_benchmark(n_train=6, n_states=30, seed=0)
     state, action = held_out.states[10], held_out.actions[10]
     radius = {"name": "radius", "radius": 0.004}
-    hmm = casml.CASML(retrieval=radius).fit(train).successors(state, action)
-    kde = casml.CASML(
+    hmm = casml.CASML.paper(retrieval=radius).fit(train).successors(state, action)
+    kde = casml.CASML.paper(
         retrieval=radius, scoring={"name": "kde", "bandwidth": 0.001}, registry=manager.registry
     ).fit(train)
     succ = kde.successors(state, action)
@@ -408,7 +408,7 @@ def test_the_model_passes_check_model(manager):
     from casml.testing.models import check_model
     from casml.testing.tags import model_tags
 
-    assert model_tags(LinearGaussian()) == model_tags(casml.CASML())  # every check applies
+    assert model_tags(LinearGaussian()) == model_tags(casml.CASML.paper())  # every check applies
     on_the_arm = casml.sample_trajectories(arm(manager), TORQUES[:5].repeat(4, axis=0), 4, 0)
     for data in (None, on_the_arm):  # the checks' 3-D toy data, and 7-D states / 2-D actions
         for check in check_model(LinearGaussian(n_candidates=8, random_state=0), data):

@@ -41,7 +41,7 @@ def pendulum_model() -> casml.CASML:
     with _pendulum() as backend:
         actions = random_policy(backend.metadata, 200, np.random.default_rng(0), smoothness=0.5)
         episodes = sample_trajectories(backend, actions, 20, seed=0)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 10},
         reuse={"name": "cosine", "rho": 0.9},
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},
@@ -54,7 +54,7 @@ def _line_model(n_steps: int = 12, step: float = 0.1) -> casml.CASML:
     """A deterministic model: one episode along a line, k = 1 (one candidate per query)."""
     actions = np.full((n_steps, 2), step)
     states = np.vstack([np.zeros(2), np.cumsum(actions, axis=0)])
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 1}, retention={"name": "casml", "tau": 0.0, "sigma": 0.0}
     )
     return model.fit([casml.Trajectory(states, actions)])
@@ -72,7 +72,7 @@ def _forked_model() -> casml.CASML:
         casml.Trajectory(np.vstack([s, s + d]), np.array([[1.0, 1.0]]))
         for s, d in zip(states, deltas, strict=True)
     ]
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 3}, retention={"name": "casml", "tau": 0.0, "sigma": 0.0}
     )
     return model.fit(episodes)
@@ -173,7 +173,9 @@ def test_a_terminated_episode_ends_the_trajectory_and_lengths_differ() -> None:
         policy = FunctionPolicy(lambda s, t, rng: np.array([0.05]), action_dim=1, n_steps=200)
         open_loop = rollout(backend, np.full((200, 1), 0.05), seed=0)
         assert rollout(backend, policy, seed=0).n_steps == open_loop.n_steps < 200  # closed loop
-    model = casml.CASML(retrieval={"name": "knn", "k": 5}).fit(episodes)  # ragged episodes fit
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 5}).fit(
+        episodes
+    )  # ragged episodes fit
     assert model.initial_states.shape == (4, 4)
 
 
@@ -323,7 +325,7 @@ def test_model_env_spaces_from_the_data(pendulum_model: casml.CASML) -> None:
     with pytest.raises(ValueError, match=r"observation_space must be .*shape \(3,\)"):
         ModelEnv(pendulum_model, observation_space=action)
     with pytest.raises(ValueError, match=r"fitted casml\.TransitionModel"):
-        ModelEnv(casml.CASML())
+        ModelEnv(casml.CASML.paper())
 
 
 def test_model_env_steps_through_the_model(pendulum_model: casml.CASML) -> None:

@@ -136,16 +136,16 @@ def test_state_scales_are_bounded(name: str, value: float) -> None:
     retrieval = {"name": name, "state_scale": [value] * 3}
     retrieval |= {"k": 3} if name == "knn" else {"radius": 0.01}
     with pytest.raises(ConfigError, match=r"retrieval\.state_scale: each scale must lie in"):
-        casml.CASML(retrieval=retrieval).fit([_walk()])
+        casml.CASML.paper(retrieval=retrieval).fit([_walk()])
 
 
 def test_scaled_coordinates_are_checked() -> None:
     # each bound alone holds: states of 1e130 m, a scale of 1e-30, but 1e160 once scaled
     retrieval = {"name": "knn", "k": 3, "state_scale": [1e-30] * 3}
     with pytest.raises(ValueError, match=r"retrieval\.state_scale: .* magnitude 6\.4e\+157"):
-        casml.CASML(retrieval=retrieval).fit([_walk(scale=1e130)])
+        casml.CASML.paper(retrieval=retrieval).fit([_walk(scale=1e130)])
     retrieval["state_scale"] = [1e-3] * 3
-    model = casml.CASML(retrieval=retrieval).fit([_walk()])
+    model = casml.CASML.paper(retrieval=retrieval).fit([_walk()])
     far = np.array([1e149, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"the query divided by the scale .* 1e\+152"):
         model.successors(far, np.zeros(3))
@@ -160,7 +160,7 @@ def line_env():
 
     actions = np.full((12, 3), 0.1)
     states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 1}, retention={"name": "casml", "tau": 0.0, "sigma": 0.0}
     ).fit([casml.Trajectory(states, actions)])
     return ModelEnv(model), ModelVectorEnv(model, num_envs=2)
@@ -363,7 +363,7 @@ def _peak_bytes(call) -> tuple[int, BaseException | None]:
 @pytest.fixture(scope="module")
 def saved_model(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("model") / "walk.npz"
-    casml.CASML(retrieval={"name": "knn", "k": 3}).fit([_walk()]).save(path)
+    casml.CASML.paper(retrieval={"name": "knn", "k": 3}).fit([_walk()]).save(path)
     return path
 
 

@@ -24,7 +24,7 @@ def data():
 @pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
 def test_scores_equal_hmmlearn_score(data, covariance_type, n_iter):
     train, held = data
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "radius", "radius": 0.01},
         scoring={
             "name": "hmm",
@@ -50,7 +50,7 @@ def test_scores_equal_hmmlearn_score(data, covariance_type, n_iter):
 @pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
 def test_batch_scores_equal_single_scores(data, covariance_type):
     train, held = data
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "radius", "radius": 0.01},
         scoring={"name": "hmm", "n_states": 2, "covariance_type": covariance_type},
     ).fit(train)
@@ -95,7 +95,7 @@ def test_logsumexp_against_scipy_and_at_the_edges():
 
 def test_batch_scoring_in_blocks_equals_one_block(data, monkeypatch):
     train, held = data
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.01}).fit(train)
     S, A = held.states[:-1], held.actions
     whole = model.successors_batch(S, A)
     assert len(whole.log_likelihoods) > 3 * 7

@@ -28,7 +28,7 @@ def _trajectory(scale: float = 1.0, n: int = 20) -> casml.Trajectory:
 
 @pytest.fixture(scope="module")
 def model() -> casml.CASML:
-    return casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit([_trajectory()])
+    return casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit([_trajectory()])
 
 
 @pytest.mark.parametrize("which", ["states", "actions"])
@@ -64,11 +64,11 @@ def test_trajectory_refuses_non_real_dtypes(value: object, what: str) -> None:
 def test_fit_refuses_huge_coordinates_before_scikit_learn() -> None:
     # Trajectory is the only way into fit; the message names the argument
     with pytest.raises(ValueError, match="states has a coordinate"):
-        casml.CASML().fit([_trajectory(scale=1e154 / 0.05)])
+        casml.CASML.paper().fit([_trajectory(scale=1e154 / 0.05)])
 
 
 def test_observe_names_each_argument() -> None:
-    m = casml.CASML()
+    m = casml.CASML.paper()
     for bad, name in [
         (([HUGE, 0, 0], [0, 0, 0], [0, 0, 0]), "state"),
         (([0, 0, 0], [HUGE, 0, 0], [0, 0, 0]), "action"),
@@ -162,7 +162,7 @@ def wide_tree_model() -> tuple[casml.CASML, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(3)
     actions = rng.normal(size=(1000, 3))
     states = np.vstack([np.zeros(3), np.cumsum(0.001 * actions, axis=0)])
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "radius", "radius": 10.0},
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},
         brute_force_threshold=64,

@@ -17,11 +17,13 @@ from casml.datasets import synthetic_benchmark
 
 SEED = 0
 PAPER_SCRIPT = {
+    "preset": "paper",
     "retrieval": {"name": "radius", "radius": 0.025},
     "reuse": {"name": "cosine", "rho": 0.97},
     "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
 }
 KNN = {
+    "preset": "paper",
     "retrieval": {"name": "knn", "k": 5},
     "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
 }
@@ -74,6 +76,7 @@ def test_observe_one_at_a_time_and_fit_keep_the_scans_cases(state_dim, retrieval
     rng = np.random.default_rng(SEED)
     episodes = random_walks(30, state_dim, rng)
     settings = {
+        "preset": "paper",
         "retrieval": retrieval,
         "retention": {"name": "casml", "tau": 0.01, "sigma": 0.004},
     }
@@ -98,6 +101,7 @@ def test_revisions_keep_the_scans_cases(retrieval, revision):
     the index rebuilt in blocks must answer as the scan does, edit after edit."""
     train, _ = synthetic_benchmark(n_train=12)
     settings = {
+        "preset": "paper",
         "retrieval": retrieval,
         "retention": {"name": "casml", "tau": 0.002, "sigma": 0.001},
         "revision": revision,

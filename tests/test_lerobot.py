@@ -184,7 +184,7 @@ def test_a_written_dataset_trains_a_model_through_the_source(tmp_path: Path) -> 
     save_lerobot(tmp_path / "bench", episodes, fps=50)
     with datasets.DatasetSource(f"lerobot:{tmp_path / 'bench'}") as source:
         sample = source.sample(4, seed=0)
-    model = casml.CASML(retrieval={"name": "knn", "k": 3}).fit(sample)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 3}).fit(sample)
     assert len(model.case_base) > 0
 
 

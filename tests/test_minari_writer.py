@@ -21,7 +21,7 @@ META = casml.SpaceInfo(
 def _model_sampled(n: int) -> list[casml.Trajectory]:
     """Trajectories a learned model samples along the benchmark's action sequence."""
     train, _ = datasets.synthetic_benchmark(n_train=10, n_states=20, seed=0)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 8}, reuse={"name": "cosine", "rho": 0.5}, random_state=0
     ).fit(train)
     rng = np.random.default_rng(1)

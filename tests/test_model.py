@@ -40,7 +40,7 @@ def test_deterministic_dynamics_reproduce_a_seen_policy_exactly(policies):
 
     policies = [turned(p, i) for i, p in enumerate(policies)]
     trajectories = [integrate(start, p) for p in policies]
-    model = casml.CASML(retrieval={"name": "radius", "radius": 1e-4}, retention=KEEP_ALL)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 1e-4}, retention=KEEP_ALL)
     model.fit(trajectories)
     assert len(model.case_base) == sum(len(p) for p in policies)
     for trajectory, policy in zip(trajectories, policies, strict=True):
@@ -52,7 +52,7 @@ def test_deterministic_dynamics_reproduce_a_seen_policy_exactly(policies):
 def test_deterministic_dynamics_with_paper_retention_stay_on_the_policy(policies):
     start = np.array([0.2, 0.1, 0.4])
     trajectories = [integrate(start, policies[0]) for _ in range(3)]
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.005}).fit(trajectories)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.005}).fit(trajectories)
     assert 0 < len(model.case_base) < len(policies[0])  # retention dropped predicted cases
     approx = casml.approximate(model, policies[0], np.random.default_rng(0))
     # every candidate is the effect of a cosine-similar action (rho .97) of a nearby case
@@ -74,7 +74,7 @@ def test_noisy_dynamics_metrics_are_bounded_by_the_noise():
     episodes, _ = synthetic_benchmark(n_train=70, n_states=60, noise=sigma, seed=3)
     train, fresh = episodes[:50], episodes[50:]
     actions = train[0].actions
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.01}).fit(train)
     batch = casml.approximate_many(model, actions, 20, np.random.default_rng(1))
     assert batch.complete.all()
 
@@ -99,7 +99,7 @@ def test_one_seed_one_result_to_the_bit(policies):
     train, held = synthetic_benchmark(n_train=10, n_states=50, seed=5)
     runs = []
     for _ in range(2):
-        model = casml.CASML(
+        model = casml.CASML.paper(
             retrieval={"name": "radius", "radius": 0.02}, scoring={"name": "hmm", "n_states": 3}
         ).fit(train)
         approx = casml.approximate(model, held.actions, np.random.default_rng(42))
@@ -127,7 +127,7 @@ def test_action_offset_adaptation_generalises_a_sagging_arm(policies):
     truth = integrate(start, unseen + sag)
     errors = {}
     for adaptation in ("none", "action_offset"):
-        model = casml.CASML(
+        model = casml.CASML.paper(
             retrieval={"name": "radius", "radius": 0.02},
             reuse={"name": "cosine", "rho": 0.95, "adaptation": adaptation},
         ).fit(train)
@@ -140,7 +140,7 @@ def test_action_offset_adaptation_generalises_a_sagging_arm(policies):
 def test_failure_carries_the_step():
     actions = np.tile([[0.003, 0.0, 0.0]], (10, 1))
     trajectory = integrate(np.zeros(3), actions)
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.001}, retention=KEEP_ALL)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.001}, retention=KEEP_ALL)
     model.fit([trajectory])
     turned = actions.copy()
     turned[4:] = [0.0, 0.003, 0.0]  # never seen: reuse finds nothing at step 4
@@ -157,8 +157,8 @@ def test_failure_carries_the_step():
 
 def test_observe_equals_fit(policies):
     train, held = synthetic_benchmark(n_train=5, n_states=40, seed=2)
-    fitted = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
-    online = casml.CASML(retrieval={"name": "radius", "radius": 0.01})
+    fitted = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    online = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.01})
     for trajectory in train:
         for s, a, s1 in zip(
             trajectory.states[:-1], trajectory.actions, trajectory.states[1:], strict=True
@@ -172,7 +172,7 @@ def test_observe_equals_fit(policies):
 
 def test_observe_marks_the_hmm_stale_and_refits_lazily():
     train, _ = synthetic_benchmark(n_train=3, n_states=30, seed=4)
-    model = casml.CASML().fit(train)
+    model = casml.CASML.paper().fit(train)
     first = model.hmm
     assert model.hmm is first  # not refitted without new experience
     model.observe(train[0].states[0], train[0].actions[0], train[0].states[1] + 0.01)
@@ -182,7 +182,7 @@ def test_observe_marks_the_hmm_stale_and_refits_lazily():
 
 def test_sample_initial_draws_uniformly_from_D():
     train, _ = synthetic_benchmark(n_train=4, n_states=10, seed=6)
-    model = casml.CASML().fit(train)
+    model = casml.CASML.paper().fit(train)
     rng = np.random.default_rng(0)
     draws = np.array([model.sample_initial(rng) for _ in range(4000)])
     starts = np.array([t.states[0] for t in train])
@@ -193,7 +193,7 @@ def test_sample_initial_draws_uniformly_from_D():
 
 # -- estimator conventions (scikit-learn's rules) -------------------------------------------
 def test_init_only_stores_parameters_and_clone_works():
-    model = casml.CASML(retrieval={"name": "knn", "k": 3}, random_state=7)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 3}, random_state=7)
     assert vars(model) == {
         "retrieval": {"name": "knn", "k": 3},
         "reuse": "cosine",
@@ -208,7 +208,7 @@ def test_init_only_stores_parameters_and_clone_works():
 
 
 def test_unfitted_model_raises_not_fitted():
-    model = casml.CASML()
+    model = casml.CASML.paper()
     assert not hasattr(model, "hmm")
     assert not hasattr(model, "case_base")
     with pytest.raises(NotFittedError):
@@ -218,12 +218,12 @@ def test_unfitted_model_raises_not_fitted():
 def test_fit_returns_self_and_a_second_fit_discards_the_first():
     train, _ = synthetic_benchmark(n_train=3, n_states=20, seed=1)
     other, _ = synthetic_benchmark(n_train=2, n_states=20, seed=2)
-    model = casml.CASML()
+    model = casml.CASML.paper()
     assert model.fit(train) is model
     n_first = len(model.case_base)
     model.fit(other)
     assert len(model.initial_states) == 2
-    assert len(model.case_base) == len(casml.CASML().fit(other).case_base)
+    assert len(model.case_base) == len(casml.CASML.paper().fit(other).case_base)
     assert n_first != 0
 
 
@@ -232,7 +232,7 @@ def test_strategy_objects_are_not_mutated_by_fit():
 
     scorer = HMMScorer(n_states=2)
     train, _ = synthetic_benchmark(n_train=2, n_states=20)
-    model = casml.CASML(scoring=scorer).fit(train)
+    model = casml.CASML.paper(scoring=scorer).fit(train)
     assert model.hmm.n_components == 2
     assert "hmm_" not in vars(scorer)
     assert model.scoring is scorer
@@ -250,7 +250,7 @@ def test_from_config_takes_the_issue_example():
     config = model.get_config()
     assert config["retrieval"] == {"name": "radius", "radius": 0.025}
     assert config["scoring"]["n_states"] == 2 and config["scoring"]["covariance_type"] == "full"
-    assert casml.CASML().get_config() == {  # the defaults are the paper's Figure-4 values
+    assert casml.CASML.paper().get_config() == {  # the defaults are the paper's Figure-4 values
         "retrieval": {"name": "radius", "radius": 0.001},
         "reuse": {"name": "cosine", "rho": 0.97, "adaptation": "none"},
         "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
@@ -292,7 +292,7 @@ def test_every_bad_parameter_is_reported_at_once():
 
 def test_bad_parameters_fail_at_fit_without_side_effects():
     train, _ = synthetic_benchmark(n_train=2, n_states=10)
-    model = casml.CASML(retrieval={"name": "radius", "radius": -1})
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": -1})
     with pytest.raises(ValueError, match=r"retrieval\.radius"):
         model.fit(train)
     assert not hasattr(model, "case_base_")
@@ -315,7 +315,7 @@ def test_bad_parameters_fail_at_fit_without_side_effects():
 )
 def test_rejected_observation_leaves_the_model_unchanged(args, message):
     train, _ = synthetic_benchmark(n_train=2, n_states=10)
-    model = casml.CASML().fit(train)
+    model = casml.CASML.paper().fit(train)
     hmm = model.hmm
     before = (len(model.case_base), model.n_observations_, model.initial_states.copy())
     with pytest.raises(ValueError, match=message):
@@ -345,13 +345,13 @@ def test_bad_trajectories(build, message):
 def test_bad_fit_and_query_inputs():
     train, _ = synthetic_benchmark(n_train=2, n_states=10)
     with pytest.raises(ValueError, match="at least one Trajectory"):
-        casml.CASML().fit([])
+        casml.CASML.paper().fit([])
     with pytest.raises(ValueError, match=r"trajectories\[1\] must be a casml.Trajectory"):
-        casml.CASML().fit([train[0], np.zeros((3, 3))])
+        casml.CASML.paper().fit([train[0], np.zeros((3, 3))])
     mixed = casml.Trajectory(np.zeros((3, 2)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match=r"trajectories\[1\] has state/action dimensions"):
-        casml.CASML().fit([train[0], mixed])
-    model = casml.CASML().fit(train)
+        casml.CASML.paper().fit([train[0], mixed])
+    model = casml.CASML.paper().fit(train)
     with pytest.raises(ValueError, match="same number of rows"):
         model.successors_batch(np.zeros((3, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"actions must have last dimension 3"):
@@ -361,7 +361,7 @@ def test_bad_fit_and_query_inputs():
 
 
 def test_first_observation_starts_an_episode_even_when_told_to_continue():
-    model = casml.CASML(retention=KEEP_ALL)
+    model = casml.CASML.paper(retention=KEEP_ALL)
     a = np.array([0.001, 0.0, 0.0])
     model.observe(np.zeros(3), a, a, new_episode=False)
     model.observe(a, a, 2 * a, new_episode=False)
@@ -371,7 +371,7 @@ def test_first_observation_starts_an_episode_even_when_told_to_continue():
 
 
 def test_new_episode_true_starts_one_where_the_state_continues():
-    model = casml.CASML(retention=KEEP_ALL)
+    model = casml.CASML.paper(retention=KEEP_ALL)
     a = np.array([0.001, 0.0, 0.0])
     model.observe(np.zeros(3), a, a)
     model.observe(a, a, 2 * a, new_episode=True)
@@ -382,7 +382,7 @@ def test_new_episode_true_starts_one_where_the_state_continues():
 
 def test_observe_keeps_no_reference_to_the_callers_arrays():
     """A caller that updates its state array in place still builds one episode."""
-    model = casml.CASML(retention=KEEP_ALL)
+    model = casml.CASML.paper(retention=KEEP_ALL)
     a = np.array([0.001, 0.0, 0.0])
     s, nxt = np.zeros(3), a.copy()
     for _ in range(5):
@@ -395,7 +395,7 @@ def test_observe_keeps_no_reference_to_the_callers_arrays():
 
 def test_a_fit_rejected_by_a_strategy_leaves_the_fitted_model_usable():
     train, held = synthetic_benchmark(n_train=3, n_states=20)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "radius", "radius": 0.01},
         reuse={"name": "cosine", "adaptation": "action_offset"},
     ).fit(train)
@@ -411,7 +411,7 @@ def test_a_fit_rejected_by_a_strategy_leaves_the_fitted_model_usable():
 @pytest.mark.parametrize("rng", [None, 0, np.random.RandomState(0)])
 def test_every_draw_needs_a_generator(rng):
     train, held = synthetic_benchmark(n_train=2, n_states=10)
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.01}).fit(train)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.01}).fit(train)
     for call in (
         lambda: model.sample(held.states[0], held.actions[0], rng),
         lambda: model.sample_initial(rng),
@@ -426,13 +426,13 @@ def test_every_draw_needs_a_generator(rng):
 def test_fit_and_approximate_name_their_arguments():
     train, held = synthetic_benchmark(n_train=2, n_states=10)
     with pytest.raises(ValueError, match=r"trajectories must be an iterable of casml\.Trajectory"):
-        casml.CASML().fit(None)
+        casml.CASML.paper().fit(None)
     with pytest.raises(ValueError, match="wrap one in a list"):
-        casml.CASML().fit(train[0])
+        casml.CASML.paper().fit(train[0])
     with pytest.raises(NotFittedError):
-        casml.approximate(casml.CASML(), held.actions, np.random.default_rng(0))
+        casml.approximate(casml.CASML.paper(), held.actions, np.random.default_rng(0))
     with pytest.raises(NotFittedError):
-        casml.approximate_many(casml.CASML(), held.actions, 2, np.random.default_rng(0))
+        casml.approximate_many(casml.CASML.paper(), held.actions, 2, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"states must have a last dimension >= 1"):
         casml.Trajectory(np.zeros((3, 0)), np.zeros((2, 1)))
 
@@ -440,7 +440,7 @@ def test_fit_and_approximate_name_their_arguments():
 @pytest.mark.parametrize("retrieval", [{"name": "radius", "radius": 0.01}, {"name": "knn", "k": 5}])
 def test_batch_equals_single_queries_when_a_kd_tree_serves_the_case_base(retrieval):
     train, held = synthetic_benchmark(n_train=4, n_states=40)
-    model = casml.CASML(retrieval=retrieval, retention=KEEP_ALL, brute_force_threshold=32)
+    model = casml.CASML.paper(retrieval=retrieval, retention=KEEP_ALL, brute_force_threshold=32)
     model.fit(train)
     assert model.case_base.index.uses_tree
     S, A = held.states[:-1], held.actions

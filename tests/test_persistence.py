@@ -126,7 +126,7 @@ def test_a_loaded_model_answers_bit_for_bit(tmp_path, data, retrieval, n_states)
     retention = {"name": "casml", "tau": 0.0, "sigma": 0.0}
     if data == "nao":  # millimetre steps in metres
         retention = {"name": "casml", "tau": 0.002, "sigma": 0.0005}
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval=CONFIGS[retrieval],
         retention=retention,
         scoring={"name": "hmm", "n_states": n_states},
@@ -148,7 +148,7 @@ def test_a_loaded_model_answers_bit_for_bit(tmp_path, data, retrieval, n_states)
 def test_saving_before_the_first_query_keeps_the_provisional_scale(tmp_path):
     """A standardized scale still pending: both models fix it alike, learning or querying."""
     episodes = synthetic()
-    model = casml.CASML(retrieval=CONFIGS["radius"], random_state=SEED)
+    model = casml.CASML.paper(retrieval=CONFIGS["radius"], random_state=SEED)
     for e in episodes[:3]:  # an observe stream: the scale stays provisional until a query
         for t in range(len(e.actions)):
             model.observe(e.states[t], e.actions[t], e.states[t + 1], new_episode=t == 0)
@@ -165,7 +165,7 @@ def test_saving_before_the_first_query_keeps_the_provisional_scale(tmp_path):
 @pytest.mark.parametrize("retrieval", sorted(CONFIGS))
 def test_a_case_base_behind_a_kd_tree(tmp_path, retrieval):
     episodes = synthetic()
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval=CONFIGS[retrieval],
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},
         brute_force_threshold=64,
@@ -191,7 +191,9 @@ def test_a_case_base_behind_a_kd_tree(tmp_path, retrieval):
 )
 def test_every_covariance_type(tmp_path, scoring):
     episodes = synthetic()
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}, scoring=scoring).fit(episodes)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}, scoring=scoring).fit(
+        episodes
+    )
     loaded = casml.load_model(model.save(tmp_path / "m.npz"))
     assert_same_answers(model, loaded, episodes)
 
@@ -202,14 +204,14 @@ def test_a_fixed_scale_and_no_scale(tmp_path):
         {"name": "radius", "radius": 2.0, "state_scale": [0.01, 0.02, 0.03]},
         {"name": "radius", "radius": 0.02},
     ):
-        model = casml.CASML(retrieval=retrieval).fit(episodes)
+        model = casml.CASML.paper(retrieval=retrieval).fit(episodes)
         loaded = casml.load_model(model.save(tmp_path / "m.npz"))
         assert_same_answers(model, loaded, episodes)
 
 
 def test_a_saved_file_is_deterministic_and_resaved_unchanged(tmp_path):
     episodes = synthetic()
-    model = casml.CASML(retrieval={"name": "knn", "k": 4}).fit(episodes)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 4}).fit(episodes)
     first = model.save(tmp_path / "a.npz").read_bytes()
     assert model.save(tmp_path / "b.npz").read_bytes() == first
     loaded = casml.load_model(tmp_path / "a.npz")
@@ -219,7 +221,7 @@ def test_a_saved_file_is_deterministic_and_resaved_unchanged(tmp_path):
 def test_the_header(tmp_path):
     episodes = synthetic()
     space = casml.SpaceInfo(3, 3, state_names=("x", "y", "z"), state_units=("m",) * 3)
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}, random_state=7)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}, random_state=7)
     model.fit(episodes).save(tmp_path / "m.npz", metadata=space, info={"data": "bench"})
     header = read_header(tmp_path / "m.npz")
     assert header["format"] == "casml.model" and header["format_version"] == FORMAT_VERSION
@@ -259,7 +261,7 @@ def test_the_header(tmp_path):
 
 
 def test_metadata_of_other_dimensions_is_refused(tmp_path):
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic())
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic())
     with pytest.raises(ValueError, match="dimensions"):
         model.save(tmp_path / "m.npz", metadata=casml.SpaceInfo(2, 3))
     assert not (tmp_path / "m.npz").exists()
@@ -267,12 +269,12 @@ def test_metadata_of_other_dimensions_is_refused(tmp_path):
 
 def test_an_unfitted_model_is_not_saved(tmp_path):
     with pytest.raises(NotFittedError):
-        casml.CASML().save(tmp_path / "m.npz")
+        casml.CASML.paper().save(tmp_path / "m.npz")
 
 
 def test_the_model_inside_a_run_unit_file(tmp_path):
     episodes = synthetic()
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(episodes)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(episodes)
     arrays = {"approximated": np.zeros((3, 3)), **model_arrays(model, prefix=UNIT_PREFIX)}
     np.savez_compressed(tmp_path / "i00.npz", **arrays)
     loaded = casml.load_model(tmp_path / "i00.npz")
@@ -283,9 +285,9 @@ def test_the_model_inside_a_run_unit_file(tmp_path):
 def test_save_is_atomic(tmp_path):
     """A refused save leaves an existing file as it was, and no temporary file behind."""
     path = tmp_path / "m.npz"
-    casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic()).save(path)
+    casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic()).save(path)
     before = path.read_bytes()
-    model = casml.CASML(retrieval=CachingRetrieval()).fit(synthetic())
+    model = casml.CASML.paper(retrieval=CachingRetrieval()).fit(synthetic())
     with pytest.raises(ModelFileError):
         model.save(path)
     assert path.read_bytes() == before
@@ -295,7 +297,7 @@ def test_save_is_atomic(tmp_path):
 # --------------------------------------------------------------------------- bad files
 @pytest.fixture
 def saved(tmp_path) -> Path:
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic())
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(synthetic())
     return model.save(tmp_path / "model.npz")
 
 
@@ -541,7 +543,7 @@ class ForgetfulScorer(CentredScorer):
 
 
 def test_a_plugin_strategy_with_state_but_no_get_state_is_refused_by_name(tmp_path):
-    model = casml.CASML(retrieval=CachingRetrieval()).fit(synthetic())
+    model = casml.CASML.paper(retrieval=CachingRetrieval()).fit(synthetic())
     model.successors(model.case_base.states[0], model.case_base.actions[0])
     path = tmp_path / "m.npz"
     with pytest.raises(ModelFileError) as info:
@@ -551,7 +553,7 @@ def test_a_plugin_strategy_with_state_but_no_get_state_is_refused_by_name(tmp_pa
     assert "'caching_box'" in message and "CachingRetrieval" in message and "calls_" in message
     assert "get_state" in message and "stateless = True" in message
     for scorer in (ForgetfulScorer(),):
-        model = casml.CASML(retrieval={"name": "radius", "radius": 0.05}, scoring=scorer)
+        model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}, scoring=scorer)
         with pytest.raises(ModelFileError, match=r"scoring strategy 'forgetful'.*centre_"):
             model.fit(synthetic()).save(path)
     assert not path.exists()
@@ -561,7 +563,7 @@ def test_plugin_strategies_without_state_or_with_the_methods(tmp_path):
     registry = registry_with(BoxRetrieval, DeclaredStateless, CentredScorer)
     episodes = synthetic()
     for retrieval in ("box", "declared_box"):
-        model = casml.CASML(retrieval=retrieval, scoring="centred", registry=registry)
+        model = casml.CASML.paper(retrieval=retrieval, scoring="centred", registry=registry)
         model.fit(episodes)
         model.successors(episodes[0].states[0], episodes[0].actions[0])
         path = model.save(tmp_path / f"{retrieval}.npz")

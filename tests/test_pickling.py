@@ -21,7 +21,7 @@ from casml.testing import toy_trajectories
 def n_cases(trajectory_count: int) -> int:
     """A module-level function that uses ``casml.`` (pickled by reference)."""
     trajectories = toy_trajectories(n_episodes=trajectory_count, n_steps=5)
-    return len(casml.CASML().fit(trajectories).case_base)
+    return len(casml.CASML.paper().fit(trajectories).case_base)
 
 
 def test_casml_is_a_plain_module():
@@ -42,7 +42,7 @@ def test_joblib_loky_sends_a_function_that_uses_casml():
     from joblib import Parallel, delayed
 
     def local(count: int) -> int:  # not importable in the worker: sent by value
-        return len(casml.CASML().fit(toy_trajectories(n_episodes=count, n_steps=5)).case_base)
+        return len(casml.CASML.paper().fit(toy_trajectories(n_episodes=count, n_steps=5)).case_base)
 
     got = Parallel(n_jobs=2, backend="loky")(delayed(local)(c) for c in (2, 3))
     assert got == [n_cases(2), n_cases(3)]
@@ -57,7 +57,7 @@ def _make_env(model):
 
 def test_async_vector_env_spawns_workers_over_a_model_env():
     gymnasium = pytest.importorskip("gymnasium")
-    model = casml.CASML().fit(toy_trajectories(n_steps=6))
+    model = casml.CASML.paper().fit(toy_trajectories(n_steps=6))
     envs = gymnasium.vector.AsyncVectorEnv([_make_env(model)] * 2, context="spawn")
     try:
         obs, _ = envs.reset(seed=0)

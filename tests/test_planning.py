@@ -57,7 +57,7 @@ def _linear_episodes(rng, n=300, state_dim=2, action_dim=1):
 def test_local_linear_recovers_the_action_jacobian():
     B, episodes = _linear_episodes(np.random.default_rng(SEED))
     reuse = LocalLinearReuse(n_neighbors=12)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 5},
         reuse=reuse,
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},
@@ -71,6 +71,7 @@ def test_local_linear_adapts_where_cosine_cannot():
     """A 1-D torque: cosine reuse keeps the case's own Δs; local_linear moves it with the torque."""
     _, episodes = _linear_episodes(np.random.default_rng(SEED))
     common = {
+        "preset": "paper",
         "retrieval": {"name": "knn", "k": 5},
         "retention": {"name": "casml", "tau": 0.0, "sigma": 0.0},
     }
@@ -100,6 +101,7 @@ def test_local_linear_state_offset_evaluates_the_fit_at_the_query():
     the case's own state is off by C (s - s_c)."""
     B, C, episodes = _state_dependent_episodes(np.random.default_rng(SEED))
     common = {
+        "preset": "paper",
         "retrieval": {"name": "knn", "k": 3},
         "retention": {"name": "casml", "tau": 0.0, "sigma": 0.0},
     }
@@ -136,27 +138,27 @@ def test_local_linear_state_offset_needs_state_features():
     _, _, episodes = _state_dependent_episodes(np.random.default_rng(SEED), n=20)
     reuse = {"name": "local_linear", "state_offset": True, "features": "action"}
     with pytest.raises(casml.ConfigError, match=r"reuse\.state_offset: needs features"):
-        casml.CASML(reuse=reuse).fit(episodes)
+        casml.CASML.paper(reuse=reuse).fit(episodes)
     # left at its default, the offset follows the features
-    model = casml.CASML(reuse={"name": "local_linear", "features": "action"}).fit(episodes)
+    model = casml.CASML.paper(reuse={"name": "local_linear", "features": "action"}).fit(episodes)
     assert not model.reuse_.offsets_state
 
 
 def test_local_linear_threshold_and_scale():
     reuse = LocalLinearReuse(max_distance=1.0, action_scale=[0.5])
     _, episodes = _linear_episodes(np.random.default_rng(SEED))
-    model = casml.CASML(retrieval={"name": "knn", "k": 30}, reuse=reuse).fit(episodes)
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 30}, reuse=reuse).fit(episodes)
     cb = model.case_base
     cases = np.arange(len(cb))
     mask = reuse.similar(cb, cases, np.array([0.0]))
     np.testing.assert_array_equal(mask, np.abs(cb.actions[:, 0]) <= 0.5)
     with pytest.raises(casml.ConfigError, match=r"reuse\.action_scale"):
-        casml.CASML(reuse={"name": "local_linear", "action_scale": [1.0, 2.0]}).fit(episodes)
+        casml.CASML.paper(reuse={"name": "local_linear", "action_scale": [1.0, 2.0]}).fit(episodes)
 
 
 def test_local_linear_refits_as_the_case_base_grows():
     _, episodes = _linear_episodes(np.random.default_rng(SEED))
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 5},
         reuse={"name": "local_linear", "refresh": 0.5},
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},
@@ -296,7 +298,7 @@ def test_value_iteration_on_a_model_reaches_the_target():
         states = np.vstack([rng.uniform(-0.1, 0.1, 2), np.zeros((30, 2))])
         states[1:] = states[0] + np.cumsum(actions, axis=0)
         episodes.append(casml.Trajectory(states, actions))
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 5},
         reuse={"name": "local_linear"},
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},

@@ -145,7 +145,7 @@ def test_unknown_names_suggest_the_closest(manager):
     with pytest.raises(ConfigError, match=r"did you mean 'radius'"):
         manager.registry.get("retrieval", "raduis", "model.retrieval")
     with pytest.raises(ConfigError, match=r"did you mean 'hmm'"):
-        casml.CASML(scoring="HMM").fit([casml.Trajectory(np.zeros((2, 3)), np.zeros((1, 3)))])
+        casml.CASML.paper(scoring="HMM").fit([casml.Trajectory(np.zeros((2, 3)), np.zeros((1, 3)))])
 
 
 # -- inline plugins --------------------------------------------------------------------------------
@@ -180,7 +180,7 @@ def test_plugin_strategy_in_a_model(manager):
     states = np.cumsum(np.full((11, 3), 0.001), axis=0)
     actions = np.full((10, 3), 0.001)
     spec = {"name": "every", "limit": 50}
-    model = casml.CASML(retrieval=spec, registry=manager.registry).fit(
+    model = casml.CASML.paper(retrieval=spec, registry=manager.registry).fit(
         [casml.Trajectory(states, actions)]
     )
     assert model.get_config()["retrieval"] == {"name": "every", "limit": 50}
@@ -191,7 +191,7 @@ def test_plugin_strategy_in_a_model(manager):
     assert clone(model).registry is manager.registry
     # without the registry the name is unknown, and the message lists what exists
     with pytest.raises(ConfigError, match="unknown retrieval strategy 'every'; registered"):
-        casml.CASML(retrieval=spec).fit([casml.Trajectory(states, actions)])
+        casml.CASML.paper(retrieval=spec).fit([casml.Trajectory(states, actions)])
 
 
 RUN = {

@@ -92,7 +92,7 @@ def test_public_names() -> None:
 
 
 def test_casml_is_a_transition_model_once_fitted() -> None:
-    model = casml.CASML()
+    model = casml.CASML.paper()
     assert not isinstance(model, casml.TransitionModel)  # no state_dim_ yet (sklearn's rule)
     model.fit(toy_trajectories())
     assert isinstance(model, casml.TransitionModel)
@@ -103,20 +103,24 @@ def _run_all(checks: list[Check]) -> None:
         check()
 
 
-@pytest.mark.parametrize("check", list(check_model(casml.CASML())), ids=lambda c: c.id)
+@pytest.mark.parametrize(
+    "check",
+    [*check_model(casml.CASML()), *check_model(casml.CASML.paper())],
+    ids=lambda c: c.id,
+)
 def test_casml_passes_check_model(check: Check) -> None:
     check()
 
 
 def test_check_model_on_other_dimensions_and_from_a_factory() -> None:
     data = toy_trajectories(7, 2, n_episodes=3, n_steps=20, seed=2)
-    checks = list(check_model(lambda: casml.CASML(retrieval="knn"), data))
+    checks = list(check_model(lambda: casml.CASML.paper(retrieval="knn"), data))
     assert {c.subject for c in checks} == {"CASML"}
     _run_all(checks)
 
 
 def test_check_model_names_follow_the_tags() -> None:
-    default = {c.name for c in check_model(casml.CASML())}
+    default = {c.name for c in check_model(casml.CASML.paper())}
     assert {"check_model_batch_matches_single", "check_model_observe"} <= default
 
     class OfflineCASML(casml.CASML):
@@ -311,5 +315,5 @@ def test_the_examples_of_docs_protocols_md_run() -> None:
             pytest.skip(str(exc))
         for name, value in namespace.items():  # the pytest example's test, called
             if name.startswith("test_"):
-                for check in check_model(casml.CASML()):
+                for check in check_model(casml.CASML.paper()):
                     value(check)

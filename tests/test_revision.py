@@ -342,7 +342,7 @@ def test_replace_needs_min_uses_and_a_better_experience_and_drops_duplicates():
 def test_bad_revision_parameters_name_the_field(spec, path, words):
     train, _ = synthetic_benchmark(n_train=2, n_states=5, seed=0)
     with pytest.raises(casml.ConfigError) as info:
-        casml.CASML(revision=spec).fit(train)
+        casml.CASML.paper(revision=spec).fit(train)
     issue = info.value.errors[0]
     assert issue.path == path and words in str(info.value)
     with pytest.raises(casml.ConfigError) as info:
@@ -384,10 +384,12 @@ class _Recorder(Strategy):
 
 def test_without_revision_the_learner_is_unchanged_bit_for_bit():
     train, test = synthetic_benchmark(n_train=8, n_states=40, seed=2)
-    plain = casml.CASML(retrieval={"name": "radius", "radius": 0.002}).fit(train)
-    explicit = casml.CASML(retrieval={"name": "radius", "radius": 0.002}, revision=None)
+    plain = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.002}).fit(train)
+    explicit = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.002}, revision=None)
     explicit.fit(train)
-    recorded = casml.CASML(retrieval={"name": "radius", "radius": 0.002}, revision=_Recorder())
+    recorded = casml.CASML.paper(
+        retrieval={"name": "radius", "radius": 0.002}, revision=_Recorder()
+    )
     recorded.fit(train)  # a revision that edits nothing learns the same case base
     for model in (explicit, recorded):
         np.testing.assert_array_equal(model.case_base.states, plain.case_base.states)
@@ -404,7 +406,7 @@ def test_without_revision_the_learner_is_unchanged_bit_for_bit():
 def test_each_episode_is_one_batch_with_retentions_pairs():
     train, _ = synthetic_benchmark(n_train=3, n_states=30, seed=4)
     recorder = _Recorder()
-    model = casml.CASML(retrieval={"name": "radius", "radius": 0.003}, revision=recorder)
+    model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.003}, revision=recorder)
     model.fit(train)
     batches = model.revision_.batches
     assert len(batches) == 3
@@ -427,7 +429,7 @@ def test_each_episode_is_one_batch_with_retentions_pairs():
 def test_competence_in_a_model_keeps_the_budget_and_is_seeded():
     train, _ = synthetic_benchmark(n_train=10, n_states=40, seed=1)
     spec = {"name": "competence", "fraction": 0.1, "low_water": 0.8, "max_problems": 100}
-    kwargs = {"retention": {"name": "casml", "tau": 1e-5, "sigma": 1e-5}}  # retain everything
+    kwargs = {"preset": "paper", "retention": {"name": "casml", "tau": 1e-5, "sigma": 1e-5}}
     model = casml.CASML(revision=spec, **kwargs).fit(train)
     n_obs = model.n_observations_
     assert n_obs == 390 and len(model.case_base) <= int(np.ceil(0.1 * n_obs))
@@ -442,7 +444,7 @@ def test_competence_in_a_model_keeps_the_budget_and_is_seeded():
 
 def test_save_and_load_keep_the_pending_batch(tmp_path):
     train, _ = synthetic_benchmark(n_train=4, n_states=20, seed=3)
-    model = casml.CASML(revision="replace").fit(train[:3])
+    model = casml.CASML.paper(revision="replace").fit(train[:3])
     extra = train[3]
     for t in range(10):  # half an episode: pending until the next episode or revise()
         model.observe(extra.states[t], extra.actions[t], extra.states[t + 1])
@@ -454,7 +456,7 @@ def test_save_and_load_keep_the_pending_batch(tmp_path):
         m.revise()
     np.testing.assert_array_equal(loaded.case_base.states, model.case_base.states)
     np.testing.assert_array_equal(loaded.revision_.memory_errors_, model.revision_.memory_errors_)
-    plain = casml.CASML().fit(train)
+    plain = casml.CASML.paper().fit(train)
     assert "pending.states" not in np.load(plain.save(tmp_path / "p.npz"))
 
 
@@ -484,7 +486,7 @@ def _stream(model, episodes):
 
 def test_a_sequence_runs_its_steps_in_order_and_keeps_their_state_aligned(tmp_path):
     train, _ = synthetic_benchmark(n_train=6, n_states=30, seed=0)
-    kwargs = {"retrieval": {"name": "radius", "radius": 0.003}}
+    kwargs = {"preset": "paper", "retrieval": {"name": "radius", "radius": 0.003}}
     model = casml.CASML(revision=SEQUENCE, **kwargs).fit(train)
     replace, competence = model.revision_.steps
     assert isinstance(replace, ReplaceRevision) and isinstance(competence, CompetenceRevision)

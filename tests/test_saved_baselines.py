@@ -132,7 +132,7 @@ def test_local_linear_reuse_keeps_its_fitted_jacobians(tmp_path):
         for a in actions:
             s.append(s[-1] + np.array([0.1 * a[0], 0.05 * a[0] * s[-1][0]]))
         episodes.append(casml.Trajectory(np.array(s), actions))
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 6},
         reuse={"name": "local_linear", "refresh": 0.5},
         retention={"name": "casml", "tau": 0.0, "sigma": 0.0},

@@ -28,7 +28,7 @@ def data():
 
 
 def model_with(scoring, train, random_state=SEED):
-    return casml.CASML(
+    return casml.CASML.paper(
         retrieval={"name": "radius", "radius": 0.01},
         scoring=scoring,
         random_state=random_state,

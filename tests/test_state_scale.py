@@ -53,14 +53,16 @@ def test_neighbours_in_scaled_coordinates_by_hand(threshold):
 def test_learner_retrieves_in_scaled_coordinates():
     actions = np.full((3, 2), 0.001)
     episode = casml.Trajectory(STATES, actions)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 1, "state_scale": SCALE},
         reuse=ANY_ACTION,
         retention=KEEP_ALL,
     ).fit([episode])
     assert len(model.case_base) == 3
     assert model.successors(QUERY, actions[0]).cases.tolist() == [0]
-    plain = casml.CASML(retrieval={"name": "knn", "k": 1}, reuse=ANY_ACTION, retention=KEEP_ALL)
+    plain = casml.CASML.paper(
+        retrieval={"name": "knn", "k": 1}, reuse=ANY_ACTION, retention=KEEP_ALL
+    )
     assert plain.fit([episode]).successors(STATES[3], actions[0]).cases.tolist() == [1]
 
 
@@ -96,10 +98,12 @@ def test_standardize_equals_the_explicit_scale_of_the_std(data, retrieval):
     states = np.vstack([t.states for t in train])
     std = np.std(states, axis=0)
     # every case kept: retention's decisions cannot depend on the provisional scale
-    standardized = casml.CASML(
+    standardized = casml.CASML.paper(
         retrieval={**retrieval, "state_scale": "standardize"}, retention=KEEP_ALL
     ).fit(train)
-    explicit = casml.CASML(retrieval={**retrieval, "state_scale": std.tolist()}, retention=KEEP_ALL)
+    explicit = casml.CASML.paper(
+        retrieval={**retrieval, "state_scale": std.tolist()}, retention=KEEP_ALL
+    )
     explicit.fit(train)
     # the first query fixes the scale: the std of every state fit saw
     for model in (standardized, explicit):
@@ -117,10 +121,10 @@ def test_fit_fixes_the_standardized_scale_before_retention(data, retrieval):
     train, _ = data
     std = np.std(np.vstack([t.states for t in train]), axis=0)
     retention = {"name": "casml", "tau": 0.5, "sigma": 0.002}
-    standardized = casml.CASML(
+    standardized = casml.CASML.paper(
         retrieval={**retrieval, "state_scale": "standardize"}, retention=retention
     ).fit(train)
-    explicit = casml.CASML(
+    explicit = casml.CASML.paper(
         retrieval={**retrieval, "state_scale": std.tolist()}, retention=retention
     ).fit(train)
     assert not standardized.case_base.state_scale_pending
@@ -130,7 +134,7 @@ def test_fit_fixes_the_standardized_scale_before_retention(data, retrieval):
 
 def test_standardize_gives_a_constant_dimension_scale_one():
     states = np.column_stack([np.linspace(0, 0.1, 11), np.full(11, 3.0)])
-    model = casml.CASML(retrieval={"name": "knn", "state_scale": "standardize"})
+    model = casml.CASML.paper(retrieval={"name": "knn", "state_scale": "standardize"})
     model.fit([casml.Trajectory(states, np.full((10, 2), 0.01))])
     model.successors(states[0], np.full(2, 0.01))
     np.testing.assert_array_equal(model.case_base.state_scale, [np.std(states[:, 0]), 1.0])
@@ -138,7 +142,7 @@ def test_standardize_gives_a_constant_dimension_scale_one():
 
 def test_standardize_in_an_observe_stream_is_fixed_at_the_first_query(data):
     train, _ = data
-    model = casml.CASML(retrieval={"name": "knn", "k": 3, "state_scale": "standardize"})
+    model = casml.CASML.paper(retrieval={"name": "knn", "k": 3, "state_scale": "standardize"})
     first = train[0]
     for t in range(len(first.actions)):
         model.observe(first.states[t], first.actions[t], first.states[t + 1])
@@ -152,7 +156,7 @@ def test_standardize_in_an_observe_stream_is_fixed_at_the_first_query(data):
         model.observe(second.states[t], second.actions[t], second.states[t + 1])
     model.successors(second.states[0], second.actions[0])
     np.testing.assert_array_equal(model.case_base.state_scale, fixed)
-    refit = casml.CASML(retrieval={"name": "knn", "k": 3, "state_scale": "standardize"})
+    refit = casml.CASML.paper(retrieval={"name": "knn", "k": 3, "state_scale": "standardize"})
     refit.fit(train[:2]).successors(first.states[0], first.actions[0])
     both = np.std(np.vstack([first.states, second.states]), axis=0)
     np.testing.assert_array_equal(refit.case_base.state_scale, both)
@@ -169,7 +173,7 @@ def test_standardize_in_an_observe_stream_is_fixed_at_the_first_query(data):
 )
 def test_batch_equals_single_queries_with_a_scale(data, retrieval, threshold):
     train, held = data
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval=retrieval, retention=KEEP_ALL, brute_force_threshold=threshold
     ).fit(train)
     assert model.case_base.index.uses_tree == (threshold < len(model.case_base))
@@ -186,7 +190,7 @@ def test_batch_equals_single_queries_with_a_scale(data, retrieval, threshold):
 
 def test_a_wrong_length_names_the_parameter_and_both_lengths(data):
     train, _ = data
-    model = casml.CASML(retrieval={"name": "knn", "state_scale": [1.0, 2.0]})
+    model = casml.CASML.paper(retrieval={"name": "knn", "state_scale": [1.0, 2.0]})
     with pytest.raises(ConfigError, match=r"retrieval\.state_scale.*3 scales.*state_dim=3.*got 2"):
         model.fit(train)
     assert not hasattr(model, "case_base_")  # rejected before anything was learned

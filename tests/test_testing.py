@@ -32,7 +32,9 @@ SEED = int(os.environ.get("CASML_TEST_SEED", "0"))
 PLUGINS_MD = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
 
 
-@parametrize_with_checks([*BUILTIN_STRATEGIES, casml.CASML()], random_state=SEED)
+@parametrize_with_checks(
+    [*BUILTIN_STRATEGIES, casml.CASML(), casml.CASML.paper()], random_state=SEED
+)
 def test_builtins_conform(check):
     check()
 
@@ -42,7 +44,7 @@ def test_checks_are_named():
     assert all(isinstance(c, Check) for c in checks)
     assert checks[0].id == "RadiusRetrieval-check_kind_and_name"
     assert len({c.name for c in checks}) == len(checks) >= 8
-    names = {c.name for c in check_learner(casml.CASML())}
+    names = {c.name for c in check_learner(casml.CASML.paper())}
     assert {"check_init_stores_params", "check_fit_idempotent", "check_clone"} <= names
 
 

@@ -333,7 +333,7 @@ class CASML(BaseEstimator):
                 if step is None:
                     continue
                 params = getattr(step, "params", None)
-                relative = any(is_relative(getattr(params, n, None)) for n in step.distances)
+                relative = any(is_relative(getattr(params, n, None)) for n, _ in step.distances)
                 if relative or callable(getattr(step, "choose", None)):
                     kinds.append(kind)
                     break

@@ -223,7 +223,9 @@ def casml_from_state(model_class: type[CASML], state: SavedState) -> CASML:
         isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
         for k, v in distances.items()
     ):
-        raise state.error("state.distances", f"expected a mapping of names to numbers, got {distances!r}")
+        raise state.error(
+            "state.distances", f"expected a mapping of names to numbers, got {distances!r}"
+        )
     model.distances_ = {k: float(v) for k, v in distances.items()}
     model._scorer_stale = strategy_meta.get("scoring") is None
     _restore_revision(model, state, n)

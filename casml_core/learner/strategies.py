@@ -22,7 +22,7 @@ from casml.learner.distances import FitData, is_relative, resolve_distance
 from casml.utils.validation import issues_from_validation_error, numbers_only
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Mapping
+    from collections.abc import Callable
 
     from casml.learner.case_base import CaseBase
 
@@ -92,9 +92,9 @@ class Strategy:
     kind: ClassVar[str] = ""
     name: ClassVar[str] = ""
     Params: ClassVar[type[Params]] = Params
-    distances: ClassVar[Mapping[str, str]] = {}
-    """The parameters that are distances (:data:`casml.learner.distances.Distance`), each
-    with what it compares: ``"states"`` or ``"state_changes"``."""
+    distances: ClassVar[tuple[tuple[str, str], ...]] = ()
+    """The parameters that are distances (:data:`casml.learner.distances.Distance`), as
+    ``(name, compares)`` pairs: what each compares, ``"states"`` or ``"state_changes"``."""
 
     def __init__(self, params: BaseModel | None = None, /, **kwargs: Any) -> None:
         if params is not None and kwargs:
@@ -178,7 +178,7 @@ class Strategy:
             Naming ``<kind>.<parameter>`` when a distance resolves to a value
             its parameter refuses (0 for a radius, on data that does not vary).
         """
-        relative = {n: c for n, c in self.distances.items() if is_relative(getattr(self.params, n))}
+        relative = {n: c for n, c in self.distances if is_relative(getattr(self.params, n))}
         if not relative:
             return self, {}
         scale = self.distance_scale(data.states)

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from casml.learner.trajectory import Trajectory
 
 _MODEL_BATCH = (
-    "CASML(<kind>=strategy).successors_batch(states, actions)[q] must equal "
+    "CASML.paper(<kind>=strategy).successors_batch(states, actions)[q] must equal "
     "successors(states[q], actions[q]) (cases, states, log-likelihoods, probabilities)"
 )
 
@@ -48,6 +48,7 @@ def _check_model_batch_matches_single(cls: type[Strategy], random_state: int) ->
         states, actions = _model_queries(rng, train)
         for threshold in (16384, _MODEL_TREE_THRESHOLD):
             kwargs: dict[str, Any] = {cls.kind: cls(), "brute_force_threshold": threshold}
+            kwargs["preset"] = "paper"  # the other strategies: the paper's
             fit = f"CASML(**{kwargs}).fit(episodes)"
             model = _call(rule, fit, f"[random_state={random_state}]", CASML(**kwargs).fit, train)
             served = "KD-tree" if model.case_base.index.uses_tree else "scanned"
@@ -90,7 +91,7 @@ def _revised(cls: type[Strategy], random_state: int, state_dim: int, action_dim:
 
     rng = np.random.default_rng([random_state, state_dim, action_dim, 11])
     train = _random_trajectories(rng, state_dim, action_dim, n_episodes=6)
-    model = CASML(revision=cls(), random_state=random_state, brute_force_threshold=8)
+    model = CASML.paper(revision=cls(), random_state=random_state, brute_force_threshold=8)
     return model.fit(train), train
 
 
@@ -157,7 +158,7 @@ def _check_revision_fit_matches_observe(cls: type[Strategy], random_state: int) 
 
     for state_dim, action_dim in _accepted_dims(cls):
         fitted, train = _revised(cls, random_state, state_dim, action_dim)
-        streamed = CASML(revision=cls(), random_state=random_state, brute_force_threshold=8)
+        streamed = CASML.paper(revision=cls(), random_state=random_state, brute_force_threshold=8)
         for episode in train:
             for t in range(len(episode.actions)):
                 streamed.observe(

@@ -159,7 +159,7 @@ def check_strategy(strategy_cls: type[Strategy], *, random_state: int = 0) -> It
     - scoring: ``fit`` returns ``self``; one seed gives one fitted scorer;
       ``log_likelihood`` gives one float (not NaN) per candidate, and with
       ``query_index`` the same values as query by query.
-    - every kind: ``CASML(<kind>=strategy)``, fitted on random episodes,
+    - every kind: ``CASML.paper(<kind>=strategy)``, fitted on random episodes,
       gives ``successors_batch(states, actions)[q]`` equal to
       ``successors(states[q], actions[q])``, with the case base scanned and
       with a KD-tree.
@@ -286,7 +286,7 @@ def _check_in_model(cls: type[Strategy]) -> None:
     from casml.learner.model import CASML
 
     train = _data()
-    model = CASML(**{cls.kind: cls()}).fit(train)  # type: ignore[arg-type]
+    model = CASML.paper(**{cls.kind: cls()}).fit(train)
     episode = train[0]
     succ = model.successors(episode.states[3], episode.actions[3])
     probs = np.asarray(succ.probs)

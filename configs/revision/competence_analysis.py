@@ -74,7 +74,7 @@ def main() -> None:
     rows: dict[float, list[tuple[int, int, int, int]]] = {}
     for instance in range(args.instances):
         train = sample_trajectories(backend, actions, 50, 1000 + instance)
-        model = casml.CASML(retrieval={"name": "radius", "radius": args.radius}).fit(train)
+        model = casml.CASML.paper(retrieval={"name": "radius", "radius": args.radius}).fit(train)
         cb = model.case_base
         S = np.concatenate([t.states[:-1] for t in train])
         A = np.concatenate([t.actions for t in train])

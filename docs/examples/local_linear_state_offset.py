@@ -29,7 +29,7 @@ Y = np.concatenate([t.states[1:] for t in test])
 for n_eps in (5, 10, 15):
     train = episodes(n_eps, n_eps)
     for offset in (False, True):
-        model = casml.CASML(
+        model = casml.CASML.paper(
             retrieval={"name": "knn", "k": 5, "state_scale": [1.0, 1.0, 8.0]},
             reuse={"name": "local_linear", "n_neighbors": 12, "state_offset": offset},
             retention={"name": "casml", "tau": 1e-9, "sigma": 1e-9},

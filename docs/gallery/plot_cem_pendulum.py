@@ -20,7 +20,7 @@ with casml.make_backend("gymnasium", id="Pendulum-v1") as pendulum:
     # Explore: 8 episodes of 100 smooth random torques.
     torques = random_policy(pendulum.metadata, 100, np.random.default_rng(0), smoothness=0.5)
     episodes = casml.sample_trajectories(pendulum, torques, 8, seed=0)
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "knn", "k": 5, "state_scale": [1.0, 1.0, 8.0]},
         reuse={"name": "local_linear", "n_neighbors": 12},
         retention={"name": "casml", "tau": 1e-9, "sigma": 1e-9},

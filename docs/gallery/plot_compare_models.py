@@ -21,8 +21,8 @@ from casml.registry import builtin_registry
 train, held_out = synthetic_benchmark(n_train=30, n_states=60)
 registry = builtin_registry()
 models = {
-    "CASML, radius 25 mm": casml.CASML(retrieval={"name": "radius", "radius": 0.025}),
-    "CASML, 10 nearest": casml.CASML(retrieval={"name": "knn", "k": 10}),
+    "CASML, radius 25 mm": casml.CASML.paper(retrieval={"name": "radius", "radius": 0.025}),
+    "CASML, 10 nearest": casml.CASML.paper(retrieval={"name": "knn", "k": 10}),
     "k-NN Gaussian": registry.load("model", "knn_gaussian")(),
 }
 scores = {}

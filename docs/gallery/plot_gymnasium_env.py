@@ -23,7 +23,7 @@ with casml.make_backend("gymnasium", id="Pendulum-v1") as pendulum:
     episodes = casml.sample_trajectories(pendulum, torques, 10, seed=0)
     observation_space, action_space = spaces_from_metadata(pendulum.metadata)
 
-model = casml.CASML(
+model = casml.CASML.paper(
     retrieval={"name": "knn", "k": 10, "state_scale": "standardize"},
     retention={"name": "casml", "tau": 0.05, "sigma": 0.05},
 ).fit(episodes)

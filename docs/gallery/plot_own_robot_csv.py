@@ -55,7 +55,7 @@ folder = Path(tempfile.mkdtemp())
 data = datasets.load(folder / "base.csv")
 print(data, data.metadata.state_units, data.step_seconds)
 train, test = data.split(5, seed=0)
-model = casml.CASML(
+model = casml.CASML.paper(
     retrieval={"name": "knn", "k": 8, "state_scale": "standardize"},
     reuse={"name": "cosine", "rho": 0.9},
 ).fit(train)

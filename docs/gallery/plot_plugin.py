@@ -65,7 +65,7 @@ manager = PluginManager(load_entrypoints=False)
 manager.register(Plugin(), "kde-example")
 train, held_out = synthetic_benchmark(n_train=20, n_states=50)
 for scoring in ({"name": "hmm"}, {"name": "kde", "bandwidth": 0.003}):
-    model = casml.CASML(
+    model = casml.CASML.paper(
         retrieval={"name": "radius", "radius": 0.025}, scoring=scoring, registry=manager.registry
     ).fit(train)
     scores = casml.metrics.heldout_scores(model, [held_out])

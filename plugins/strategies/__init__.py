@@ -28,8 +28,8 @@ from casml.registry import load_target
 
 __all__ = [
     "BUILTIN_REVISIONS",
-    "AutoReuse",
     "BUILTIN_STRATEGIES",
+    "AutoReuse",
     "CASMLRetention",
     "CompetenceRevision",
     "CosineReuse",

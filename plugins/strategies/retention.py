@@ -54,7 +54,7 @@ class CASMLRetention(Strategy):
 
     kind = "retention"
     name = "casml"
-    distances = {"tau": "states", "sigma": "state_changes"}
+    distances = (("tau", "states"), ("sigma", "state_changes"))
 
     class Params(strategies.Params):
         tau: Distance = Field(

@@ -223,7 +223,7 @@ class RadiusRetrieval(_ScaledRetrieval):
 
     kind = "retrieval"
     name = "radius"
-    distances = {"radius": "states"}
+    distances = (("radius", "states"),)
 
     class Params(_StateScaleParams):
         radius: PositiveDistance = Field(

@@ -81,7 +81,7 @@ class CompetenceRevision(Strategy):
 
     kind = "revision"
     name = "competence"
-    distances = {"tolerance": "state_changes"}
+    distances = (("tolerance", "state_changes"),)
 
     class Params(strategies.Params):
         max_cases: int | None = Field(

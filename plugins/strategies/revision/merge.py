@@ -142,7 +142,7 @@ class MergeRevision(_PerCaseState):
     kind = "revision"
     name = "merge"
     _columns = ("count",)
-    distances = {"radius": "states", "tolerance": "state_changes"}
+    distances = (("radius", "states"), ("tolerance", "state_changes"))
 
     class Params(strategies.Params):
         radius: Distance = Field(

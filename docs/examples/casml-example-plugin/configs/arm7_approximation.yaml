@@ -17,6 +17,7 @@ policies:
   policy: {kind: file, path: arm7_torques.csv}
 model:
   name: casml
+  preset: paper                   # the paper's retention (tau, sigma) and HMM scorer
   retrieval: {name: knn, k: 10}   # a radius means little across rad, rad/s and m
   reuse: {name: cosine, rho: 0.95}
 executor: {backend: loky, n_jobs: 2}
