@@ -48,7 +48,8 @@ def own_robot_files(page_folder: None, capsys: pytest.CaptureFixture[str]) -> No
 
     The page's first Python block writes the two CSVs from the shipped data
     set, and ``casml fit motions.csv --config model.yaml --out arm.npz``
-    learns the model, with the page's own ``model.yaml``.
+    learns the model, with the page's own ``model.yaml`` (the first YAML
+    block of its CSV section).
     """
     import re
 
@@ -57,7 +58,8 @@ def own_robot_files(page_folder: None, capsys: pytest.CaptureFixture[str]) -> No
     from casml.runs.cli.app import main
 
     page = (ROOT / "docs" / "own-robot.md").read_text(encoding="utf-8")
-    (model_yaml, *_) = re.findall(r"^```yaml\n(.*?)^```", page, flags=re.S | re.M)
+    section = page[page.index("## From a CSV of recorded motions") :]
+    (model_yaml, *_) = re.findall(r"^ *```yaml\n(.*?)^ *```", section, flags=re.S | re.M)
     Path("model.yaml").write_text(model_yaml, encoding="utf-8")
     data = datasets.load("configs/dataset/nao_arm.npz")
     datasets.save("motions.csv", data)
