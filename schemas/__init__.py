@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from casml.learner.distances import Distance
 from casml.schemas.run import (
     RunConfigBase,
     backend_section,
@@ -43,6 +44,7 @@ from casml.schemas.sections import (
 )
 
 __all__ = [
+    "Distance",
     "ExecutorConfig",
     "FilePolicy",
     "LoggingConfig",

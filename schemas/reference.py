@@ -89,10 +89,14 @@ def config_reference(plugin_manager: Any = None) -> str:
         "",
         "A run config is one YAML file; `casml validate FILE` checks it and `casml schema` prints "
         "its JSON Schema (for editor completion). Units: distances and states in metres, angles "
-        "in radians, durations in seconds. Every section forbids unknown keys. Values are not "
-        "coerced: `true`, `yes` or `'5'` where a number belongs is an error (`1e-3` is a "
-        "number, as in YAML 1.2). Sections whose `name` or `kind` selects a variant list each "
-        "variant below; a strategy or backend section without `name` is the default one.",
+        "in radians, durations in seconds; a learner's distance (a retrieval radius, tau, "
+        "sigma, a revision's tolerance or radius) is a number in state units or a string or "
+        "mapping relative to the fitted data ('2 nn', '0.5 sd', {relative: 0.5}: "
+        "learner.md). Every section forbids unknown keys. Values are not coerced: `true`, "
+        "`yes` or `'5'` where a number belongs is an error (`1e-3` is a number, as in YAML "
+        "1.2). Sections whose `name` or `kind` selects a variant list each variant below; a "
+        "backend section without `name` is the default one, a `model` strategy section "
+        "without `name` changes the `preset`'s (ModelConfig).",
         "",
         "## Top level",
         "",

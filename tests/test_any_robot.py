@@ -69,7 +69,7 @@ def knn_rmse(train: list[casml.Trajectory], test: tuple[np.ndarray, ...]) -> flo
 def test_the_default_model_predicts_and_beats_nearest_neighbours(recorded) -> None:
     env_id, train, test = recorded
     s, a, s_next = casml.metrics.heldout_transitions(test)
-    model = casml.CASML.paper().fit(train)
+    model = casml.CASML().fit(train)
     batch = model.successors_batch(s, a)
     assert 1 - batch.failed.mean() >= 0.99, env_id
     mean = np.zeros_like(s)
@@ -103,5 +103,5 @@ def test_the_paper_preset_is_in_metres_and_relative_distances_fix_it(recorded) -
 
 def test_reuse_auto_takes_local_regression_for_torques(recorded) -> None:
     _, train, _ = recorded
-    model = casml.CASML.paper(reuse="auto").fit(train[:5])
+    model = casml.CASML(reuse="auto").fit(train[:5])
     assert model.reuse_.name == "local_regression"

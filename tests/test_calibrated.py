@@ -197,20 +197,18 @@ def test_fit_and_inspect_warn_when_the_model_predicts_little_of_its_data(tmp_pat
             states.append(states[-1] + 0.1 * np.r_[a, a] + 0.01 * rng.standard_normal(4))
         episodes.append(casml.Trajectory(np.array(states), actions))
     data = datasets.save(tmp_path / "robot.npz", episodes)
-    plus = tmp_path / "plus.yaml"
-    plus.write_text(
-        "model:\n  retrieval: {name: knn, k: 12, state_scale: standardize}\n"
-        "  reuse: {name: local_regression}\n  retention: {name: all}\n"
-        "  scoring: {name: uniform}\n"
+    paper = tmp_path / "paper.yaml"
+    paper.write_text("model: {preset: paper}\n")
+    assert (
+        main(["fit", str(data), "--config", str(paper), "--out", str(tmp_path / "paper.npz")]) == 0
     )
-    assert main(["fit", str(data), "--out", str(tmp_path / "paper.npz")]) == 0
     err = capsys.readouterr().err
     assert "predicts only 0.0% of its own cases" in err
     assert "model.retrieval.radius (now 0.001" in err and "model.reuse.rho (now 0.97)" in err
     assert main(["inspect", str(tmp_path / "paper.npz")]) == 0
     assert "predicts only 0.0%" in capsys.readouterr().err
-    model_file = tmp_path / "plus.npz"
-    assert main(["fit", str(data), "--config", str(plus), "--out", str(model_file)]) == 0
+    model_file = tmp_path / "default.npz"  # no --config: the default model, no tuning
+    assert main(["fit", str(data), "--out", str(model_file)]) == 0
     assert "warning" not in capsys.readouterr().err
     assert self_prediction(casml.load_model(model_file)) == 1.0
 

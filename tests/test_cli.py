@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = """\
 experiment: {kind: approximation, n_instances: 2, n_train: 3}
 policies: {policy: {kind: random, n_steps: 12, seed: 0}}
-model: {retrieval: {name: radius, radius: 0.01}}
+model: {preset: paper, retrieval: {name: radius, radius: 0.01}}
 logging: {rerun: {enabled: false}, progress: false}
 executor: {backend: sequential, n_jobs: 1}
 figure_formats: []
@@ -168,7 +168,7 @@ def test_plugins_lists_strategies_backends_and_parameters(capsys):
     assert (
         "retrieval strategy 'radius'  (casml.plugins.strategies.retrieval:RadiusRetrieval)" in out
     )
-    assert "radius: float = default 0.001  Retrieval radius, absolute: in state units" in out
+    assert "radius: float | RelativeDistance = default 0.001  Retrieval radius (> 0)." in out
     assert "rho: float = default 0.97" in out
     assert "covariance_type: {'full', 'diag', 'spherical', 'tied'} = default 'full'" in out
     assert "backend 'mujoco'  (casml.backends.mujoco_nao:MujocoNaoBackend)" in out

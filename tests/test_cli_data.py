@@ -150,7 +150,9 @@ def model_yaml(tmp_path: Path, text: str) -> Path:
 
 
 def test_fit_from_a_data_set(tmp_path, capsys, data_file):
-    config = model_yaml(tmp_path, "model:\n  retrieval: {name: radius, radius: 0.005}\nseed: 3\n")
+    config = model_yaml(
+        tmp_path, "model:\n  preset: paper\n  retrieval: {name: radius, radius: 0.005}\nseed: 3\n"
+    )
     out = tmp_path / "m.npz"
     code, printed, _ = cli(
         capsys, "fit", str(data_file), "--config", str(config), "--out", str(out)
@@ -256,7 +258,7 @@ def test_fit_refusals(tmp_path, capsys, data_file):
 # --------------------------------------------------------------------------- casml sample
 @pytest.fixture
 def arm(tmp_path, capsys, data_file) -> Path:
-    config = model_yaml(tmp_path, "model:\n  retrieval: {name: knn, k: 6}\n")
+    config = model_yaml(tmp_path, "model:\n  preset: paper\n  retrieval: {name: knn, k: 6}\n")
     out = tmp_path / "arm.npz"
     assert cli(capsys, "fit", str(data_file), "--config", str(config), "--out", str(out))[0] == 0
     return out

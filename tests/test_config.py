@@ -104,7 +104,7 @@ BAD = [
         ("radius: 0.001", "radius: -0.001"),
         None,
         "model.retrieval.radius",
-        ["greater than 0", "-0.001", "metres"],
+        ["expected a number > 0", "-0.001", "metres"],
         10,
     ),
     (
@@ -400,7 +400,16 @@ def test_every_problem_is_listed_at_once(tmp_path, manager):
 
 
 def test_sections_without_name_take_the_default(tmp_path, manager):
-    text = "experiment: {kind: approximation}\npolicies: {policy: {kind: scripted, name: lift}}\n"
+    bare = "experiment: {kind: approximation}\npolicies: {policy: {kind: scripted, name: lift}}\n"
+    config = casml.load_config(
+        write(tmp_path, bare), ["model.retrieval.k=20"], plugin_manager=manager
+    )
+    assert config.model.retrieval.model_dump() == {
+        "name": "knn",
+        "k": 20,
+        "state_scale": "standardize",
+    }  # the default preset's section, changed
+    text = bare + "model: {preset: paper}\n"
     config = casml.load_config(
         write(tmp_path, text),
         ["model.scoring.n_states=5", "backend.servo_noise=0", "model.retrieval.radius=0.02"],
@@ -702,7 +711,7 @@ def test_a_malformed_override_does_not_hide_the_others(tmp_path, manager):
     issues = {i.path: i.message for i in error.errors}
     assert set(issues) == {"nonsense", "model.retrieval.radius", "seed"}
     assert "has no '='" in issues["nonsense"]
-    assert "greater than 0" in issues["model.retrieval.radius"]
+    assert "expected a number > 0" in issues["model.retrieval.radius"]
     assert "set by an override" in issues["model.retrieval.radius"]
     assert "not a section" in issues["seed"]
 
@@ -888,8 +897,9 @@ AGREEMENT = [
     ("backend-pybullet-no-name", "backend", {"position_gain": 0.5}, False),
     ("backend-pybullet", "backend", {"name": "pybullet", "position_gain": 0.5}, True),
     ("retrieval-empty", "model.retrieval", {}, True),
-    ("retrieval-no-name", "model.retrieval", {"radius": 0.01}, True),
-    ("retrieval-knn-key-no-name", "model.retrieval", {"k": 3}, False),
+    # a section without name is the default preset's strategy (knn), changed
+    ("retrieval-no-name", "model.retrieval", {"k": 3}, True),
+    ("retrieval-radius-key-no-name", "model.retrieval", {"radius": 0.01}, False),
     ("retrieval-knn", "model.retrieval", {"name": "knn", "k": 3}, True),
     ("reuse-empty", "model.reuse", {}, True),
     ("model-empty", "model", {}, True),
@@ -1001,14 +1011,14 @@ def test_an_override_that_switches_the_strategy_drops_the_old_ones_keys(tmp_path
         path, manager, ["model.retrieval.radius=0.002", "model.retrieval.name=knn"]
     ).errors
     assert issue.path == "model.retrieval.radius" and "set by an override" in issue.message
-    # a section without name: its default strategy is the old one
-    no_name = write(tmp_path, replace(GOOD, "{name: radius, radius: 0.001}", "{radius: 0.001}"))
-    config = casml.load_config(no_name, ["model.retrieval.name=knn"], plugin_manager=manager)
-    assert config.model.retrieval.name == "knn"
+    # a section without name: its default strategy (the default preset's, knn) is the old one
+    no_name = write(tmp_path, replace(GOOD, "{name: radius, radius: 0.001}", "{k: 3}"))
+    config = casml.load_config(no_name, ["model.retrieval.name=radius"], plugin_manager=manager)
+    assert config.model.retrieval.name == "radius"
 
 
 def test_a_mapping_override_replaces_the_whole_section(tmp_path, manager):
-    path = write(tmp_path, GOOD)
+    path = write(tmp_path, replace(GOOD, "model:\n", "model:\n  preset: paper\n"))
     config = casml.load_config(path, ["model.retrieval={name: knn, k: 3}"], plugin_manager=manager)
     assert (config.model.retrieval.name, config.model.retrieval.k) == ("knn", 3)
     config = casml.load_config(path, ["model.scoring={n_states: 4}"], plugin_manager=manager)

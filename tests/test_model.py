@@ -196,9 +196,10 @@ def test_init_only_stores_parameters_and_clone_works():
     model = casml.CASML.paper(retrieval={"name": "knn", "k": 3}, random_state=7)
     assert vars(model) == {
         "retrieval": {"name": "knn", "k": 3},
-        "reuse": "cosine",
-        "retention": "casml",
-        "scoring": "hmm",
+        "reuse": None,
+        "retention": None,
+        "scoring": None,
+        "preset": "paper",
         "random_state": 7,
         "brute_force_threshold": 16384,
         "registry": None,
@@ -273,7 +274,7 @@ def test_from_config_takes_the_issue_example():
             {"scoring": {"name": "hmm", "covariance_type": "round"}},
             r"model\.scoring\.covariance_type",
         ),
-        ({"scoring": {"n_states": 2}}, r"model\.scoring\.name"),
+        ({"scoring": {"n_states": 2}}, r"model\.scoring\.n_states"),  # the default's: uniform
         ({"retrival": {"name": "radius"}}, r"model\.retrival"),
     ],
 )

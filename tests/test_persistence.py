@@ -437,7 +437,7 @@ def test_unknown_strategy_parameters(saved):
     def radius(header: dict, arrays: dict) -> None:
         header["state"]["params"]["retrieval"]["radius"] = -1
 
-    refused(rewrite(saved, radius), "state.params.retrieval.radius", "greater than 0")
+    refused(rewrite(saved, radius), "state.params.retrieval.radius", "expected a number > 0")
 
     def unknown(header: dict, arrays: dict) -> None:
         header["state"]["params"]["retrieval"] = {"name": "box", "half_width": 0.1}

@@ -332,7 +332,7 @@ def test_replace_needs_min_uses_and_a_better_experience_and_drops_duplicates():
         ({"name": "competence", "fraction": 2}, "revision.fraction", "less than or equal to 1"),
         ({"name": "competence", "max_cases": 0}, "revision.max_cases", "greater than or equal"),
         ({"name": "competence", "fraction": None}, "revision", "a budget is required"),
-        ({"name": "merge", "radius": -1.0}, "revision.radius", "greater than or equal to 0"),
+        ({"name": "merge", "radius": -1.0}, "revision.radius", "expected a number >= 0"),
         ({"name": "merge", "rho": True}, "revision.rho", "number"),
         ({"name": "replace", "min_uses": 9}, "revision", "min_uses (9) must be at most memory"),
         ({"name": "replace", "margin": 1.0}, "revision.margin", "less than 1"),

@@ -338,7 +338,7 @@ RULES = {
     "(n_queries, n_cases) whose row q is similar(case_base, every case, actions[q])",
     "check_log_likelihood_batch_matches_single": "log_likelihood(states, candidates, "
     "query_index) must equal log_likelihood(states[q:q+1], candidates of q) query by query",
-    MODEL: "CASML(<kind>=strategy).successors_batch(states, actions)[q] must equal "
+    MODEL: "CASML.paper(<kind>=strategy).successors_batch(states, actions)[q] must equal "
     "successors(states[q], actions[q]) (cases, states, log-likelihoods, probabilities)",
 }
 

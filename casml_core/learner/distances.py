@@ -44,8 +44,9 @@ from pydantic import (
     ConfigDict,
     Field,
     WithJsonSchema,
-    field_validator,
 )
+
+from casml.utils.validation import reject_non_number
 
 __all__ = [
     "Distance",
@@ -58,6 +59,17 @@ __all__ = [
 
 Basis = Literal["auto", "states", "state_changes"]
 """Which vectors a relative distance measures; ``auto``: those the parameter compares."""
+
+
+def _a_number(value: Any) -> Any:
+    if isinstance(value, bool | np.bool_) or not isinstance(
+        value, int | float | np.integer | np.floating
+    ):
+        raise ValueError(f"expected a number, got {value!r}")
+    return value
+
+
+_Number = Annotated[float, BeforeValidator(_a_number)]
 
 
 class RelativeDistance(BaseModel):
@@ -79,7 +91,7 @@ class RelativeDistance(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    relative: float = Field(gt=0, allow_inf_nan=False, description="The multiple (> 0).")
+    relative: _Number = Field(gt=0, allow_inf_nan=False, description="The multiple (> 0).")
     of: Basis = Field(
         "auto",
         description="The vectors whose spread is the unit: 'states', 'state_changes' (s' - s) "
@@ -90,22 +102,13 @@ class RelativeDistance(BaseModel):
         description="'sd': their root-mean-square distance from their mean (the standard "
         "deviation of a vector); 'nn': a quantile of their nearest-neighbour distances.",
     )
-    quantile: float = Field(
+    quantile: _Number = Field(
         0.5,
         gt=0,
         le=1,
         allow_inf_nan=False,
         description="The quantile of the nearest-neighbour distances, in (0, 1] (statistic nn).",
     )
-
-    @field_validator("relative", "quantile", mode="before")
-    @classmethod
-    def _a_number(cls, value: Any) -> Any:
-        if isinstance(value, bool | np.bool_) or not isinstance(
-            value, int | float | np.integer | np.floating
-        ):
-            raise ValueError(f"expected a number, got {value!r}")
-        return value
 
     def __str__(self) -> str:
         of = "" if self.of == "auto" else f"({self.of})"
@@ -130,7 +133,7 @@ def _parse(value: Any, positive: bool) -> Any:
         return value
     expected = _EXPECTED.replace("{bound}", "> 0" if positive else ">= 0")
     if isinstance(value, bool | np.bool_):
-        raise ValueError(f"{expected}; a boolean is none of these")
+        reject_non_number(value, "a number", "float")  # the message of every number field
     if isinstance(value, int | float | np.integer | np.floating):
         number = float(value)
         if not math.isfinite(number) or number < 0 or (positive and number == 0):
@@ -173,7 +176,18 @@ PositiveDistance = Annotated[
 
 
 def is_relative(value: object) -> bool:
-    """Whether a parameter value is a :class:`RelativeDistance` (still to be resolved)."""
+    """Whether a parameter value is a :class:`RelativeDistance` (still to be resolved).
+
+    Parameters
+    ----------
+    value : object
+        A parameter's value.
+
+    Returns
+    -------
+    bool
+        True for a relative distance, False for a number (or anything else).
+    """
     return isinstance(value, RelativeDistance)
 
 

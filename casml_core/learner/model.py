@@ -137,6 +137,7 @@ class CASML(BaseEstimator):
     """
 
     revision: Any = None  # the default of the parameter of that name (see __init__)
+    preset: str = DEFAULT_PRESET  # likewise
 
     def __init__(
         self,
@@ -159,7 +160,8 @@ class CASML(BaseEstimator):
             # at its default, the class attribute answers: a subclass whose __init__
             # predates the parameter (and clone or get_params on it) sees no new attribute
             self.revision = revision
-        self.preset = preset
+        if preset != DEFAULT_PRESET:  # as revision: a subclass's older __init__ sees nothing new
+            self.preset = preset
         self.random_state = random_state
         self.brute_force_threshold = brute_force_threshold
         self.registry = registry

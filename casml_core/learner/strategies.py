@@ -139,6 +139,38 @@ class Strategy:
         """The config section that rebuilds this strategy: ``{"name": ..., **params}``."""
         return {"name": self.name, **self.params.model_dump()}
 
+    def distance(self, name: str) -> float:
+        """The absolute value of the distance parameter ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A parameter listed in :attr:`distances`.
+
+        Returns
+        -------
+        float
+            Its value, in state units (or a retrieval's scaled units).
+
+        Raises
+        ------
+        casml.ConfigError
+            Naming ``<kind>.<name>`` while it is still relative: only
+            :meth:`casml.CASML.fit` knows the data that resolves it.
+        """
+        value = getattr(self.params, name)
+        if is_relative(value):
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        f"{self.kind}.{name}",
+                        f"the relative distance '{value}' is resolved from the data by "
+                        "CASML.fit; a strategy used on its own needs an absolute value",
+                    )
+                ]
+            )
+        return float(value)
+
     def distance_scale(self, states: NDArray) -> NDArray | None:
         """The per-dimension divisor of states before this strategy measures distances.
 

@@ -107,10 +107,10 @@ class CASMLRetention(Strategy):
         if len(reused) == 0:
             return True
         gap = case_base.take("states", reused) - state
-        if math.sqrt(np.einsum("ij,ij->i", gap, gap).min()) > self.params.tau:
+        if math.sqrt(np.einsum("ij,ij->i", gap, gap).min()) > self.distance("tau"):
             return True
         error = predicted - delta
-        return math.sqrt(np.einsum("ij,ij->i", error, error).min()) > self.params.sigma
+        return math.sqrt(np.einsum("ij,ij->i", error, error).min()) > self.distance("sigma")
 
 
 class KeepAllRetention(Strategy):

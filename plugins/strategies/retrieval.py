@@ -276,7 +276,7 @@ class RadiusRetrieval(_ScaledRetrieval):
         """
         if self.params.fallback_k is None:
             return None
-        qi, _ = case_base.index.within_batch(states, self.params.radius)
+        qi, _ = case_base.index.within_batch(states, self.distance("radius"))
         return np.bincount(qi, minlength=len(states)) == 0
 
     def _with_fallback(
@@ -311,7 +311,7 @@ class RadiusRetrieval(_ScaledRetrieval):
             makes the prediction fail (without a ``fallback_k``), else the
             ``fallback_k`` nearest, ascending.
         """
-        found = case_base.index.within(state, self.params.radius)
+        found = case_base.index.within(state, self.distance("radius"))
         if len(found) or self.params.fallback_k is None or len(case_base) == 0:
             return found
         return np.sort(case_base.index.nearest(state, self.params.fallback_k))
@@ -335,7 +335,7 @@ class RadiusRetrieval(_ScaledRetrieval):
         query_index, case_index : ndarray of intp, each of shape (n_pairs,)
             The pairs, sorted by query, then case.
         """
-        qi, ci = case_base.index.within_batch(states, self.params.radius)
+        qi, ci = case_base.index.within_batch(states, self.distance("radius"))
         return self._with_fallback(case_base, states, qi, ci)
 
     def retrieve_mask(self, case_base: CaseBase, states: NDArray) -> NDArray:
@@ -361,7 +361,7 @@ class RadiusRetrieval(_ScaledRetrieval):
         ndarray of bool, shape (n_queries, n_cases)
             Entry ``[q, c]`` is True when case c lies within ``radius`` of query q.
         """
-        mask = case_base.index.within_mask(states, self.params.radius)
+        mask = case_base.index.within_mask(states, self.distance("radius"))
         if self.params.fallback_k is not None and len(case_base):
             empty = np.flatnonzero(~mask.any(axis=1))
             if len(empty):

@@ -212,7 +212,7 @@ class CompetenceRevision(Strategy):
             q, c = qi[lo : lo + _PAIR_BLOCK], ci[lo : lo + _PAIR_BLOCK]
             predicted = context.predict(c, self.problem_actions_[q], self.problem_states_[q])
             error = predicted - self.problem_deltas_[q]
-            keep[lo : lo + _PAIR_BLOCK] = _row_norms(error) <= self.params.tolerance
+            keep[lo : lo + _PAIR_BLOCK] = _row_norms(error) <= self.distance("tolerance")
         return qi[keep], ci[keep]
 
     @staticmethod

@@ -188,18 +188,18 @@ class MergeRevision(_PerCaseState):
         states = case_base.states
         if len(states) < 2:
             return np.empty(0, np.intp), np.empty(0, np.intp), np.empty(0)
-        pairs = cKDTree(states).query_pairs(self.params.radius, output_type="ndarray")
+        pairs = cKDTree(states).query_pairs(self.distance("radius"), output_type="ndarray")
         i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
         swap = i > j
         i[swap], j[swap] = j[swap], i[swap]
         distance = _row_norms(states[i] - states[j])
-        ok = distance <= self.params.radius
+        ok = distance <= self.distance("radius")
         units, norms = case_base.action_units, case_base.action_norms
         cos = np.einsum("ij,ij->i", units[i], units[j])
         both_zero = (norms[i] == 0) & (norms[j] == 0)
         ok &= np.where(both_zero, True, (norms[i] > 0) & (norms[j] > 0) & (cos >= self.params.rho))
         deltas = case_base.deltas
-        ok &= _row_norms(deltas[i] - deltas[j]) <= self.params.tolerance
+        ok &= _row_norms(deltas[i] - deltas[j]) <= self.distance("tolerance")
         return i[ok], j[ok], distance[ok]
 
     def revise(
