@@ -65,8 +65,9 @@ def advice(model: Any) -> str:
         hints.append(
             f"raise model.retrieval.radius (now {params.radius:g}, in "
             + ("standard deviations" if params.state_scale == "standardize" else "state units")
-            + "), set model.retrieval.fallback_k, or use retrieval {name: knn, k: 12, "
-            "state_scale: standardize}"
+            + "), give it relative to the data (e.g. '2 nn'), set model.retrieval.fallback_k, "
+            "or use the default model (no model section; casml.CASML()), which has no "
+            "distance in the robot's units"
         )
     reuse = model.reuse_
     if reuse.name == "cosine":
