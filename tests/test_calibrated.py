@@ -73,6 +73,45 @@ def test_local_regression_recovers_linear_dynamics_exactly() -> None:
     )
 
 
+def test_a_local_quadratic_recovers_quadratic_dynamics_exactly() -> None:
+    rng = np.random.default_rng(1)
+    states, actions = rng.uniform(-1, 1, (400, 2)), rng.uniform(-1, 1, (400, 1))
+
+    def step(s: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return s + 0.3 * a[0] - 0.2 * s**2 + 0.1 * s[::-1] * a[0]
+
+    episodes = [
+        casml.Trajectory(np.stack([s, step(s, a)]), a[None])
+        for s, a in zip(states, actions, strict=True)
+    ]
+    reuse = {"name": "local_regression", "width": "none", "ridge": 0.0, "degree": 2}
+    model = casml.CASML(**{**PLUS, "reuse": reuse}).fit(episodes)
+    query, action = np.array([0.3, -0.5]), np.array([0.4])
+    np.testing.assert_allclose(
+        model.successors(query, action).states, np.tile(step(query, action), (12, 1)), atol=1e-9
+    )
+    auto = casml.CASML(**{**PLUS, "reuse": {"name": "local_regression", "width": "none"}})
+    auto.fit(episodes).successors(query, action)
+    assert auto.reuse_.selected_["degree"] == 2 and auto.reuse_.selected_["ridge"] == 1e-5
+
+
+def test_long_episodes_leave_their_own_steps_out_of_the_width() -> None:
+    # 40-step random walks: a case's nearest cases are its own episode's previous and next
+    # steps, so leave-one-out residuals would be optimistic (coverage 0.71 measured so);
+    # the episodes recovered from the data are left out instead
+    model = casml.CASML(**PLUS).fit(noisy_linear(60, seed=0, n_steps=40))
+    s, a, s_next = transitions(noisy_linear(30, seed=1, n_steps=40))
+    assert 0.85 <= coverage_batch(model.successors_batch(s, a), s_next, 0.9).mean <= 0.95
+
+
+def test_a_negative_ridge_is_refused_by_name() -> None:
+    from casml.plugins.strategies.local_regression import LocalRegressionReuse
+
+    with pytest.raises(casml.ConfigError, match="reuse.ridge"):
+        LocalRegressionReuse(ridge=-1.0)
+    assert LocalRegressionReuse(ridge="auto").ridge == "auto"
+
+
 def test_the_mixture_is_calibrated_and_beats_point_candidates(fitted) -> None:
     model, test = fitted
     s, a, s_next = transitions(test)

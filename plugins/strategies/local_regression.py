@@ -1,44 +1,53 @@
-"""Built-in reuse strategy ``local_regression``: adapt cases by the query's own local fit.
+"""Built-in reuse strategy ``local_regression``: adapt cases by a local fit near the query.
 
-For a query ``(s, a)`` a ridge regression of ``Δs`` on the standardised
-``z = (s, a)`` is fitted over the ``n_neighbors`` cases nearest the query
-(in standardised ``s`` or ``(s, a)``, tricube-weighted by distance), and
-every retrieved case ``c`` predicts
+Every case ``a`` of the case base carries a local fit: a tricube-weighted
+ridge regression of ``Δs`` on ``φ(z − z_a)`` over the ``n_neighbors``
+cases nearest ``a`` in standardised states, ``z`` the standardised
+``(s, a)`` and ``φ`` its terms (``degree`` 1) or also their pairwise
+products (``degree`` 2, a local quadratic); call the fitted polynomial
+``f_a``.  A query ``(s, a)`` is served by its anchor, the case nearest it
+in standardised states, and every retrieved case ``c`` predicts
 
-    Δs_c + B_q (z_q - z_c),
+    Δs_c + f_a(z_q) − f_a(z_c),
 
-``B_q`` the fit's slopes: the case's own change moved to the query along
-the local regression.  The candidates' mean is then the local regression's
-prediction at the query and their spread the neighbourhood's residuals, so
-the reuse keeps what CBR keeps (every candidate is an observed outcome)
-and adds what a regression adds (no bias from the distance between the
-query and the case).  Between two queries, while experiences are learned,
-the fit of the last query (its standardisation and neighbours) serves
-until the case base has grown by a tenth.
+the case's own change moved to the query along the anchor's fit.  The
+candidates' mean is the local regression's prediction at the query and
+their spread the neighbourhood's residuals, so the reuse keeps what CBR
+keeps (every candidate is an observed outcome) and adds what a regression
+adds (no bias from the distance between the query and the case).  The
+fits are computed once per case base, so a query costs two nearest-case
+searches and small matrix products, all vectorised over the queries.
+Between two preparations, while experiences are learned, the last fit
+(standardisation, fits, width) serves until the case base has grown by a
+tenth.
 
 **Calibrated width.**  With ``width`` other than ``"none"`` each candidate
 becomes a Gaussian kernel: ``successors`` is a mixture.  The kernels'
-covariance comes from the case base's own leave-one-out prediction
-residuals ``r_i = Δs_i − mean_c(pred_c(i))`` (case ``i`` left out of its
-own candidates and of its own fit): their covariance over the
-``width_neighbors`` cases nearest the query in standardised ``(s, a)``
-(``"local"``; shrunk towards the global one with the weight of
-``width_prior`` cases) or over all cases (``"global"``), minus the spread
-the candidates already have (clipped to be positive semi-definite), times
-``width_scale²``.
+covariance comes from the case base's own left-out prediction residuals
+``r_i = Δs_i − mean_c(pred_c(i))``, case ``i``'s episode left out of its
+candidates and of its fit (a query from a new episode finds none of its
+own; the episodes are recovered from the data, as chains of cases whose
+next state is another's state): their covariance over the
+``width_neighbors`` cases nearest in standardised ``(s, a)`` (``"local"``;
+shrunk towards the global one with the weight of ``width_prior`` cases) or
+over all cases (``"global"``), minus the spread the candidates already
+have (clipped to be positive semi-definite), times ``width_scale²``.  A
+query takes the kernel computed at its anchor.
 
-**Choices made from the data.**  ``n_neighbors`` and ``width_scale`` may
-be ``"auto"``: each is chosen by the leave-one-out energy score of the
-case base (exact for the candidate points; with 32 seeded draws per case
-for the width), the size from ``{32, 64}`` (scored on at most 1,000 cases,
-a fixed stride), the scale from ``{0, 0.25, 0.5, 0.75, 1, 1.5}`` (on at
-most 500).  The fit's neighbours are the cases nearest the query in
-standardised states, as the candidates are (``knn`` retrieval with
-``state_scale: standardize``): a fit on neighbours in ``(s, a)`` would be
-extrapolated to candidates far from it in the action.  The learner calls
-:meth:`LocalRegressionReuse.prepare` whenever the case base changed before
-the next query (as it refits its scorer), so one sequence of experiences and
-queries gives one model.
+**Choices made from the data.**  ``n_neighbors``, ``degree``, ``ridge``
+and ``width_scale`` may be ``"auto"``.  The first three are chosen
+together by the left-out energy score of the candidate points (exact),
+from sizes ``{32, 64}``, degrees ``{1, 2}`` and ridges ``{1e-5, 1e-3,
+1e-1}``, on at most 1,000 cases (a fixed stride), which then give the
+residuals.  The scale is chosen from 0, 0.125, ..., 2 as the one whose
+left-out coverage of the central 90 % region (exact, from the mixtures'
+marginal distribution functions) is nearest 0.9.  The fits' neighbours
+are the cases nearest in standardised states, as the candidates are
+(``knn`` retrieval with ``state_scale: standardize``): a fit on neighbours
+in ``(s, a)`` would be extrapolated to candidates far from it in the
+action.  The learner calls :meth:`LocalRegressionReuse.prepare` whenever
+the case base changed before the next query (as it refits its scorer), so
+one sequence of experiences and queries gives one model.
 
 Every distance here is relative to the data: the regressors and the
 neighbourhoods are in standard deviations of the case base's states and
@@ -48,12 +57,16 @@ width comes from the residuals in state units.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from scipy.special import ndtr
 
 from casml.learner import strategies
 from casml.learner.case_base import CaseBase
@@ -63,22 +76,26 @@ __all__ = ["LocalRegressionReuse"]
 
 _MIN_STD = 1e-12
 _SIZES = (32, 64)
-_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)
-_LOO_DRAWS = 32
+_DEGREES = (1, 2)
+_RIDGES = (1e-5, 1e-3, 1e-1)
+_DEFAULT_SIZE, _DEFAULT_DEGREE, _DEFAULT_RIDGE = 32, 1, 1e-3  # for "auto" before a preparation
+_SCALES = np.linspace(0.0, 2.0, 17)  # kernel scales tried: 0, 0.125, ..., 2
+_LEVEL = 0.9  # the central region the kernel scale calibrates
+_BLOCK_FLOATS = 1 << 18  # floats in a block's largest temporary (2 MiB: in cache)
 _LOO_MAX = 1000  # cases scored when choosing n_neighbors (a fixed stride of them)
-_WIDTH_MAX = 500  # cases scored when choosing the width scale
 _REFRESH = 0.1  # growth of the case base, as a fraction, that refreshes the fit while learning
 _FLOOR = 1e-6  # kernel variance floor, relative to each dimension's variance of Δs
 
 
 class LocalRegressionReuse(Strategy):
-    """Reuse every retrieved case, adapted by a local regression fitted at the query.
+    """Reuse every retrieved case, adapted by the local regression of the query's anchor.
 
-    A retrieved case ``c`` predicts ``Δs_c + B_q (z_q - z_c)``, ``z`` the
-    standardised ``(s, a)`` and ``B_q`` the slopes of a tricube-weighted
-    ridge regression of ``Δs`` over the query's ``n_neighbors`` nearest
-    cases; with a ``width``, each prediction is the centre of a Gaussian
-    kernel (:meth:`kernel_scales`).  See :mod:`casml.plugins.strategies.local_regression`.
+    A retrieved case ``c`` predicts ``Δs_c + f_a(z_q) − f_a(z_c)``, ``z``
+    the standardised ``(s, a)`` and ``f_a`` the tricube-weighted ridge
+    regression (linear or quadratic) of ``Δs`` over the ``n_neighbors``
+    cases nearest the anchor ``a``, the case nearest the query; with a
+    ``width``, each prediction is the centre of a Gaussian kernel
+    (:meth:`kernel_scales`).  See :mod:`casml.plugins.strategies.local_regression`.
 
     Parameters
     ----------
@@ -90,11 +107,15 @@ class LocalRegressionReuse(Strategy):
         ``reuse.<field>``.
 
         n_neighbors : int or "auto", default="auto"
-            Cases in the query's fit, the nearest in standardised states
-            (>= 2); "auto": 32 or 64, by leave-one-out score.
-        ridge : float, default=1e-3
+            Cases in a case's fit, the nearest in standardised states
+            (>= 2); "auto": 32 or 64, by left-out score.
+        degree : {1, 2, "auto"}, default="auto"
+            The fit's terms: linear, or also quadratic; "auto": by
+            left-out score.
+        ridge : float or "auto", default="auto"
             Ridge penalty per neighbour on standardised regressors
-            (relative; the intercept is not penalised).
+            (relative, >= 0; the intercept is not penalised); "auto":
+            1e-5, 1e-3 or 1e-1, by left-out score.
         width : {"local", "global", "none"}, default="local"
             The kernels' covariance (see the module docstring); "none":
             point candidates, as the paper's reuse.
@@ -104,12 +125,13 @@ class LocalRegressionReuse(Strategy):
             Weight, in cases, of the global residual covariance in a local one.
         width_scale : float or "auto", default="auto"
             Multiplies the kernels' standard deviations (>= 0, unitless);
-            "auto": by leave-one-out score.
+            "auto": the one whose left-out coverage of the central 90 %
+            region is nearest 0.9.
 
     Attributes
     ----------
     selected_ : dict
-        After :meth:`prepare`: the n_neighbors and width scale in use.
+        After :meth:`prepare`: the n_neighbors, degree, ridge and width scale in use.
 
     Examples
     --------
@@ -133,26 +155,32 @@ class LocalRegressionReuse(Strategy):
     class Params(strategies.Params):
         n_neighbors: int | Literal["auto"] = Field(
             "auto",
-            description="Cases in the query's local fit, the nearest to the query in standardised "
+            description="Cases in each case's local fit, the nearest to it in standardised "
             "states (>= 2, a count: relative to nothing); 'auto': 32 or 64, the one with the "
-            "better leave-one-out energy score.",
+            "better left-out energy score (each case's episode left out).",
         )
-        ridge: float = Field(
-            1e-3,
-            ge=0,
-            allow_inf_nan=False,
+        degree: Literal[1, 2, "auto"] = Field(
+            "auto",
+            description="The local fit's regressors: 1, the standardised (s, a) relative to the "
+            "case it is centred at; 2, also their pairwise products (a local quadratic); "
+            "'auto': the one with the better left-out energy score.",
+        )
+        ridge: float | Literal["auto"] = Field(
+            "auto",
             description="Ridge penalty of the local fit per neighbour, on standardised "
-            "regressors (relative units, >= 0; the intercept is not penalised).",
+            "regressors (relative units, >= 0; the intercept is not penalised); 'auto': "
+            "1e-5, 1e-3 or 1e-1, the one with the better left-out energy score.",
         )
         width: Literal["local", "global", "none"] = Field(
             "local",
-            description="Each candidate's Gaussian kernel: covariance of the leave-one-out "
-            "residuals of the width_neighbors cases nearest the query ('local') or of all cases "
+            description="Each candidate's Gaussian kernel: covariance of the left-out "
+            "residuals (each case's episode left out) of the width_neighbors cases nearest the "
+            "query's anchor ('local') or of all cases "
             "('global'), less the candidates' own spread (state units, from the data); 'none': "
             "point candidates.",
         )
         width_neighbors: int = Field(
-            32, ge=2, description="Cases whose leave-one-out residuals give a local width (>= 2)."
+            32, ge=2, description="Cases whose left-out residuals give a local width (>= 2)."
         )
         width_prior: float = Field(
             8.0,
@@ -164,7 +192,8 @@ class LocalRegressionReuse(Strategy):
         width_scale: float | Literal["auto"] = Field(
             "auto",
             description="Multiplies the kernels' standard deviations (unitless, >= 0); 'auto': "
-            "chosen from 0, 0.25, 0.5, 0.75, 1, 1.5 by the leave-one-out energy score.",
+            "chosen from 0, 0.125, ..., 2 as the one whose left-out coverage of the central 90 % "
+            "region is nearest 0.9.",
         )
 
     params: Params
@@ -178,6 +207,17 @@ class LocalRegressionReuse(Strategy):
                 [
                     ConfigIssue(
                         "reuse.n_neighbors", f"expected >= 2 or 'auto', got {self.n_neighbors}"
+                    )
+                ]
+            )
+        ridge = self.params.ridge
+        if isinstance(ridge, float) and not (math.isfinite(ridge) and ridge >= 0):
+            from casml.errors import ConfigError, ConfigIssue
+
+            raise ConfigError(
+                [
+                    ConfigIssue(
+                        "reuse.ridge", f"expected a finite number >= 0 or 'auto', got {ridge}"
                     )
                 ]
             )
@@ -245,14 +285,8 @@ class LocalRegressionReuse(Strategy):
         s = np.broadcast_to(np.asarray(states, dtype=float), (n, ds))
         a = np.broadcast_to(np.asarray(actions, dtype=float), (n, case_base.action_dim))
         queries, owner = _unique_rows(np.hstack([s, a]))
-        slopes = fit.slopes(queries, fit.n_neighbors, None, self.params.ridge)
-        z_query = fit.standardise(queries)[owner]
-        z_case = fit.standardise(
-            np.hstack([case_base.take("states", cases), case_base.take("actions", cases)])
-        )
-        deltas = case_base.take("deltas", cases)
-        deltas += np.einsum("nf,nfd->nd", z_query - z_case, slopes[owner])
-        return deltas
+        x_cases = np.hstack([case_base.take("states", cases), case_base.take("actions", cases)])
+        return fit.adapt(queries, owner, x_cases, case_base.take("deltas", cases))
 
     # -- fitting on the case base ---------------------------------------------------------
     def prepare(self, case_base: CaseBase, reused: Any) -> None:
@@ -274,45 +308,84 @@ class LocalRegressionReuse(Strategy):
         p = self.params
         fit = _Fit(case_base)
         self._fit = fit
+        self._set_fixed(fit)
+        fit.scale = 0.0
         if n < 3:
-            fit.n_neighbors = 32 if p.n_neighbors == "auto" else p.n_neighbors
-            fit.scale = 0.0
             self.selected_ = fit.summary()
             return
-        x = np.hstack([case_base.states, case_base.actions])
-        qi, ci = reused(case_base.states, case_base.actions)
-        other = qi != ci  # leave each case out of its own candidates
-        qi, ci = qi[other], ci[other]
-        if len(qi) == 0:  # no case has another candidate (k = 1): nothing to score
-            fit.n_neighbors = 32 if p.n_neighbors == "auto" else p.n_neighbors
-            fit.scale = 0.0
-            self.selected_ = fit.summary()
-            return
-        deltas = case_base.deltas
         sizes = _SIZES if p.n_neighbors == "auto" else (p.n_neighbors,)
-        rows = np.arange(n, dtype=np.intp)
-        if len(sizes) > 1 and n > _LOO_MAX:
-            rows = np.unique(np.linspace(0, n - 1, _LOO_MAX).astype(np.intp))
-        best: tuple[float, int] = (0.0, sizes[0])
-        for i, size in enumerate(sizes if len(sizes) > 1 else ()):
-            pred = fit.loo_candidates(x, qi, ci, size, rows, p.ridge)
-            score = _points_energy(pred, deltas, qi, rows, n)
-            if i == 0 or score < best[0]:
-                best = (score, size)
-        fit.n_neighbors = best[1]
-        if p.width == "none":
-            fit.scale = 0.0
-            self.selected_ = fit.summary()
+        degrees = _DEGREES if p.degree == "auto" else (p.degree,)
+        ridges = _RIDGES if p.ridge == "auto" else (float(p.ridge),)
+        grid = len(sizes) * len(degrees) * len(ridges) > 1
+        if grid or p.width != "none":
+            self._validate(fit, reused, sizes, degrees, ridges, p.width != "none")
+        fit.coefficients()  # every case's fit, with the settings chosen
+        self.selected_ = fit.summary()
+
+    def _validate(
+        self,
+        fit: _Fit,
+        reused: Any,
+        sizes: tuple[int, ...],
+        degrees: tuple[int, ...],
+        ridges: tuple[float, ...],
+        width: bool,
+    ) -> None:
+        """Choose the fit's settings and fit the width by leaving each episode out.
+
+        Case ``i``'s candidates and fit leave out every case of its episode
+        (:meth:`_Fit.episodes`), as a query from a new episode finds none
+        of its own; scored on at most ``_LOO_MAX`` cases (a fixed stride).
+        """
+        p = self.params
+        n = fit.n
+        states, actions = fit.x[:, : fit.state_dim], fit.x[:, fit.state_dim :]
+        qi, ci = reused(states, actions)
+        groups = fit.episodes()
+        other = groups[qi] != groups[ci]  # leave each case's episode out of its candidates
+        qi, ci = qi[other], ci[other]
+        if len(qi) == 0:  # no case has a candidate of another episode: nothing to score
             return
-        all_rows = np.arange(n, dtype=np.intp)
-        pred = fit.loo_candidates(x, qi, ci, fit.n_neighbors, all_rows, p.ridge)
+        rows = np.arange(n, dtype=np.intp)
+        if n > _LOO_MAX:
+            rows = np.unique(np.linspace(0, n - 1, _LOO_MAX).astype(np.intp))
+        chosen = np.zeros(n, dtype=bool)
+        chosen[rows] = True
+        keep = chosen[qi]
+        qi, ci = qi[keep], ci[keep]
+        if len(qi) == 0:
+            return
+        near = fit.neighbours(rows, max(sizes), groups)
+        phi = _features(fit.z[ci] - fit.z[qi], max(degrees))
+        best: tuple[float, int, int, float, NDArray] | None = None
+        for size in sizes:
+            fits = fit.local_fits(rows, size, degrees, ridges, near)
+            for (degree, ridge), coefficients in fits.items():
+                pred = fit.loo_candidates(qi, ci, coefficients, rows, phi)
+                score = (
+                    _points_energy(pred, fit.deltas, qi, rows, n)
+                    if len(fits) * len(sizes) > 1
+                    else 0.0
+                )
+                if best is None or score < best[0]:
+                    best = (score, size, degree, ridge, pred)
+        assert best is not None
+        _, fit.n_neighbors, fit.degree, fit.ridge, pred = best
+        if not width:
+            return
         fit.fit_width(pred, qi)
         if p.width_scale == "auto":
-            scores = fit.loo_mixture_energies(pred, qi, _SCALES, p)
-            fit.scale = _SCALES[int(np.argmin(scores))]
+            coverage = fit.loo_coverages(pred, qi, _SCALES, p, _LEVEL)
+            fit.scale = float(_SCALES[int(np.argmin(np.abs(coverage - _LEVEL)))])
         else:
             fit.scale = float(p.width_scale)
-        self.selected_ = fit.summary()
+
+    def _set_fixed(self, fit: _Fit) -> None:
+        """The fit's settings from the parameters (the defaults for an "auto" one)."""
+        p = self.params
+        fit.n_neighbors = _DEFAULT_SIZE if p.n_neighbors == "auto" else p.n_neighbors
+        fit.degree = _DEFAULT_DEGREE if p.degree == "auto" else p.degree
+        fit.ridge = _DEFAULT_RIDGE if p.ridge == "auto" else float(p.ridge)
 
     def kernel_scales(
         self, case_base: CaseBase, states: NDArray, actions: NDArray
@@ -353,8 +426,7 @@ class LocalRegressionReuse(Strategy):
             if previous is not None:  # keep the settings (and width) of the last preparation
                 fit.adopt(previous)
             else:
-                p = self.params
-                fit.n_neighbors = 32 if p.n_neighbors == "auto" else p.n_neighbors
+                self._set_fixed(fit)
             self._fit = fit
         assert fit is not None
         return fit
@@ -398,7 +470,10 @@ class LocalRegressionReuse(Strategy):
         fit = _Fit(None)
         sel = meta["selected"]
         fit.n = int(meta["n"])
+        self._set_fixed(fit)  # a model saved before the degree and the ridge were chosen
         fit.n_neighbors = int(sel["n_neighbors"])
+        fit.degree = int(sel.get("degree", fit.degree))
+        fit.ridge = float(sel.get("ridge", fit.ridge))
         fit.scale = float(sel["width_scale"])
         if "residuals" in arrays:
             fit.set_width(arrays["residuals"], arrays["spread"], arrays["width_x"])
@@ -412,18 +487,22 @@ class LocalRegressionReuse(Strategy):
 
 
 class _Fit:
-    """The standardisation, the settings in use and the width of one case base."""
+    """One case base's standardisation, settings in use, per-case fits and width."""
 
     def __init__(self, case_base: CaseBase | None) -> None:
         self.case_base: CaseBase | None = None
         self.n = 0
-        self.n_neighbors = 32
+        self.n_neighbors = _DEFAULT_SIZE
+        self.degree = _DEFAULT_DEGREE
+        self.ridge = _DEFAULT_RIDGE
         self.scale = 0.0
         self.residuals: NDArray | None = None
         self.spread: NDArray | None = None
         self.global_cov: NDArray | None = None
         self.global_spread: NDArray | None = None
         self.width_x: NDArray | None = None
+        self._coefficients: NDArray | None = None
+        self._factors: NDArray | None = None
         self._tree: cKDTree | None = None
         self._width_tree: cKDTree | None = None
         if case_base is not None:
@@ -431,7 +510,8 @@ class _Fit:
 
     def adopt(self, other: _Fit) -> None:
         """Take over another fit's settings and width (not its case base)."""
-        self.n_neighbors, self.scale = other.n_neighbors, other.scale
+        self.n_neighbors, self.degree, self.ridge = other.n_neighbors, other.degree, other.ridge
+        self.scale = other.scale
         if other.residuals is not None:
             assert other.spread is not None and other.width_x is not None
             self.set_width(other.residuals, other.spread, other.width_x)
@@ -440,10 +520,13 @@ class _Fit:
         """Standardise on ``case_base``'s cases and search them."""
         self.case_base, self.n = case_base, len(case_base)
         self._tree = None
+        self._coefficients = None
+        self._factors = None
         x = np.hstack([case_base.states, case_base.actions])
         self.mean = x.mean(axis=0) if len(x) else np.zeros(x.shape[1])
         std = x.std(axis=0) if len(x) else np.ones(x.shape[1])
         self.std = np.maximum(std, _MIN_STD)
+        self.x = x
         self.z = (x - self.mean) / self.std
         self.deltas = case_base.deltas
         self.state_dim = case_base.state_dim
@@ -453,76 +536,195 @@ class _Fit:
     def summary(self) -> dict[str, Any]:
         return {
             "n_neighbors": int(self.n_neighbors),
+            "degree": int(self.degree),
+            "ridge": float(self.ridge),
             "width_scale": float(self.scale),
         }
 
     def standardise(self, x: NDArray) -> NDArray:
         return (x - self.mean) / self.std
 
-    def slopes(self, x: NDArray, size: int, exclude: NDArray | None, ridge: float) -> NDArray:
-        """Slopes (n_queries, n_regressors, state_dim) of each query's local fit.
-
-        ``exclude[q]``: a case left out of query q's fit (its own row, for
-        leave-one-out), or None.
-        """
-        z_query = self.standardise(x)
-        n_cases = len(self.z)
-        k = min(size, n_cases - (exclude is not None))
-        n_regressors = self.z.shape[1]
-        if k < 2:
-            return np.zeros((len(x), n_regressors, self.state_dim))
-        extra = 1 if exclude is not None else 0
+    # -- the local fits ------------------------------------------------------------------
+    def _state_tree(self) -> cKDTree:
         if self._tree is None:
             self._tree = cKDTree(self.z[:, : self.state_dim])
-        dist, index = self._tree.query(z_query[:, : self.state_dim], k=k + extra)
-        dist = dist.reshape(len(x), k + extra)
-        index = index.reshape(len(x), k + extra)
-        if exclude is not None:
-            keep = index != exclude[:, None]
-            keep[keep.all(axis=1), -1] = False  # the case was not among them: drop the farthest
-            index = index[keep].reshape(len(x), k)
-            dist = dist[keep].reshape(len(x), k)
-        reach = dist[:, -1:] * (1.0 + 1e-9) + 1e-12
-        weight = (1.0 - np.clip(dist / reach, 0.0, 1.0) ** 3) ** 3 + 1e-3
-        total = weight.sum(axis=1)
-        weight /= total[:, None]
-        # the unpenalised intercept is the same as centring on the weighted means
-        regressors = self.z[index]
-        targets = self.deltas[index]
-        centred = regressors - np.matmul(weight[:, None, :], regressors)
-        centred_y = targets - np.matmul(weight[:, None, :], targets)
-        weighted = np.swapaxes(centred * weight[:, :, None], 1, 2)  # (q, p, k)
-        gram = np.matmul(weighted, centred)
-        diagonal = np.arange(n_regressors)
-        gram[:, diagonal, diagonal] += (ridge * k / total + 1e-12)[:, None]
-        rhs = np.matmul(weighted, centred_y)
-        try:
-            coef = np.linalg.solve(gram, rhs)
-        except np.linalg.LinAlgError:
-            coef = np.stack(
-                [np.linalg.lstsq(g, r, rcond=None)[0] for g, r in zip(gram, rhs, strict=True)]
-            )
-        return np.asarray(coef)
+        return self._tree
 
-    def loo_candidates(
-        self, x: NDArray, qi: NDArray, ci: NDArray, size: int, rows: NDArray, ridge: float
-    ) -> NDArray:
-        """Leave-one-out predictions of the pairs whose query is one of ``rows``.
+    def episodes(self) -> NDArray:
+        """A label per case: its episode, recovered from the data, shape (n,).
 
-        Returns (n_pairs,) rows of predicted Δs, NaN for pairs of other queries.
+        Case ``j`` follows case ``i`` when ``j``'s state is ``i``'s next
+        state ``s_i + Δs_i`` (to 1e-9 standard deviations); the episodes are
+        the chains so linked.  With a single chain, every case is its own
+        label (leave-one-out).
         """
-        out = np.full((len(qi), self.state_dim), np.nan)
-        chosen = np.zeros(len(x), dtype=bool)
-        chosen[rows] = True
-        pairs = np.flatnonzero(chosen[qi])
-        slopes = self.slopes(x[rows], size, rows, ridge)
-        position = np.full(len(x), -1, dtype=np.intp)
-        position[rows] = np.arange(len(rows))
-        q = qi[pairs]
-        diff = self.z[q] - self.z[ci[pairs]]
-        out[pairs] = self.deltas[ci[pairs]] + np.einsum("nf,nfd->nd", diff, slopes[position[q]])
+        d = self.state_dim
+        following = (self.x[:, :d] + self.deltas - self.mean[:d]) / self.std[:d]
+        dist, nearest = self._state_tree().query(following)
+        linked = np.flatnonzero(dist <= 1e-9 * math.sqrt(d))
+        graph = coo_matrix(
+            (np.ones(len(linked)), (linked, np.asarray(nearest)[linked])), shape=(self.n, self.n)
+        )
+        count, labels = connected_components(graph, directed=False)
+        if count < 2:
+            return np.arange(self.n, dtype=np.intp)
+        return np.asarray(labels, dtype=np.intp)
+
+    def neighbours(
+        self, rows: NDArray, size: int, groups: NDArray | None = None
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """The ``size`` cases nearest each case of ``rows`` in standardised states.
+
+        With ``groups``, the cases of a row's own group (its episode, or
+        itself) are left out.  Returns distances, indices and a validity
+        mask, each (len(rows), k), nearest first; a row with fewer than
+        ``k`` cases outside its group has invalid entries at the end.
+        """
+        width = min(size, self.n)
+        if groups is None:
+            if width < 1 or len(rows) == 0:
+                empty = np.empty((len(rows), 0))
+                return empty, empty.astype(np.intp), empty.astype(bool)
+            dist, index = self._state_tree().query(self.z[rows, : self.state_dim], k=width)
+            dist, index = dist.reshape(len(rows), width), index.reshape(len(rows), width)
+            return dist, index, np.ones(dist.shape, dtype=bool)
+        dist = np.zeros((len(rows), width))
+        index = np.zeros((len(rows), width), dtype=np.intp)
+        valid = np.zeros((len(rows), width), dtype=bool)
+        todo = np.arange(len(rows))
+        k = min(2 * width + 1, self.n)
+        while len(todo) and width > 0:
+            r = rows[todo]
+            d, i = self._state_tree().query(self.z[r, : self.state_dim], k=k)
+            d, i = d.reshape(len(r), k), i.reshape(len(r), k)
+            outside = groups[i] != groups[r][:, None]
+            enough = (outside.sum(axis=1) >= width) | (k == self.n)
+            done = todo[enough]
+            # the first `width` cases outside the group, nearest first (a stable sort on "inside")
+            order = np.argsort(~outside[enough], axis=1, kind="stable")[:, :width]
+            dist[done] = np.take_along_axis(d[enough], order, axis=1)
+            index[done] = np.take_along_axis(i[enough], order, axis=1)
+            valid[done] = np.take_along_axis(outside[enough], order, axis=1)
+            todo = todo[~enough]
+            k = min(2 * k, self.n)
+        return dist, index, valid
+
+    def local_fits(
+        self,
+        rows: NDArray,
+        size: int,
+        degrees: tuple[int, ...],
+        ridges: tuple[float, ...],
+        near: tuple[NDArray, NDArray, NDArray] | None = None,
+    ) -> dict[tuple[int, float], NDArray]:
+        """Coefficients of the fit centred at each case of ``rows``, per (degree, ridge).
+
+        Case ``i``'s fit: a tricube-weighted ridge regression of ``Δs`` on
+        ``φ(z − z_i)`` (:func:`_features`) over the ``size`` cases nearest
+        ``i`` in standardised states (:meth:`neighbours`, or ``near``: at
+        least ``size`` of them per row, with their validity), with an
+        unpenalised intercept.  One set of products serves every
+        degree (degree 1's system is the leading block of degree 2's).
+        Returns arrays of shape (len(rows), n_features, state_dim), computed
+        in blocks of rows that bound the temporaries.
+        """
+        d, p = self.state_dim, self.z.shape[1]
+        out = {(g, r): np.zeros((len(rows), _n_features(p, g), d)) for g in degrees for r in ridges}
+        dist_all, index_all, valid_all = self.neighbours(rows, size) if near is None else near
+        k = min(size, dist_all.shape[1])
+        if k < 2:
+            return out
+        top = max(degrees)
+        n_features = _n_features(p, top)
+        block = max(1, _BLOCK_FLOATS // (k * n_features))
+        for start in range(0, len(rows), block):
+            r = rows[start : start + block]
+            dist = dist_all[start : start + block, :k]
+            index = index_all[start : start + block, :k]
+            valid = valid_all[start : start + block, :k]
+            reach = np.max(np.where(valid, dist, 0.0), axis=1, keepdims=True) * (1.0 + 1e-9) + 1e-12
+            weight = ((1.0 - np.clip(dist / reach, 0.0, 1.0) ** 3) ** 3 + 1e-3) * valid
+            total = np.maximum(weight.sum(axis=1), 1e-300)
+            weight /= total[:, None]
+            # the unpenalised intercept is the same as centring on the weighted means
+            phi = _features(self.z[index] - self.z[r][:, None, :], top)
+            targets = self.deltas[index]
+            centred = phi - np.matmul(weight[:, None, :], phi)
+            centred_y = targets - np.matmul(weight[:, None, :], targets)
+            weighted = np.swapaxes(centred * weight[:, :, None], 1, 2)  # (r, F, k)
+            gram = np.matmul(weighted, centred)
+            rhs = np.matmul(weighted, centred_y)
+            penalty = valid.sum(axis=1) / total
+            for g in degrees:
+                m = _n_features(p, g)
+                diagonal = np.arange(m)
+                for ridge in ridges:
+                    system = np.array(gram[:, :m, :m])
+                    system[:, diagonal, diagonal] += (ridge * penalty + 1e-12)[:, None]
+                    try:
+                        coef = np.linalg.solve(system, rhs[:, :m])
+                    except np.linalg.LinAlgError:
+                        coef = np.matmul(np.linalg.pinv(system, hermitian=True), rhs[:, :m])
+                    out[g, ridge][start : start + block] = coef
         return out
 
+    def loo_candidates(
+        self,
+        qi: NDArray,
+        ci: NDArray,
+        coefficients: NDArray,
+        rows: NDArray,
+        phi: NDArray | None = None,
+    ) -> NDArray:
+        """Left-out predictions ``Δs_c − φ(z_c − z_q) C_q`` of the pairs of queries in ``rows``.
+
+        ``coefficients[j]``: the fit of case ``rows[j]`` (its episode left out);
+        ``phi``: the features of those pairs, in order, at least as many
+        columns as the coefficients have rows (computed when None).
+        Returns (n_pairs, state_dim), NaN for pairs of other queries.
+        """
+        out = np.full((len(qi), self.state_dim), np.nan)
+        position = np.full(self.n, -1, dtype=np.intp)
+        position[rows] = np.arange(len(rows))
+        pairs = np.flatnonzero(position[qi] >= 0)
+        q, c = qi[pairs], ci[pairs]
+        m = coefficients.shape[1]
+        if phi is None:
+            phi = _features(self.z[c] - self.z[q], 1 if m == self.z.shape[1] else 2)
+        out[pairs] = self.deltas[c] - _apply(phi[:, :m], coefficients, position[q])
+        return out
+
+    def coefficients(self) -> NDArray:
+        """Every case's fit at the settings in use, fitted on first use."""
+        if self._coefficients is None:
+            rows = np.arange(self.n, dtype=np.intp)
+            fits = self.local_fits(rows, self.n_neighbors, (self.degree,), (self.ridge,))
+            self._coefficients = fits[self.degree, self.ridge]
+        return self._coefficients
+
+    def anchors(self, z_query: NDArray) -> NDArray:
+        """The case nearest each standardised query in standardised states, shape (n_queries,)."""
+        _, nearest = self._state_tree().query(z_query[:, : self.state_dim])
+        return np.asarray(nearest, dtype=np.intp).reshape(len(z_query))
+
+    def adapt(self, queries: NDArray, owner: NDArray, x_cases: NDArray, deltas: NDArray) -> NDArray:
+        """``Δs_c + (φ(z_q − z_a) − φ(z_c − z_a)) C_a``, ``a`` the case nearest query q.
+
+        ``queries`` (r, n_regressors) in data units, ``owner`` (n,) each
+        case's query row, ``x_cases`` (n, n_regressors) and ``deltas`` (n,
+        state_dim) the cases'.  ``a`` is the case nearest the query in
+        standardised states, whose fit (:meth:`coefficients`) serves it.
+        """
+        if self.n < 3:
+            return deltas
+        z_query = self.standardise(queries)
+        anchor = self.anchors(z_query)
+        z_anchor = self.z[anchor]
+        phi_query = _features(z_query - z_anchor, self.degree)
+        phi_case = _features(self.standardise(x_cases) - z_anchor[owner], self.degree)
+        return deltas + _apply(phi_query[owner] - phi_case, self.coefficients()[anchor], owner)
+
+    # -- the width --------------------------------------------------------------------------
     def fit_width(self, pred: NDArray, qi: NDArray) -> None:
         """Leave-one-out residuals and candidate spreads of every case."""
         n, d = len(self.z), self.state_dim
@@ -536,8 +738,7 @@ class _Fit:
         spread = np.zeros((n, d, d))
         np.add.at(spread, qi, centred[:, :, None] * centred[:, None, :])
         spread /= np.maximum(counts, 1.0)[:, None, None]
-        x = self.z * self.std + self.mean
-        self.set_width(residuals[has], spread[has], x[has])
+        self.set_width(residuals[has], spread[has], self.x[has])
 
     def set_width(self, residuals: NDArray, spread: NDArray, width_x: NDArray) -> None:
         self.residuals, self.spread, self.width_x = residuals, spread, width_x
@@ -545,8 +746,16 @@ class _Fit:
         self.global_cov = residuals.T @ residuals / m
         self.global_spread = spread.sum(axis=0) / m
         self._width_tree = None
+        self._factors = None
+
+    def _width_search(self) -> cKDTree:
+        if self._width_tree is None:
+            assert self.width_x is not None
+            self._width_tree = cKDTree(self.standardise(self.width_x))
+        return self._width_tree
 
     def kernel_covariances(self, x: NDArray, params: Any, exclude_self: bool = False) -> NDArray:
+        """The kernel covariance at each row of ``x`` (unscaled), (len(x), d, d)."""
         assert self.residuals is not None and self.spread is not None
         assert self.global_cov is not None and self.global_spread is not None
         if params.width == "global" or len(self.residuals) < 2:
@@ -554,12 +763,9 @@ class _Fit:
                 self.global_cov - self.global_spread, (len(x), *self.global_cov.shape)
             )
         else:
-            if self._width_tree is None:
-                assert self.width_x is not None
-                self._width_tree = cKDTree(self.standardise(self.width_x))
             m = min(params.width_neighbors, len(self.residuals) - int(exclude_self))
             extra = int(exclude_self)
-            _, index = self._width_tree.query(self.standardise(x), k=m + extra)
+            _, index = self._width_search().query(self.standardise(x), k=m + extra)
             index = index.reshape(len(x), m + extra)[:, extra:]
             r = self.residuals[index]
             local = np.einsum("qmd,qme->qde", r, r) / m
@@ -572,53 +778,118 @@ class _Fit:
         values = np.maximum(values, 0.0)
         return np.asarray((vectors * values[..., None, :]) @ np.swapaxes(vectors, -1, -2))
 
-    def kernel_scales(
+    def kernel_factors(
         self, x: NDArray, params: Any, exclude_self: bool = False, scale: float | None = None
     ) -> NDArray:
+        """Cholesky factors of the scaled kernels at each row of ``x``, (len(x), d, d)."""
         factor = self.scale if scale is None else scale
         cov = factor**2 * self.kernel_covariances(x, params, exclude_self)
         cov = cov + np.diag(self.floor)
         return np.asarray(np.linalg.cholesky(cov))
 
-    def loo_mixture_energies(
-        self, pred: NDArray, qi: NDArray, scales: tuple[float, ...], params: Any
-    ) -> NDArray:
-        """Mean leave-one-out energy score of the mixture for each kernel scale.
+    def kernel_scales(self, x: NDArray, params: Any) -> NDArray:
+        """The kernels of queries ``x``: each that of its anchor (:meth:`anchors`).
 
-        Over at most ``_WIDTH_MAX`` cases (a fixed stride), with ``_LOO_DRAWS``
-        draws each from a generator seeded 0; the same draws serve every
-        scale (component picks and normal vectors shared, the kernel's
-        offset scaled), so the scores differ by the scale only.
+        Every case's kernel (the width at its own ``(s, a)``) is computed
+        once, on first use, and looked up.
         """
-        n = len(self.z)
-        d = self.state_dim
-        x = self.z * self.std + self.mean
-        cases = np.flatnonzero(np.bincount(qi, minlength=n) > 0)
-        if len(cases) > _WIDTH_MAX:
-            cases = cases[np.unique(np.linspace(0, len(cases) - 1, _WIDTH_MAX).astype(np.intp))]
-        unit = self.kernel_scales(x[cases], params, exclude_self=True, scale=1.0)
-        order = np.argsort(qi, kind="stable")
-        q_sorted = qi[order]
-        bounds = np.searchsorted(q_sorted, np.stack([cases, cases + 1]))
-        counts = bounds[1] - bounds[0]
-        rng = np.random.default_rng(0)
-        pick = bounds[0][:, None] + (rng.random((len(cases), _LOO_DRAWS)) * counts[:, None]).astype(
-            np.intp
-        )
-        z = rng.standard_normal((len(cases), _LOO_DRAWS, d))
-        centre = x[q_sorted[pick], :d] + pred[order][pick]  # (c, m, d)
-        offset = np.einsum("ced,cmd->cme", unit, z)
-        observed = x[cases, :d] + self.deltas[cases]
-        m = _LOO_DRAWS
+        if self._factors is None:
+            self._factors = self.kernel_factors(self.x, params)
+        return np.asarray(self._factors[self.anchors(self.standardise(x))])
+
+    def loo_coverages(
+        self, pred: NDArray, qi: NDArray, scales: NDArray, params: Any, level: float
+    ) -> NDArray:
+        """Left-out coverage of the central ``level`` region for each kernel scale, (len(scales),).
+
+        Case ``q``'s mixture: its left-out candidates ``pred`` (equal
+        weights) with the kernel at ``q`` (its own residual left out),
+        scaled; it covers ``Δs_q`` along a dimension when the marginal
+        distribution function there lies within ``(1 ± level) / 2``.
+        Averaged over dimensions and cases.
+        """
+        cases, owner, counts = np.unique(qi, return_inverse=True, return_counts=True)
+        cov = self.kernel_covariances(self.x[cases], params, exclude_self=True)
+        variance = np.diagonal(cov, axis1=1, axis2=2)  # (cases, d)
+        gap = self.deltas[qi] - pred  # (pairs, d)
+        weight = 1.0 / counts[owner]
+        low, high = 0.5 * (1.0 - level), 0.5 * (1.0 + level)
         out = np.empty(len(scales))
         for i, scale in enumerate(scales):
-            draws = centre + scale * offset
-            gap = draws - observed[:, None, :]
-            first = np.sqrt(np.einsum("cmd,cmd->cm", gap, gap)).mean(axis=1)
-            diff = draws[:, :, None, :] - draws[:, None, :, :]
-            pair = np.sqrt(np.einsum("cmld,cmld->cml", diff, diff)).sum(axis=(1, 2))
-            out[i] = float((first - pair / (2.0 * m * (m - 1))).mean())
+            sd = np.sqrt(scale**2 * variance + self.floor)[owner]
+            cdf = np.zeros((len(cases), self.state_dim))
+            np.add.at(cdf, owner, weight[:, None] * ndtr(gap / sd))
+            out[i] = float(((cdf >= low) & (cdf <= high)).mean())
         return out
+
+
+def _n_features(n_regressors: int, degree: int) -> int:
+    """Columns of :func:`_features`: the regressors, and with degree 2 their products."""
+    return n_regressors if degree == 1 else n_regressors + n_regressors * (n_regressors + 1) // 2
+
+
+def _features(z: NDArray, degree: int) -> NDArray:
+    """``φ(z)``: ``z`` (degree 1), or ``z`` and its products ``z_i z_j`` (i <= j) (degree 2).
+
+    ``z`` of shape (..., n_regressors); returns (..., :func:`_n_features`).
+    """
+    if degree == 1:
+        return z
+    p = z.shape[-1]
+    out = np.empty((*z.shape[:-1], _n_features(p, degree)))
+    out[..., :p] = z
+    column = p
+    for i in range(p):
+        np.multiply(z[..., i : i + 1], z[..., i:], out=out[..., column : column + p - i])
+        column += p - i
+    return out
+
+
+def _apply(phi: NDArray, coefficients: NDArray, group: NDArray) -> NDArray:
+    """``phi[n] @ coefficients[group[n]]`` for every row n.
+
+    The rows of one group go through one matrix product, the groups of one
+    size through one stacked product (in blocks bounding the temporaries),
+    so a row's value depends on its group alone: a query's candidates get
+    the same numbers in a batch as on their own.
+
+    Parameters
+    ----------
+    phi : ndarray of shape (n, n_features)
+    coefficients : ndarray of shape (n_groups, n_features, state_dim)
+    group : ndarray of intp, shape (n,)
+
+    Returns
+    -------
+    ndarray of shape (n, state_dim)
+    """
+    n, n_features = phi.shape
+    out = np.empty((n, coefficients.shape[2]))
+    if n == 0:
+        return out
+    in_order = bool(np.all(group[1:] >= group[:-1]))
+    order = np.arange(n) if in_order else np.argsort(group, kind="stable")
+    ordered = group if in_order else group[order]
+    starts = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
+    sizes = np.diff(np.append(starts, n))
+    if in_order and np.all(sizes == sizes[0]):  # one size, in order: a view, no gather
+        size = int(sizes[0])
+        stacked = phi.reshape(len(starts), size, n_features)
+        block = max(1, _BLOCK_FLOATS // (size * n_features))
+        for first in range(0, len(starts), block):
+            last = first + block
+            out[first * size : last * size] = np.matmul(
+                stacked[first:last], coefficients[ordered[starts[first:last]]]
+            ).reshape(-1, out.shape[1])
+        return out
+    for size in np.unique(sizes):
+        runs = starts[sizes == size]
+        block = max(1, _BLOCK_FLOATS // (int(size) * n_features))
+        for first in range(0, len(runs), block):
+            run = runs[first : first + block]
+            rows = order[run[:, None] + np.arange(size)]  # (runs, size)
+            out[rows] = np.matmul(phi[rows], coefficients[ordered[run]])
+    return out
 
 
 def _points_energy(pred: NDArray, deltas: NDArray, qi: NDArray, rows: NDArray, n: int) -> float:
