@@ -37,9 +37,10 @@ query takes the kernel computed at its anchor.
 **Choices made from the data.**  ``n_neighbors``, ``degree``, ``ridge``
 and ``width_scale`` may be ``"auto"``.  The first three are chosen
 together by the left-out energy score of the candidate points (exact),
-from sizes ``{32, 64}``, degrees ``{1, 2}`` and ridges ``{1e-5, 1e-3,
-1e-1}``, on at most 1,000 cases (a fixed stride), which then give the
-residuals.  The scale is chosen from 0, 0.125, ..., 2 as the one whose
+from sizes ``{32, 64}``, degrees ``{1, 2}`` (2 only with at least two
+neighbours per term: not for 13 regressors, whose quadratic has 104) and
+ridges ``{1e-5, 1e-3, 1e-1}``, on at most 1,000 cases (a fixed stride),
+which then give the residuals.  The scale is chosen from 0, 0.125, ..., 2 as the one whose
 left-out coverage of the central 90 % region (exact, from the mixtures'
 marginal distribution functions) is nearest 0.9.  The fits' neighbours
 are the cases nearest in standardised states, as the candidates are
@@ -77,6 +78,7 @@ __all__ = ["LocalRegressionReuse"]
 _MIN_STD = 1e-12
 _SIZES = (32, 64)
 _DEGREES = (1, 2)
+_PER_TERM = 2  # neighbours per term at least, for an automatic degree 2
 _RIDGES = (1e-5, 1e-3, 1e-1)
 _DEFAULT_SIZE, _DEFAULT_DEGREE, _DEFAULT_RIDGE = 32, 1, 1e-3  # for "auto" before a preparation
 _SCALES = np.linspace(0.0, 2.0, 17)  # kernel scales tried: 0, 0.125, ..., 2
@@ -355,18 +357,24 @@ class LocalRegressionReuse(Strategy):
         qi, ci = qi[keep], ci[keep]
         if len(qi) == 0:
             return
+        n_regressors = fit.z.shape[1]
+        per_size = {
+            size: tuple(
+                g
+                for g in degrees
+                if p.degree != "auto" or g == 1 or size >= _PER_TERM * _n_features(n_regressors, g)
+            )
+            for size in sizes
+        }
+        scored = sum(len(g) for g in per_size.values()) * len(ridges) > 1
         near = fit.neighbours(rows, max(sizes), groups)
         phi = _features(fit.z[ci] - fit.z[qi], max(degrees))
         best: tuple[float, int, int, float, NDArray] | None = None
-        for size in sizes:
-            fits = fit.local_fits(rows, size, degrees, ridges, near)
+        for size, allowed in per_size.items():
+            fits = fit.local_fits(rows, size, allowed, ridges, near)
             for (degree, ridge), coefficients in fits.items():
                 pred = fit.loo_candidates(qi, ci, coefficients, rows, phi)
-                score = (
-                    _points_energy(pred, fit.deltas, qi, rows, n)
-                    if len(fits) * len(sizes) > 1
-                    else 0.0
-                )
+                score = _points_energy(pred, fit.deltas, qi, rows, n) if scored else 0.0
                 if best is None or score < best[0]:
                     best = (score, size, degree, ridge, pred)
         assert best is not None
