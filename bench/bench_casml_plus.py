@@ -7,11 +7,16 @@ model, alternating, ``--repeats`` times (median and best kept):
 
 * **fit**: ``model.fit(train)`` and one query (the lazy parts fit there:
   the paper's HMM, casml_plus's leave-one-out choices and width);
-* **query**: one ``successors_batch`` of the 1,000 transitions.
+* **query**: one ``successors_batch`` of the 1,000 transitions;
+* **query of 100**: ten ``successors_batch`` calls of 100 of them each (a
+  planner's batch: CEM asks for 100-1,000 successors at a time), per call.
 
 Targets of issue 17: casml_plus fits in <= 1 s at 50 trajectories and
 answers the 1,000 queries in <= 1/5 of the GP's time; the ratios are of
-times measured in this one run.  Run ``python bench/bench_casml_plus.py
+times measured in this one run.  Every model runs with BLAS limited to one
+thread, as in the experiments' units, so a fit's CPU time (also printed)
+is its wall time on an idle core: the fit target judges it, since on the
+shared machine the wall clock is mostly the neighbours'.  Run ``python bench/bench_casml_plus.py
 [--repeats N] [--json FILE]``; it prints a markdown table and the load
 average (a shared machine's wall clock measures its neighbours too).
 """
@@ -28,12 +33,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import casml
 from casml.metrics import heldout_transitions
 from casml.policies import scripted
 
-N_TRAIN, N_TEST, N_QUERIES = 50, 14, 1000
+N_TRAIN, N_TEST, N_QUERIES, N_SMALL = 50, 14, 1000, 100
 FIT_TARGET_S = 1.0
 QUERY_TARGET = 0.2  # of the GP's query time
 
@@ -98,23 +104,34 @@ def bench_one(
     Returns
     -------
     dict
-        ``fit_best_s``, ``fit_median_s``, ``query_best_s``, ``query_median_s``.
+        ``fit_best_s``, ``fit_median_s``, ``query_best_s``, ``query_median_s``,
+        ``fit_cpu_median_s``, ``small_median_s`` (one call of ``N_SMALL``
+        queries).
     """
-    fits, queries = [], []
+    fits, cpus, queries, small = [], [], [], []
     for _ in range(repeats):
         model = build(config)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         model.fit(train)
         model.successors(train[0].states[0], train[0].actions[0])
         fits.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
         start = time.perf_counter()
         model.successors_batch(states, actions)
         queries.append(time.perf_counter() - start)
+        for first in range(0, len(states), N_SMALL):
+            start = time.perf_counter()
+            model.successors_batch(
+                states[first : first + N_SMALL], actions[first : first + N_SMALL]
+            )
+            small.append(time.perf_counter() - start)
     return {
         "fit_best_s": min(fits),
         "fit_median_s": statistics.median(fits),
+        "fit_cpu_median_s": statistics.median(cpus),
         "query_best_s": min(queries),
         "query_median_s": statistics.median(queries),
+        "small_median_s": statistics.median(small),
     }
 
 
@@ -139,22 +156,29 @@ def main() -> None:
         f"{args.repeats} repeats (best / median); Nao arm (MuJoCo), policy lift, {N_TRAIN} "
         f"training trajectories, {len(s)} queries; load average {load:.2f} at start\n"
     )
-    results = {label: bench_one(c, train, s, a, args.repeats) for label, c in MODELS.items()}
+    with threadpool_limits(limits=1):
+        results = {label: bench_one(c, train, s, a, args.repeats) for label, c in MODELS.items()}
     gp_query = results["gp"]["query_median_s"]
-    print("| model | fit (s) best / median | query of 1,000 (ms) best / median | query / GP's |")
-    print("|---|---|---|---|")
+    print(
+        "| model | fit (s) best / median | fit CPU (s) median | query of 1,000 (ms) best / median "
+        "| query / GP's | query of 100 (ms), median |"
+    )
+    print("|---|---|---|---|---|---|")
     for label, r in results.items():
         ratio = r["query_median_s"] / gp_query
         r["query_over_gp"] = ratio
         print(
             f"| {label} | {r['fit_best_s']:.3f} / {r['fit_median_s']:.3f} | "
-            f"{r['query_best_s'] * 1e3:.1f} / {r['query_median_s'] * 1e3:.1f} | {ratio:.3f} |"
+            f"{r['fit_cpu_median_s']:.3f} | "
+            f"{r['query_best_s'] * 1e3:.1f} / {r['query_median_s'] * 1e3:.1f} | {ratio:.3f} | "
+            f"{r['small_median_s'] * 1e3:.2f} |"
         )
     plus = results["casml_plus"]
-    fit_ok = "ok" if plus["fit_median_s"] <= FIT_TARGET_S else "MISSED"
+    fit_ok = "ok" if plus["fit_cpu_median_s"] <= FIT_TARGET_S else "MISSED"
     query_ok = "ok" if plus["query_over_gp"] <= QUERY_TARGET else "MISSED"
     print(
-        f"\ncasml_plus: fit {plus['fit_median_s']:.3f} s (target <= {FIT_TARGET_S} s: {fit_ok}); "
+        f"\ncasml_plus: fit {plus['fit_median_s']:.3f} s, CPU {plus['fit_cpu_median_s']:.3f} s "
+        f"(target <= {FIT_TARGET_S} s of CPU: {fit_ok}); "
         f"query {plus['query_over_gp']:.3f} of the GP's (target <= {QUERY_TARGET}: {query_ok})"
     )
     if args.json:
