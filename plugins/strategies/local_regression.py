@@ -79,6 +79,7 @@ _MIN_STD = 1e-12
 _SIZES = (32, 64)
 _DEGREES = (1, 2)
 _PER_TERM = 2  # neighbours per term at least, for an automatic degree 2
+_ANCHORS = 4  # cases whose fits, averaged, serve a query
 _RIDGES = (1e-5, 1e-3, 1e-1)
 _DEFAULT_SIZE, _DEFAULT_DEGREE, _DEFAULT_RIDGE = 32, 1, 1e-3  # for "auto" before a preparation
 _SCALES = np.linspace(0.0, 2.0, 17)  # kernel scales tried: 0, 0.125, ..., 2
@@ -716,21 +717,42 @@ class _Fit:
         return np.asarray(nearest, dtype=np.intp).reshape(len(z_query))
 
     def adapt(self, queries: NDArray, owner: NDArray, x_cases: NDArray, deltas: NDArray) -> NDArray:
-        """``Δs_c + (φ(z_q − z_a) − φ(z_c − z_a)) C_a``, ``a`` the case nearest query q.
+        """``Δs_c − φ(z_c − z_q) C_q``, ``C_q`` the query's polynomial (:meth:`query_fits`).
 
         ``queries`` (r, n_regressors) in data units, ``owner`` (n,) each
         case's query row, ``x_cases`` (n, n_regressors) and ``deltas`` (n,
-        state_dim) the cases'.  ``a`` is the case nearest the query in
-        standardised states, whose fit (:meth:`coefficients`) serves it.
+        state_dim) the cases'.
         """
         if self.n < 3:
             return deltas
         z_query = self.standardise(queries)
-        anchor = self.anchors(z_query)
-        z_anchor = self.z[anchor]
-        phi_query = _features(z_query - z_anchor, self.degree)
-        phi_case = _features(self.standardise(x_cases) - z_anchor[owner], self.degree)
-        return deltas + _apply(phi_query[owner] - phi_case, self.coefficients()[anchor], owner)
+        phi = _features(self.standardise(x_cases) - z_query[owner], self.degree)
+        return deltas - _apply(phi, self.query_fits(z_query), owner)
+
+    def query_fits(self, z_query: NDArray) -> NDArray:
+        """The fits of the ``_ANCHORS`` cases nearest each query, centred at it and averaged.
+
+        A fit centred at case ``a``, ``f_a(z) = φ(z − z_a) C_a``, is the
+        same polynomial as ``φ(z − z_q) C'_a`` plus a constant, ``C'_a``
+        with the linear terms moved by the quadratic ones (``δ = z_q −
+        z_a``): ``B'_m = B_m + Σ_{t=(i,j)} Q_t (δ_j [i = m] + δ_i [j = m])``.
+        Returns (n_queries, n_features, state_dim).
+        """
+        k = min(_ANCHORS, self.n)
+        _, near = self._state_tree().query(z_query[:, : self.state_dim], k=k)
+        near = np.asarray(near, dtype=np.intp).reshape(len(z_query), k)
+        coefficients = self.coefficients()[near]  # (r, k, F, d)
+        if self.degree == 2:
+            p = self.z.shape[1]
+            first, second = np.triu_indices(p)
+            delta = z_query[:, None, :] - self.z[near]  # (r, k, p)
+            columns = np.arange(len(first))
+            move = np.zeros((*delta.shape[:2], p, len(first)))
+            move[:, :, first, columns] += delta[:, :, second]
+            move[:, :, second, columns] += delta[:, :, first]
+            coefficients = coefficients.copy()
+            coefficients[:, :, :p] += np.matmul(move, coefficients[:, :, p:])
+        return np.asarray(coefficients.mean(axis=1))
 
     # -- the width --------------------------------------------------------------------------
     def fit_width(self, pred: NDArray, qi: NDArray) -> None:
