@@ -14,11 +14,11 @@ model, alternating, ``--repeats`` times (median and best kept):
 Targets of issue 17: casml_plus fits in <= 1 s at 50 trajectories and
 answers the 1,000 queries in <= 1/5 of the GP's time; the ratios are of
 times measured in this one run.  Every model runs with BLAS limited to one
-thread, as in the experiments' units, so a fit's CPU time (also printed)
-is its wall time on an idle core: the fit target judges it, since on the
-shared machine the wall clock is mostly the neighbours'.  Run ``python bench/bench_casml_plus.py
-[--repeats N] [--json FILE]``; it prints a markdown table and the load
-average (a shared machine's wall clock measures its neighbours too).
+thread, as in the experiments' units, so a fit's or a query's CPU time
+(also printed) is its wall time on an idle core: the targets judge it,
+since on the shared machine the wall clock is mostly the neighbours'.
+Run ``python bench/bench_casml_plus.py [--repeats N] [--json FILE]``; it
+prints a markdown table and the load average.
 """
 
 from __future__ import annotations
@@ -105,10 +105,10 @@ def bench_one(
     -------
     dict
         ``fit_best_s``, ``fit_median_s``, ``query_best_s``, ``query_median_s``,
-        ``fit_cpu_median_s``, ``small_median_s`` (one call of ``N_SMALL``
-        queries).
+        ``fit_cpu_median_s``, ``query_cpu_median_s``, ``small_median_s``
+        (one call of ``N_SMALL`` queries).
     """
-    fits, cpus, queries, small = [], [], [], []
+    fits, cpus, queries, query_cpus, small = [], [], [], [], []
     for _ in range(repeats):
         model = build(config)
         start, cpu = time.perf_counter(), time.process_time()
@@ -116,9 +116,10 @@ def bench_one(
         model.successors(train[0].states[0], train[0].actions[0])
         fits.append(time.perf_counter() - start)
         cpus.append(time.process_time() - cpu)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         model.successors_batch(states, actions)
         queries.append(time.perf_counter() - start)
+        query_cpus.append(time.process_time() - cpu)
         for first in range(0, len(states), N_SMALL):
             start = time.perf_counter()
             model.successors_batch(
@@ -131,6 +132,7 @@ def bench_one(
         "fit_cpu_median_s": statistics.median(cpus),
         "query_best_s": min(queries),
         "query_median_s": statistics.median(queries),
+        "query_cpu_median_s": statistics.median(query_cpus),
         "small_median_s": statistics.median(small),
     }
 
@@ -159,27 +161,31 @@ def main() -> None:
     with threadpool_limits(limits=1):
         results = {label: bench_one(c, train, s, a, args.repeats) for label, c in MODELS.items()}
     gp_query = results["gp"]["query_median_s"]
+    gp_cpu = results["gp"]["query_cpu_median_s"]
     print(
-        "| model | fit (s) best / median | fit CPU (s) median | query of 1,000 (ms) best / median "
-        "| query / GP's | query of 100 (ms), median |"
+        "| model | fit (s) best / median | fit CPU (s) | query of 1,000 (ms) best / median "
+        "| query CPU (ms) | query / GP's, wall / CPU | query of 100 (ms) |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for label, r in results.items():
-        ratio = r["query_median_s"] / gp_query
-        r["query_over_gp"] = ratio
+        r["query_over_gp"] = r["query_median_s"] / gp_query
+        r["query_cpu_over_gp"] = r["query_cpu_median_s"] / gp_cpu
         print(
             f"| {label} | {r['fit_best_s']:.3f} / {r['fit_median_s']:.3f} | "
             f"{r['fit_cpu_median_s']:.3f} | "
-            f"{r['query_best_s'] * 1e3:.1f} / {r['query_median_s'] * 1e3:.1f} | {ratio:.3f} | "
+            f"{r['query_best_s'] * 1e3:.1f} / {r['query_median_s'] * 1e3:.1f} | "
+            f"{r['query_cpu_median_s'] * 1e3:.1f} | "
+            f"{r['query_over_gp']:.3f} / {r['query_cpu_over_gp']:.3f} | "
             f"{r['small_median_s'] * 1e3:.2f} |"
         )
     plus = results["casml_plus"]
     fit_ok = "ok" if plus["fit_cpu_median_s"] <= FIT_TARGET_S else "MISSED"
-    query_ok = "ok" if plus["query_over_gp"] <= QUERY_TARGET else "MISSED"
+    query_ok = "ok" if plus["query_cpu_over_gp"] <= QUERY_TARGET else "MISSED"
     print(
         f"\ncasml_plus: fit {plus['fit_median_s']:.3f} s, CPU {plus['fit_cpu_median_s']:.3f} s "
-        f"(target <= {FIT_TARGET_S} s of CPU: {fit_ok}); "
-        f"query {plus['query_over_gp']:.3f} of the GP's (target <= {QUERY_TARGET}: {query_ok})"
+        f"(target <= {FIT_TARGET_S} s of CPU: {fit_ok}); query {plus['query_over_gp']:.3f} of "
+        f"the GP's wall time, {plus['query_cpu_over_gp']:.3f} of its CPU time (target <= "
+        f"{QUERY_TARGET} of the CPU time: {query_ok})"
     )
     if args.json:
         args.json.write_text(json.dumps({"load_average": load, "results": results}, indent=2))
