@@ -323,6 +323,8 @@ class LocalRegressionReuse(Strategy):
         if grid or p.width != "none":
             self._validate(fit, reused, sizes, degrees, ridges, p.width != "none")
         fit.coefficients()  # every case's fit, with the settings chosen
+        if fit.degree == 2:
+            fit.curvatures()
         self.selected_ = fit.summary()
 
     def _validate(
@@ -511,6 +513,7 @@ class _Fit:
         self.global_spread: NDArray | None = None
         self.width_x: NDArray | None = None
         self._coefficients: NDArray | None = None
+        self._curvatures: NDArray | None = None
         self._factors: NDArray | None = None
         self._tree: cKDTree | None = None
         self._width_tree: cKDTree | None = None
@@ -530,6 +533,7 @@ class _Fit:
         self.case_base, self.n = case_base, len(case_base)
         self._tree = None
         self._coefficients = None
+        self._curvatures = None
         self._factors = None
         x = np.hstack([case_base.states, case_base.actions])
         self.mean = x.mean(axis=0) if len(x) else np.zeros(x.shape[1])
@@ -733,26 +737,42 @@ class _Fit:
         """The fits of the ``_ANCHORS`` cases nearest each query, centred at it and averaged.
 
         A fit centred at case ``a``, ``f_a(z) = φ(z − z_a) C_a``, is the
-        same polynomial as ``φ(z − z_q) C'_a`` plus a constant, ``C'_a``
-        with the linear terms moved by the quadratic ones (``δ = z_q −
-        z_a``): ``B'_m = B_m + Σ_{t=(i,j)} Q_t (δ_j [i = m] + δ_i [j = m])``.
-        Returns (n_queries, n_features, state_dim).
+        same polynomial as ``φ(z − z_q) C'_a`` plus a constant: the
+        quadratic terms stay, the linear ones move by ``2 S_a δ`` (``δ =
+        z_q − z_a``, ``S_a`` the symmetric matrix of the quadratic terms,
+        :meth:`curvatures`).  Returns (n_queries, n_features, state_dim).
         """
         k = min(_ANCHORS, self.n)
         _, near = self._state_tree().query(z_query[:, : self.state_dim], k=k)
         near = np.asarray(near, dtype=np.intp).reshape(len(z_query), k)
-        coefficients = self.coefficients()[near]  # (r, k, F, d)
+        out = np.asarray(self.coefficients()[near].mean(axis=1))
         if self.degree == 2:
+            p, d = self.z.shape[1], self.state_dim
+            delta = z_query[:, None, :] - self.z[near]  # (r, k, p)
+            moved = np.matmul(
+                self.curvatures()[near].reshape(-1, p * d, p), delta.reshape(-1, p, 1)
+            )
+            out[:, :p] += moved.reshape(len(z_query), k, p, d).sum(axis=1) / k
+        return out
+
+    def curvatures(self) -> NDArray:
+        """``2 S_a`` of every case's quadratic fit, on first use.
+
+        Shape (n, p * state_dim, p), row ``(i, k)`` and column ``j`` the
+        entry ``(i, j)`` for output ``k``: laid out for one stacked product.
+        """
+        if self._curvatures is None:
             p = self.z.shape[1]
             first, second = np.triu_indices(p)
-            delta = z_query[:, None, :] - self.z[near]  # (r, k, p)
-            columns = np.arange(len(first))
-            move = np.zeros((*delta.shape[:2], p, len(first)))
-            move[:, :, first, columns] += delta[:, :, second]
-            move[:, :, second, columns] += delta[:, :, first]
-            coefficients = coefficients.copy()
-            coefficients[:, :, :p] += np.matmul(move, coefficients[:, :, p:])
-        return np.asarray(coefficients.mean(axis=1))
+            term = np.zeros((p, p), dtype=np.intp)
+            term[first, second] = term[second, first] = np.arange(len(first))
+            double = np.where(np.eye(p, dtype=bool), 2.0, 1.0)[None, :, :, None]
+            quadratic = self.coefficients()[:, p + term.ravel()]
+            curvatures = quadratic.reshape(self.n, p, p, self.state_dim) * double
+            self._curvatures = np.ascontiguousarray(curvatures.transpose(0, 1, 3, 2)).reshape(
+                self.n, p * self.state_dim, p
+            )
+        return self._curvatures
 
     # -- the width --------------------------------------------------------------------------
     def fit_width(self, pred: NDArray, qi: NDArray) -> None:
