@@ -107,7 +107,7 @@ def test_long_episodes_leave_their_own_steps_out_of_the_width() -> None:
 def test_a_negative_ridge_is_refused_by_name() -> None:
     from casml.plugins.strategies.local_regression import LocalRegressionReuse
 
-    with pytest.raises(casml.ConfigError, match="reuse.ridge"):
+    with pytest.raises(casml.ConfigError, match=r"reuse\.ridge"):
         LocalRegressionReuse(ridge=-1.0)
     assert LocalRegressionReuse(ridge="auto").ridge == "auto"
 
