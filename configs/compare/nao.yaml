@@ -37,8 +37,9 @@ experiment:
     # PETS's model class: 5 bootstrapped networks, one candidate each
     - {name: mlp_ensemble, n_members: 5, hidden_layer_sizes: [64, 64]}
     # casml_plus (issue 17): the best CASML found -- the 12 nearest cases in standardised
-    # states, each adapted by a local regression fitted at the query and made a Gaussian
-    # kernel whose width comes from the case base's leave-one-out residuals; every
+    # states, each adapted by its nearby cases' local regressions (fitted once, at fit time)
+    # and made a Gaussian kernel whose width comes from the residuals with each case's
+    # episode left out; every
     # experience kept; equal weights (docs/comparison.md, "casml_plus")
     - name: casml
       retrieval: {name: knn, k: 12, state_scale: standardize}
