@@ -250,6 +250,48 @@ class CartesianIK:
             step = [s / ratio for s in step]
         return list(map(add, q, step))
 
+    def track(
+        self, q0: list[float], positions: NDArray, settle: int = 20, cycles: int = 3
+    ) -> NDArray:
+        """Joint commands that follow a path of end-effector positions, by :meth:`solve`.
+
+        A pose for a recording of hand positions alone (Cartesian control's
+        states do not fix the five joints): the first position is reached
+        from ``q0`` in up to ``settle`` cycles, each later one from the
+        previous command in up to ``cycles`` cycles, each stopping once the
+        hand is within 1 µm.  So the pose is one the controller itself
+        would command on the way; where a position is out of its reach (a
+        joint limit, full extension) the hand stops short of it.
+
+        Parameters
+        ----------
+        q0 : list of float
+            The joint command to start from (the backend's start pose), rad.
+        positions : ndarray of shape (n_steps + 1, 3)
+            End-effector positions in the torso frame, metres.
+        settle : int, default=20
+            The most cycles spent reaching ``positions[0]``.
+        cycles : int, default=3
+            The most cycles spent reaching each later position.
+
+        Returns
+        -------
+        ndarray of shape (n_steps + 1, n_joints)
+            The joint command at each position, rad, within the limits.
+        """
+        kin = self._kin
+        q = list(q0)
+        out = np.empty((len(positions), len(q)))
+        for t, goal in enumerate(np.asarray(positions, dtype=np.float64).tolist()):
+            for _ in range(settle if t == 0 else cycles):
+                p = kin(q)[0]
+                dx = [goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]]
+                if math.sqrt(dx[0] ** 2 + dx[1] ** 2 + dx[2] ** 2) < 1e-6:
+                    break
+                q = self.solve(q, dx)
+            out[t] = q
+        return out
+
     def _blocked(
         self, q: list[float], dx: list[float], p0: list[float], p1: list[float], step: list[float]
     ) -> list[float]:

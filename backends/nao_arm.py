@@ -275,11 +275,16 @@ class NaoArmBackend(BaseBackend):
     def link_points_for(
         cls, space: Mapping[str, Any] | None
     ) -> Callable[[NDArray], NDArray] | None:
-        """The arm's links for a recording of these states, or None when they do not fix a pose.
+        """The arm's links for a recording of these states, or None for other states.
 
         Joint control's states begin with the five joint angles, which fix the
-        arm's pose (:func:`casml.backends.nao_model.arm_link_points`); the hand
-        position alone (Cartesian control) does not.
+        arm's pose (:func:`casml.backends.nao_model.arm_link_points`).
+        Cartesian control's states are the hand position alone, which leaves
+        two of the five joints free: their pose is the one the backend's own
+        IK commands when it follows the hand from the default start pose
+        (:meth:`casml.backends.arm_control.CartesianIK.track`, at the default
+        ``dls_damping``), a pose the controller would take, not the
+        simulator's recorded one.
 
         Parameters
         ----------
@@ -293,9 +298,14 @@ class NaoArmBackend(BaseBackend):
         """
         names = tuple((space or {}).get("state_names") or ())
         n = len(ARM_JOINTS)
-        if names[:n] != ARM_JOINTS:
+        if names[:n] == ARM_JOINTS:
+            return lambda states: arm_link_points(np.asarray(states)[:, :n])
+        if names != cls.state_names:
             return None
-        return lambda states: arm_link_points(np.asarray(states)[:, :n])
+        model = load_arm_model()
+        ik = CartesianIK(model, NaoArmParams().dls_damping)
+        start = list(START_POSE)
+        return lambda states: arm_link_points(ik.track(start, np.asarray(states)), model)
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)

@@ -20,7 +20,7 @@ checks that they equal the generator's output.  Regenerate them with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
@@ -590,19 +590,27 @@ def arm_link_points(joint_angles: ArrayLike, model: ArmModel | None = None) -> N
     """
     model = load_arm_model() if model is None else model
     q = np.atleast_2d(np.asarray(joint_angles, dtype=float))
-    if q.shape[1] != model.n_joints:
+    if q.ndim != 2 or q.shape[1] != model.n_joints:
         raise ValueError(
             f"joint_angles must have shape (n_steps + 1, {model.n_joints}), got {q.shape}"
         )
-    # the arm cut after joint k, with its "effector" at joint k+1's origin: forward()
-    # of that chain is joint k+1's position, so the model's own kinematics gives every link
-    chains = [
-        replace(model, joints=model.joints[:k], effector_origin=model.joints[k].origin)
-        for k in range(model.n_joints)
-    ]
-    out = np.zeros((len(q), model.n_joints + 2, 3))
-    for t, angles in enumerate(q):
-        for k, chain in enumerate(chains):
-            out[t, k + 1] = chain.forward(angles[:k])
-        out[t, -1] = model.forward(angles)
+    # The chain of ArmModel.kinematics, for every step at once: each joint's origin is
+    # placed by the rotation so far, then the rotation turns about the joint's axis.
+    n = len(q)
+    rotation = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    out = np.zeros((n, model.n_joints + 2, 3))
+    position = np.zeros((n, 3))
+    for k, (origin, axis) in enumerate(zip(model._origins, model._axes, strict=True)):
+        position = position + rotation @ np.asarray(origin)
+        out[:, k + 1] = position
+        c, s = np.cos(q[:, k]), np.sin(q[:, k])
+        turn = np.zeros((n, 3, 3))
+        i, j = ((1, 2), (2, 0), (0, 1))[axis]  # the plane the axis turns, right-handed
+        turn[:, axis, axis] = 1.0
+        turn[:, i, i] = c
+        turn[:, j, j] = c
+        turn[:, j, i] = s
+        turn[:, i, j] = -s
+        rotation = rotation @ turn
+    out[:, -1] = position + rotation @ np.asarray(model.effector_origin)
     return out

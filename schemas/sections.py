@@ -308,9 +308,17 @@ class RerunConfig(Section):
     max_trajectories: ConfigIntOrNone = Field(
         10,
         ge=1,
-        description="The most sampled (and reference) trajectories logged per work unit, "
-        "the first of each unit's batch; null: all. Bounds the recording's size (fig5, 450 "
-        "units of 50 rollouts: 125 MB with all). Metrics and files are unaffected.",
+        description="With rollouts: lines, the most sampled (and reference) trajectories "
+        "logged per work unit, the first of each unit's batch; null: all. Bounds the "
+        "recording's size (fig5, 450 units of 50 rollouts: 125 MB with all). Metrics and "
+        "files are unaffected.",
+    )
+    rollouts: Literal["band", "lines"] = Field(
+        "band",
+        description="How a unit's sampled (and reference) rollouts are drawn: band, their "
+        "mean and the 5-95 % band of all of them per state dimension (the mean path and "
+        "the arm along it in 3-D); lines, one line, 3-D strip and arm per rollout, up to "
+        "max_trajectories.",
     )
 
     @field_validator("path")

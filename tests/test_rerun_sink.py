@@ -43,7 +43,7 @@ class NaoSink(RerunSink):
         super().__init__(path, **kwargs)
 
 
-def config(seed: int, enabled: bool = True) -> dict[str, Any]:
+def config(seed: int, enabled: bool = True, rollouts: str = "lines") -> dict[str, Any]:
     return {
         "experiment": {
             "kind": "approximation",
@@ -54,7 +54,10 @@ def config(seed: int, enabled: bool = True) -> dict[str, Any]:
         "backend": {"name": "mujoco"},
         "policies": {"policy": {"kind": "random", "n_steps": 15, "seed": 5}},
         "model": {"retrieval": {"name": "radius", "radius": 0.0015}},
-        "logging": {"rerun": {"enabled": enabled, "path": "rec/run.rrd"}, "progress": False},
+        "logging": {
+            "rerun": {"enabled": enabled, "path": "rec/run.rrd", "rollouts": rollouts},
+            "progress": False,
+        },
         "executor": {"backend": "sequential", "n_jobs": 1},
         "figure_formats": [],  # the recording is checked here; figures: test_replot
         "seed": seed,
@@ -76,7 +79,7 @@ def failing_config(seed: int) -> dict[str, Any]:
             "reuse": {"name": "cosine", "rho": 0.97},
             "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
         },
-        "logging": {"rerun": {"enabled": True}, "progress": False},
+        "logging": {"rerun": {"enabled": True, "rollouts": "lines"}, "progress": False},
         "executor": {"backend": "sequential", "n_jobs": 1},
         "figure_formats": [],
         "seed": seed,
@@ -182,17 +185,18 @@ def test_candidates_match_the_stored_successors(recorded: tuple) -> None:
     np.testing.assert_allclose(flat, arrays["cand_states"], rtol=0, atol=1e-7)  # float32
 
 
-def series(entities: dict, path: str) -> dict[int, float]:
-    """A scalar series on the ``unit`` timeline, as {unit index: value}."""
-    units = column(entities, path, "unit")
-    values = [v[0] for v in column(entities, path, "Scalars:scalars")]
-    return dict(zip(units, values, strict=True))
+def bars(entities: dict, path: str) -> dict[int, float]:
+    """A static bar chart of per-unit values, as {unit index: value}."""
+    assert "unit" not in entities[path][0] and "step" not in entities[path][0]  # static
+    ((x,),) = column(entities, path, "BarChart:abscissa")
+    ((y,),) = column(entities, path, "BarChart:values")
+    return dict(zip(map(int, x["buffer"]), y["buffer"], strict=True))
 
 
 def test_case_and_failure_series(any_run: tuple) -> None:
     result, entities, records = any_run
-    assert series(entities, "/stats/n_cases") == {r["index"]: float(r["n_cases"]) for r in records}
-    failures = series(entities, "/stats/failures")
+    assert bars(entities, "/stats/n_cases") == {r["index"]: float(r["n_cases"]) for r in records}
+    failures = bars(entities, "/stats/failures")
     assert failures == {r["index"]: float(r["failures"]) for r in records}
     document = json.loads(result.results_json.read_text())
     assert sum(failures.values()) == document["failures"] == result.failures
@@ -228,7 +232,7 @@ def test_incomplete_units_have_no_approximation(failing: tuple) -> None:
         for part in ("approximated", "approximated/state", "candidates"):
             assert f"{base}/{part}" not in entities
         assert f"{base}/sampled" in entities and f"{base}/record" in entities
-    assert series(entities, "/metrics/position") == {
+    assert bars(entities, "/metrics/position") == {
         r["index"]: r["metrics"]["position"] for r in records if r["complete"]
     }
     (summary,) = column(entities, "/summary", "TextDocument:text")
@@ -276,8 +280,8 @@ def test_candidate_radii_grow_with_probability(any_run: tuple) -> None:
 def test_metrics_series_and_summary(recorded: tuple) -> None:
     result, entities, records = recorded
     complete = [r for r in records if r["complete"]]
-    values = [v[0] for v in column(entities, "/metrics/position", "Scalars:scalars")]
-    assert sorted(values) == sorted(r["metrics"]["position"] for r in complete)
+    values = bars(entities, "/metrics/position")
+    assert values == {r["index"]: r["metrics"]["position"] for r in complete}
     (summary,) = column(entities, "/summary", "TextDocument:text")
     mean = result.metrics["position"]["mean"]
     assert f"{mean * 1e3:.4f}" in summary[0]
@@ -354,17 +358,22 @@ def test_the_blueprint_goes_with_the_recording(recorded: tuple) -> None:
     views = blueprint_views(result.recording)
     units = [r["unit"] for r in records]
     assert views["sampled: 3-D"][0] == "3D"
-    assert set(views["sampled: 3-D"][1]) == {f"+ /units/{u}/sampled" for u in units}
+    # the hand's path and the arm the backend's IK poses along it (Cartesian control)
+    expected = {f"+ /units/{u}/sampled{arm}" for u in units for arm in ("", "/arm")}
+    assert set(views["sampled: 3-D"][1]) == expected
     approx = set(views["approximated: 3-D"][1])
     assert {f"+ /units/{u}/candidates" for u in units} <= approx
     for role in ("sampled", "approximated"):
         for name in "xyz":
             kind, queries = views[f"{role}: {name} (m)"]
             assert kind == "TimeSeries"
-            assert {f"+ /units/{u}/{role}/series/{name}" for u in units} <= set(queries)
+            assert {f"+ /units/{u}/{role}/series/{name}/**" for u in units} <= set(queries)
     assert not any(name.startswith("reference") for name in views)  # no reference role here
-    assert views["cases retained"] == ("TimeSeries", ["+ /stats/n_cases"])
-    assert views["failures"] == ("TimeSeries", ["+ /stats/failures"])
+    # the run's results are static bar charts: they show whatever the timeline
+    assert views["cases retained, per unit"] == ("BarChart", ["+ /stats/n_cases"])
+    assert views["failures, per unit"] == ("BarChart", ["+ /stats/failures"])
+    for name in records[0]["metrics"]:
+        assert views[f"{name}, per unit"] == ("BarChart", [f"+ /metrics/{name}"])
     assert views["config"] == ("TextDocument", ["+ /config"])
     assert views["action dx (m)"][0] == "TimeSeries"
 
@@ -426,7 +435,7 @@ def test_a_seven_dimensional_state_is_seven_time_series(tmp_path: Path, rng) -> 
     probs = np.ones(len(cand)) / 2
     batch = SuccessorsBatch(cand, probs, np.log(probs), np.zeros(len(cand), int), offsets)
     failed = [(2, rng.normal(size=7)), (2, rng.normal(size=7)), (0, rng.normal(size=7))]
-    sink = RerunSink(tmp_path / "r.rrd", metadata=metadata)
+    sink = RerunSink(tmp_path / "r.rrd", metadata=metadata, rollouts="lines")
     drive_states(sink, states, failures=failed, candidates=batch, action_dim=2)
     entities = read_rrd(sink.path)
     for k, name in enumerate(names):
@@ -434,11 +443,13 @@ def test_a_seven_dimensional_state_is_seven_time_series(tmp_path: Path, rng) -> 
         np.testing.assert_allclose(values, states[1:, :, k].T)
         values = column(entities, f"/units/u0/approximated/series/{name}", "Scalars:scalars")
         np.testing.assert_allclose(np.ravel(values), states[0, :, k])
-        per_step = column(entities, f"/units/u0/candidates/series/{name}", "Scalars:scalars")
-        assert [len(v) for v in per_step] == counts.tolist()
-        np.testing.assert_allclose(np.concatenate(per_step), cand[:, k])
+        path = f"/units/u0/candidates/series/{name}"
+        rows = column(entities, path, "Scalars:scalars")  # a row per candidate, at its step
+        assert column(entities, path, "step") == np.repeat(np.arange(8), counts).tolist()
+        assert all(len(v) == 1 for v in rows)
+        np.testing.assert_allclose(np.concatenate(rows), cand[:, k])
         path = f"/units/u0/failures/series/{name}"
-        assert column(entities, path, "step") == [0, 2]  # the steps that failed
+        assert column(entities, path, "step") == [0, 2, 2]  # the steps that failed
         np.testing.assert_allclose(
             np.concatenate(column(entities, path, "Scalars:scalars")),
             [failed[2][1][k], failed[0][1][k], failed[1][1][k]],
@@ -555,7 +566,9 @@ def test_the_arm_is_logged_per_step_from_joint_angles(tmp_path: Path, rng) -> No
     names = ["LShoulderPitch", "LShoulderRoll", "LElbowYaw", "LElbowRoll", "LWristYaw"]
     metadata = {"state_names": names, "state_units": ["rad"] * 5}
     states = rng.uniform(-0.5, 0.5, size=(3, 6, 5))  # joint-angle states: the arm is known
-    sink = RerunSink(tmp_path / "r.rrd", metadata=metadata, arm_links=nao_arm_links)
+    sink = RerunSink(
+        tmp_path / "r.rrd", metadata=metadata, arm_links=nao_arm_links, rollouts="lines"
+    )
     drive_states(sink, states)
     entities = read_rrd(sink.path)
     for role, trajectories in (("approximated", states[:1]), ("sampled", states[1:])):
@@ -661,7 +674,7 @@ def test_unreachable_viewer_warns_and_the_run_stands(tmp_path: Path) -> None:
     assert url in str(warning.message) and str(result.recording) in str(warning.message)
     assert elapsed < 15  # rerun alone would retry the absent viewer for ~16 s more
     assert len(records) == 3 and result.results_json.is_file()
-    assert series(entities, "/stats/n_cases") == {r["index"]: float(r["n_cases"]) for r in records}
+    assert bars(entities, "/stats/n_cases") == {r["index"]: float(r["n_cases"]) for r in records}
     assert "/summary" in entities  # the file got everything
 
 
@@ -888,7 +901,7 @@ def test_nao_plans_are_3d_line_strips(tmp_path: Path) -> None:
 def test_max_trajectories_bounds_the_sampled_strips_per_unit(tmp_path: Path, cap: Any) -> None:
     """Issue 19: fig5 wrote 125 MB; the sink logs the first ``cap`` rollouts of a unit."""
     states = np.cumsum(np.full((6, 5, 3), 0.001), axis=1)  # 1 approximated + 5 sampled
-    sink = NaoSink(tmp_path / "r.rrd", max_trajectories=cap)
+    sink = NaoSink(tmp_path / "r.rrd", max_trajectories=cap, rollouts="lines")
     drive_states(sink, states)
     (strips,) = column(read_rrd(tmp_path / "r.rrd"), "/units/u0/sampled", "LineStrips3D:strips")
     assert len(strips) == (5 if cap is None else cap)
@@ -903,3 +916,142 @@ def test_the_actions_of_one_open_loop_policy_are_logged_once(tmp_path: Path) -> 
     entities = read_rrd(tmp_path / "r.rrd")
     (rows,) = [c for c in entities["/units/u0/sampled/actions/dx"] if "Scalars:scalars" in c]
     assert all(len(row) == 1 for row in rows["Scalars:scalars"])
+
+
+# ----------------------------------------------------------------- issue 19: what a viewer shows
+
+
+@pytest.fixture(scope="module")
+def banded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, dict, list[dict]]:
+    """The easy run with the default ``rollouts: band``."""
+    return record_run(config(0, rollouts="band"), tmp_path_factory.mktemp("band"))
+
+
+SERIES = ("Scalars:scalars", "Measurements:values", "Measurements:variances")
+
+
+def test_no_time_series_row_is_empty_padded_or_zero(any_run: tuple, banded: tuple) -> None:
+    """Issue 19: a '48-52 reports' badge and a row of points at 0 m on every per-dimension view.
+
+    Rerun's time series take their number of series from the first row and
+    draw a shorter row's missing values at 0; a NaN pads a line.  So every
+    point series (candidates, failures) has one value per row, and no value
+    of any per-dimension series is NaN or outside the unit's stored states.
+    """
+    for result, entities, records in (any_run, banded):
+        for record in records:
+            arrays = unit_arrays(result, record["unit"])
+            stored = [arrays["sampled_states"], arrays["failure_states"]]
+            if record["complete"]:
+                stored += [arrays["approximated"], arrays["cand_states"]]
+            stored_values = np.concatenate([a.reshape(-1, 3) for a in stored if a.size])
+            low, high = stored_values.min(axis=0), stored_values.max(axis=0)
+            base = f"/units/{record['unit']}"
+            for path in entities:
+                if not path.startswith(base) or "/series/" not in path:
+                    continue
+                k = "xyz".index(path.split("/series/")[1][0])
+                rows = [r for name in SERIES for r in column(entities, path, name)]
+                assert rows and all(len(r) for r in rows), path
+                values = np.concatenate(rows)
+                assert np.isfinite(values).all(), path
+                if path.endswith(
+                    ("/candidates/series/" + "xyz"[k], "/failures/series/" + "xyz"[k])
+                ):
+                    assert all(len(r) == 1 for r in rows), path  # one point per row
+                if "variances" not in path and "/band" not in path:
+                    assert low[k] - 1e-9 <= values.min() and values.max() <= high[k] + 1e-9, path
+
+
+def test_rollouts_are_a_mean_and_a_5_95_band_by_default(banded: tuple) -> None:
+    """Issue 19: 2,500 sampled lines made a dense blob; the band takes every rollout."""
+    result, entities, records = banded
+    for record in records:
+        base = f"/units/{record['unit']}/sampled"
+        arrays = unit_arrays(result, record["unit"])
+        sampled = arrays["sampled_states"].reshape(N_TRAIN, 16, 3)
+        for k, name in enumerate("xyz"):
+            mean = np.ravel(column(entities, f"{base}/series/{name}", "Scalars:scalars"))
+            np.testing.assert_allclose(mean, sampled[:, :, k].mean(axis=0), atol=1e-12)
+            mid = np.ravel(column(entities, f"{base}/series/{name}/band", "Measurements:values"))
+            var = column(entities, f"{base}/series/{name}/band", "Measurements:variances")
+            half = np.sqrt(np.ravel(var))  # Rerun draws value ± sqrt(variance)
+            low, high = np.percentile(sampled[:, :, k], [5, 95], axis=0)
+            np.testing.assert_allclose(mid - half, low, atol=1e-12)
+            np.testing.assert_allclose(mid + half, high, atol=1e-12)
+            (widths,) = column(entities, f"{base}/series/{name}/band", "Measurements:widths")
+            assert widths == [0.0]  # the band only: its midpoint is no line
+        (strips,) = column(entities, base, "LineStrips3D:strips")  # the mean path only
+        assert len(strips) == 1
+        np.testing.assert_allclose(strips[0], sampled.mean(axis=0), rtol=1e-6, atol=1e-7)
+
+
+def test_rollouts_of_different_lengths_need_no_padding(tmp_path: Path, rng) -> None:
+    """A shorter rollout's line ends where it does; a step's band is over the rollouts there."""
+    lengths = [3, 7, 5]
+    rollouts = [np.cumsum(rng.uniform(0.001, 0.002, size=(n, 3)), axis=0) for n in lengths]
+    for mode in ("lines", "band"):
+        sink = NaoSink(tmp_path / f"{mode}.rrd", rollouts=mode)
+        sink.casml_run_start(config={"seed": 0}, output_dir=tmp_path, units=["u0"])
+        for i, s in enumerate(rollouts):
+            sink.casml_trajectory(
+                unit="u0",
+                role="sampled",
+                index=i,
+                states=s,
+                actions=np.zeros((len(s) - 1, 3)),
+                candidates=None,
+            )
+        sink.casml_unit_finished(unit="u0", record={"n_cases": 1, "failures": 0, "metrics": {}})
+        sink.casml_run_end(result=fake_result())
+        entities = read_rrd(sink.path)
+        rows = column(entities, "/units/u0/sampled/series/x", "Scalars:scalars")
+        assert column(entities, "/units/u0/sampled/series/x", "step") == list(range(7))
+        if mode == "lines":  # longest first: the rows shrink as rollouts end
+            assert [len(r) for r in rows] == [3, 3, 3, 2, 2, 1, 1]
+            assert rows[4] == [rollouts[1][4, 0], rollouts[2][4, 0]]
+            (names,) = column(entities, "/units/u0/sampled/series/x", "SeriesLines:names")
+            assert names == ["sampled 1", "sampled 2", "sampled 0"]
+        else:
+            expected = [np.mean([s[t, 0] for s in rollouts if len(s) > t]) for t in range(7)]
+            np.testing.assert_allclose(np.ravel(rows), expected, atol=1e-15)
+    with pytest.raises(ValueError, match="rollouts must be one of"):
+        NaoSink(tmp_path / "s.rrd", rollouts="blob")
+
+
+def test_a_cartesian_run_shows_the_arm_posed_by_the_backends_ik(
+    recorded: tuple, banded: tuple
+) -> None:
+    """Issue 19: Cartesian runs logged no arm; their hand positions now pose one per step."""
+    from casml.backends.nao_arm import NaoArmBackend
+
+    links = NaoArmBackend.link_points_for({"state_names": ["x", "y", "z"]})
+    assert links is not None
+    for (result, entities, records), role in (
+        (recorded, "sampled"),
+        (banded, "sampled"),
+        (banded, "approximated"),
+    ):
+        for record in records:
+            arrays = unit_arrays(result, record["unit"])
+            if role == "approximated":
+                if not record["complete"]:
+                    continue
+                paths = [arrays["approximated"]]
+            elif result is banded[0]:
+                paths = [arrays["sampled_states"].reshape(N_TRAIN, 16, 3).mean(axis=0)]
+            else:
+                paths = list(arrays["sampled_states"].reshape(N_TRAIN, 16, 3))
+            path = f"/units/{record['unit']}/{role}/arm"
+            assert column(entities, path, "step") == list(range(16))
+            per_step = column(entities, path, "LineStrips3D:strips")
+            assert [len(strips) for strips in per_step] == [len(paths)] * 16
+            for t, strips in enumerate(per_step):
+                for strip, hand in zip(strips, paths, strict=True):
+                    strip = np.asarray(strip)
+                    assert strip.shape == (7, 3)
+                    np.testing.assert_allclose(strip[0], 0.0, atol=1e-7)  # from the torso
+                    assert np.linalg.norm(strip[-1] - hand[t]) < 1e-3  # to the hand (< 1 mm)
+            np.testing.assert_allclose(
+                np.asarray(per_step[-1][0]), links(paths[0])[-1], rtol=1e-6, atol=1e-7
+            )

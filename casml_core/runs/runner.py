@@ -345,6 +345,7 @@ def _run_locked(
             metadata=space,
             arm_links=_arm_links(resolved, pm.registry, space),
             max_trajectories=rerun_cfg.get("max_trajectories"),
+            rollouts=rerun_cfg.get("rollouts", "band"),
         )
         registered = pm.register(sink, RERUN_PLUGIN_NAME)
     try:

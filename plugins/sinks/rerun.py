@@ -12,18 +12,27 @@ entity path                                       content
 ``config``                                        the resolved run config (YAML), static
 ``plan``                                          unit index -> unit name (markdown), static
 ``units/<unit>/<role>/series/<dim>``              one time series per state dimension
-                                                  (timeline ``step``), one line per
-                                                  trajectory; ``<role>`` is ``sampled``,
-                                                  ``reference`` or ``approximated``
+                                                  (timeline ``step``); ``<role>`` is
+                                                  ``sampled``, ``reference`` or
+                                                  ``approximated``.  Sampled and reference
+                                                  rollouts (``rollouts="band"``, the
+                                                  default): their mean, with the 5–95 %
+                                                  band under ``.../<dim>/band``; with
+                                                  ``rollouts="lines"`` and for the
+                                                  approximation, one line per trajectory
 ``units/<unit>/<role>/actions/<dim>``             one time series per action dimension
-``units/<unit>/<role>``                           3-D line strips of the position dims (3-D)
+                                                  (the same way)
+``units/<unit>/<role>``                           3-D line strips of the position dims: the
+                                                  mean path, or one per trajectory (3-D)
 ``units/<unit>/approximated/state``               the model's state at each step (3-D)
-``units/<unit>/<role>/arm``                       the arm's links at each step, with
-                                                  ``arm_links`` (3-D line strips)
+``units/<unit>/<role>/arm``                       the arm's links at each step along the
+                                                  strips, with ``arm_links`` (3-D line
+                                                  strips)
 ``units/<unit>/candidates``                       the candidate successors at each step,
                                                   points whose radius grows with
                                                   probability (3-D)
-``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points)
+``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points, one
+                                                  per row, rows repeating the step)
 ``units/<unit>/plans/3d/e<k>/candidates``         planning: at each control step of a kept
                                                   episode ``k``, the planner's candidate
                                                   rollouts (3-D line strips; the best one
@@ -33,12 +42,13 @@ entity path                                       content
                                                   of (control step, value): ``candidates``
                                                   start at the step they were planned at
 ``units/<unit>/failures``                         states where an attempt found no
-                                                  candidate, labelled points (3-D)
+                                                  candidate, markers (3-D)
 ``units/<unit>/failures/series/<dim>``            the same states, per dimension (points)
 ``units/<unit>/failures/log``                     one text log entry per failure
 ``units/<unit>/record``                           the unit's record (JSON)
-``stats/n_cases``, ``stats/failures``             per-unit time series (timeline ``unit``)
-``metrics/<metric>``                              per-unit metric time series, state units
+``stats/n_cases``, ``stats/failures``             per-unit bar charts (x: the unit's index
+                                                  in the plan), static, at the run's end
+``metrics/<metric>``                              per-unit metric bar charts, state units
 ``summary``                                       the run's metrics table (markdown)
 ================================================  ========================================
 
@@ -55,12 +65,16 @@ one seed gives one recording whatever the executor; ``plan`` maps one to the
 other.  Timeline ``step`` is the step within a trajectory; a unit's whole
 trajectories are logged at step 0, so they show on both timelines.
 
-A blueprint (``rerun.blueprint``) goes with the recording, sent once the
-first unit is logged: a tab per role (a 3-D view where there is one, and a
-time series view per dimension), a tab of the actions, and a tab of the run
-(cases retained and failures per unit, the metrics, the failure log, the
-config, the summary and the plan).  The time panel starts on ``step``; the
-run tab's series are on ``unit``.
+No time series row has padding: Rerun's time series take their number of
+series from an entity's first row and draw the missing values of a shorter
+row at 0 (a row of points on the axis, and a warning on the view, in the 0.41
+viewer), so a point series holds one value per row (several rows at one
+step), and the lines of trajectories of different lengths are ordered
+longest first, a row ending with the trajectories that have ended.
+
+A blueprint (:mod:`casml.plugins.sinks.rerun_blueprint`) goes with the
+recording, sent once the first unit is logged: a tab per role, the plans,
+the actions and the run; the time panel opens on ``step``, paused.
 
 The file is written to a hidden temporary name and moved into place when
 the run ends (:meth:`RerunSink.close`), so it is always a whole recording.
@@ -98,10 +112,10 @@ from casml.hooks.specs import hookimpl
 from casml.utils.files import TMP_MARKER
 from casml.utils.spaces import spatial_dims
 
-__all__ = ["ROLES", "RerunSink", "RerunStreamWarning"]
+from .rerun_blueprint import ROLES, Layout, blueprint
 
-ROLES = ("sampled", "reference", "approximated")
-"""The roles of a trajectory (:func:`casml.hooks.specs.casml_trajectory`), in tab order."""
+__all__ = ["BAND", "ROLES", "ROLLOUT_VIEWS", "RerunSink", "RerunStreamWarning"]
+
 
 _COLORS = {
     "sampled": (31, 119, 180, 110),
@@ -212,13 +226,51 @@ def _resolved(
     return names, units
 
 
-def _padded(arrays: Sequence[NDArray]) -> NDArray:
-    """Arrays of shape (n_i, d) as one array of shape (max n_i, len(arrays), d), NaN-padded."""
+BAND = (5.0, 95.0)
+"""The percentiles that bound the rollouts' band (``rollouts="band"``), per step and dimension."""
+
+ROLLOUT_VIEWS = ("band", "lines")
+"""How sampled and reference rollouts are drawn: their mean and band, or one line each."""
+
+
+def _stacked(arrays: Sequence[NDArray]) -> tuple[NDArray, NDArray]:
+    """Arrays of shape (n_i, d), longest first, as (max n_i, len(arrays), d) and a mask.
+
+    The mask (same leading shape) marks the entries that exist; in each row
+    they are a prefix (the arrays are sorted by length, longest first), which
+    is what Rerun's time series need: a row with fewer scalars ends the last
+    series, whereas a NaN or a padding value would be drawn.
+    """
     longest = max(len(a) for a in arrays)
-    out = np.full((longest, len(arrays), arrays[0].shape[1]), np.nan)
+    out = np.zeros((longest, len(arrays), arrays[0].shape[1]))
+    mask = np.zeros((longest, len(arrays)), dtype=bool)
     for i, a in enumerate(arrays):
         out[: len(a), i] = a
-    return out
+        mask[: len(a), i] = True
+    return out, mask
+
+
+def _band(arrays: Sequence[NDArray]) -> tuple[NDArray, NDArray, NDArray]:
+    """The mean and the :data:`BAND` percentiles, per step, of the arrays that reach it.
+
+    Parameters
+    ----------
+    arrays : sequence of ndarray of shape (n_steps_i + 1, d)
+        Trajectories (or action sequences), possibly of different lengths.
+
+    Returns
+    -------
+    mean, low, high : ndarray of shape (max n_steps_i + 1, d)
+        At each step, over the arrays at least that long (the longest one
+        always is): the mean, the 5th and the 95th percentile (linear
+        interpolation between order statistics, numpy's default).
+    """
+    longest = max(len(a) for a in arrays)
+    stacked = np.full((len(arrays), longest, arrays[0].shape[1]), np.nan)
+    for i, a in enumerate(arrays):
+        stacked[i, : len(a)] = a
+    low, high = np.nanpercentile(stacked, BAND, axis=0)
+    return np.nanmean(stacked, axis=0), low, high
 
 
 def _plot_scales(states: NDArray, candidates: NDArray, width: int) -> NDArray:
@@ -288,7 +340,13 @@ class RerunSink:
         first ones of its batch; the others are left out of the recording
         (its size grows with them: fig5's 450 units of 50 rollouts made
         125 MB).  None: all.  The run takes it from
-        ``logging.rerun.max_trajectories``.
+        ``logging.rerun.max_trajectories``.  Only with ``rollouts="lines"``.
+    rollouts : {"band", "lines"}, default="band"
+        How a unit's sampled (and reference) rollouts are drawn: ``"band"``,
+        their mean and, per dimension, the band from the 5th to the 95th
+        percentile over all of them (the mean path in 3-D, the arm along
+        it); ``"lines"``, one line (3-D strip, arm) per rollout, up to
+        ``max_trajectories``.  The run takes it from ``logging.rerun.rollouts``.
 
     Attributes
     ----------
@@ -301,7 +359,8 @@ class RerunSink:
     ------
     ValueError
         If a ``metadata`` field is a string rather than one entry per
-        dimension, or ``position_dims`` is not three distinct indices.
+        dimension, ``position_dims`` is not three distinct indices,
+        ``max_trajectories`` is below 1 or ``rollouts`` is neither value.
 
     Warns
     -----
@@ -311,10 +370,11 @@ class RerunSink:
 
     Notes
     -----
-    The Nao backends' states are the hand's position only, which does not
-    fix the five joint angles, so runs on them today log no arm: that needs
-    the joint angles of every step in the trajectory hook (or states that
-    hold them), which ``nao_arm_links`` then turns into links.
+    The runner takes ``arm_links`` from the backend class's
+    ``link_points_for(space)``: for the Nao arm under joint control the
+    states' joint angles, under Cartesian control the pose the backend's own
+    IK commands along the hand's path
+    (:meth:`casml.backends.nao_arm.NaoArmBackend.link_points_for`).
     """
 
     def __init__(
@@ -328,10 +388,14 @@ class RerunSink:
         metadata: Any = None,
         arm_links: Callable[[NDArray], ArrayLike | None] | None = None,
         max_trajectories: int | None = None,
+        rollouts: str = "band",
     ) -> None:
         if max_trajectories is not None and max_trajectories < 1:
             raise ValueError(f"max_trajectories must be at least 1 or None, got {max_trajectories}")
+        if rollouts not in ROLLOUT_VIEWS:
+            raise ValueError(f"rollouts must be one of {ROLLOUT_VIEWS}, got {rollouts!r}")
         self.max_trajectories = max_trajectories
+        self.rollouts = rollouts
         self.path = Path(path)
         self.connect = connect
         self.application_id = application_id
@@ -354,6 +418,7 @@ class RerunSink:
         self._roles: set[str] = set()
         self._plans = False
         self._blueprint_sent = False
+        self._per_unit: dict[str, dict[str, dict[int, float]]] = {}
 
     # ------------------------------------------------------------------ helpers
     def _rr(self) -> Any:
@@ -364,13 +429,10 @@ class RerunSink:
     def _entity(self, unit: str, *parts: str) -> str:
         return "/".join(["units", unit, *parts])
 
-    def _at_unit(self, unit: str, *, step: bool = True) -> None:
-        """Log at the unit's index; a unit's own entities also at step 0, its stats not."""
+    def _at_unit(self, unit: str) -> None:
+        """Log at the unit's index, and at step 0 (so it shows on both timelines)."""
         self.recording.set_time("unit", sequence=self._index.get(unit, 0))
-        if step:
-            self.recording.set_time("step", sequence=0)
-        else:
-            self.recording.disable_timeline("step")
+        self.recording.set_time("step", sequence=0)
 
     def _times(self, unit: str, steps: ArrayLike) -> list[Any]:
         rr = self._rr()
@@ -418,17 +480,69 @@ class RerunSink:
         color: tuple[int, ...],
         label: str,
     ) -> None:
-        """One time series entity per dimension under ``base``, one line per array."""
+        """One time series entity per dimension under ``base``, one line per array.
+
+        Row ``t`` holds the values of the arrays longer than ``t``, longest
+        first, so a shorter array's line ends where it does (no padding).
+        """
         rr = self._rr()
-        data = _padded(arrays)  # (n_steps, n_arrays, d)
+        order = sorted(range(len(arrays)), key=lambda i: -len(arrays[i]))  # stable
+        data, mask = _stacked([arrays[i] for i in order])
+        counts = mask.sum(axis=1)
+        values = data[mask]  # (sum counts, d), step-major, longest array first
         times = self._times(unit, np.arange(len(data)))
-        series = [f"{label} {i}" for i in range(len(arrays))] if len(arrays) > 1 else [label]
+        series = [f"{label} {i}" for i in order] if len(arrays) > 1 else [label]
         style = rr.SeriesLines(colors=[color] * len(arrays), names=series)
         for k, part in enumerate(self._parts(names)):
             path = f"{base}/{part}"
-            columns = rr.Scalars.columns(scalars=data[:, :, k])
+            columns = rr.Scalars.columns(scalars=values[:, k]).partition(counts)
             self.recording.send_columns(path, indexes=times, columns=columns)
             self.recording.log(path, style, static=True)
+
+    def _log_band(
+        self,
+        unit: str,
+        base: str,
+        arrays: Sequence[NDArray],
+        names: Sequence[str],
+        color: tuple[int, ...],
+        label: str,
+    ) -> NDArray:
+        """Per dimension under ``base``: the arrays' mean line and their 5–95 % band.
+
+        The mean is ``<base>/<dim>`` (a line); the band is
+        ``<base>/<dim>/band``, a Rerun ``Measurements`` series whose value is
+        the band's midpoint and whose standard deviation is its half-width, so
+        the translucent region Rerun draws around it (one standard deviation
+        each way) spans the 5th to the 95th percentile exactly; its own line
+        has width 0.
+
+        Returns
+        -------
+        ndarray of shape (max n_steps_i + 1, d)
+            The mean, per step.
+        """
+        rr = self._rr()
+        mean, low, high = _band(arrays)
+        times = self._times(unit, np.arange(len(mean)))
+        opaque = (*color[:3], 255)
+        line = rr.SeriesLines(colors=[opaque], names=[f"{label} mean"], widths=[2.0])
+        band = rr.Measurements.from_fields(
+            colors=[opaque], names=[f"{label} {BAND[0]:g}–{BAND[1]:g} %"], widths=[0.0]
+        )
+        half = (high - low) / 2.0
+        for k, part in enumerate(self._parts(names)):
+            path = f"{base}/{part}"
+            self.recording.send_columns(
+                path, indexes=times, columns=rr.Scalars.columns(scalars=mean[:, k])
+            )
+            self.recording.log(path, line, static=True)
+            columns = rr.Measurements.columns(
+                values=(low[:, k] + high[:, k]) / 2.0, variances=half[:, k] ** 2
+            )
+            self.recording.send_columns(f"{path}/band", indexes=times, columns=columns)
+            self.recording.log(f"{path}/band", band, static=True)
+        return mean
 
     def _log_points_series(
         self,
@@ -440,16 +554,19 @@ class RerunSink:
         color: tuple[int, ...],
         label: str,
     ) -> None:
-        """Per-dimension scatter series: ``counts[i]`` states at ``steps[i]``."""
+        """Per-dimension scatter series: ``counts[i]`` states at ``steps[i]``, a row each.
+
+        One scalar per row, ``counts[i]`` rows at step ``steps[i]``: Rerun's
+        point series takes its number of series from the first row and draws
+        the missing ones of a shorter row at 0, so varying-length rows put a
+        row of points on the axis (and a warning on the view).
+        """
         rr = self._rr()
-        times = self._times(unit, steps)
-        width = int(counts.max()) if len(counts) else 0
-        style = rr.SeriesPoints(
-            colors=[color] * width, names=[label] * width, marker_sizes=[2.0] * width
-        )
+        times = self._times(unit, np.repeat(np.asarray(steps), counts))
+        style = rr.SeriesPoints(colors=[color], names=[label], marker_sizes=[2.0])
         for k, part in enumerate(self._parts(self._state_names())):
             path = f"{base}/{part}"
-            columns = rr.Scalars.columns(scalars=states[:, k]).partition(counts)
+            columns = rr.Scalars.columns(scalars=states[:, k])
             self.recording.send_columns(path, indexes=times, columns=columns)
             self.recording.log(path, style, static=True)
 
@@ -460,23 +577,39 @@ class RerunSink:
     def _log_role(
         self, unit: str, role: str, states: Sequence[NDArray], actions: Sequence[NDArray]
     ) -> None:
-        """Every dimension of a role's trajectories: time series, 3-D strips, the arm."""
+        """Every dimension of a role's trajectories: time series, 3-D strips, the arm.
+
+        Sampled and reference rollouts with ``rollouts="band"``: their mean
+        and 5–95 % band per dimension, the mean path in 3-D and the arm along
+        it; otherwise (and for an approximated trajectory) every trajectory.
+        """
         rr = self._rr()
         base = self._entity(unit, role)
         color = _COLORS[role]
-        self._log_series(unit, f"{base}/series", states, self._state_names(), color, role)
+        band = role != "approximated" and self.rollouts == "band"
+        names = self._state_names()
+        if band:
+            paths = [self._log_band(unit, f"{base}/series", states, names, color, role)]
+        else:
+            self._log_series(unit, f"{base}/series", states, names, color, role)
+            paths = list(states)
         actions = [a for a in actions if a.ndim == 2 and len(a) and a.shape[1]]
         if len(actions) > 1 and all(np.array_equal(a, actions[0]) for a in actions[1:]):
             actions = actions[:1]  # one open-loop policy (the paper's): its actions once
         if actions:
             self._dims(action_dim=actions[0].shape[1])
             assert self._action is not None
-            self._log_series(unit, f"{base}/actions", actions, self._action[0], color, role)
+            log = self._log_band if band and len(actions) > 1 else self._log_series
+            log(unit, f"{base}/actions", actions, self._action[0], color, role)
         if self._position is not None:
-            strips = [s[:, list(self._position)] for s in states]
+            strips = [p[:, list(self._position)] for p in paths]
             self._at_unit(unit)
-            self.recording.log(base, rr.LineStrips3D(strips, colors=[color]))
-        self._log_arm(unit, role, states)
+            if band:  # the mean path: opaque and wider than a rollout's strip
+                style = rr.LineStrips3D(strips, colors=[(*color[:3], 255)], radii=[-2.0])
+            else:
+                style = rr.LineStrips3D(strips, colors=[color])
+            self.recording.log(base, style)
+        self._log_arm(unit, role, paths)
 
     def _log_arm(self, unit: str, role: str, states: Sequence[NDArray]) -> None:
         """The arm of each trajectory at each step, if ``arm_links`` gives it."""
@@ -517,83 +650,35 @@ class RerunSink:
         self.recording.send_blueprint(self._blueprint(), make_active=True, make_default=True)
 
     def _blueprint(self) -> Any:
-        import rerun.blueprint as rrb
-
-        units = [f"/units/{u}" for u in self._index]
-        legend = rrb.PlotLegend(visible=False)  # a line per trajectory: too many to list
-        roles = [r for r in ROLES if r in self._roles or r != "reference"]
-        tabs: list[Any] = []
         state = self._state or ((), ())
-        for role in roles:
-            views: list[Any] = []
-            spatial = []
-            for u in units:
-                if self._position is not None:
-                    spatial.append(f"+ {u}/{role}")
-                    if role == "approximated":
-                        spatial += [f"+ {u}/approximated/state", f"+ {u}/candidates"]
-                        spatial.append(f"+ {u}/failures")
-                if self.arm_links is not None:
-                    spatial.append(f"+ {u}/{role}/arm")
-            if spatial:
-                views.append(rrb.Spatial3DView(name=f"{role}: 3-D", contents=spatial))
-            series = []
-            for name, unit, part in zip(*state, self._parts(state[0]), strict=True):
-                contents = [f"+ {u}/{role}/series/{part}" for u in units]
-                if role == "approximated":
-                    contents += [f"+ {u}/candidates/series/{part}" for u in units]
-                    contents += [f"+ {u}/failures/series/{part}" for u in units]
-                title = name if unit is None else f"{name} ({unit})"
-                series.append(
-                    rrb.TimeSeriesView(
-                        name=f"{role}: {title}", contents=contents, plot_legend=legend
-                    )
-                )
-            if series:
-                views.append(rrb.Grid(*series, name=f"{role}: per dimension"))
-            if views:
-                tabs.append(rrb.Horizontal(*views, name=role))
-        if self._plans:
-            tabs.append(self._plans_tab(units, state))
-        if self._action is not None:
-            actions = []
-            for name, unit, part in zip(*self._action, self._parts(self._action[0]), strict=True):
-                title = name if unit is None else f"{name} ({unit})"
-                contents = [f"+ {u}/{r}/actions/{part}" for u in units for r in roles]
-                actions.append(
-                    rrb.TimeSeriesView(
-                        name=f"action {title}", contents=contents, plot_legend=legend
-                    )
-                )
-            tabs.append(rrb.Grid(*actions, name="actions"))
-        run = rrb.Grid(
-            rrb.TimeSeriesView(name="cases retained", contents="+ /stats/n_cases"),
-            rrb.TimeSeriesView(name="failures", contents="+ /stats/failures"),
-            rrb.TimeSeriesView(name="metrics", contents="+ /metrics/**"),
-            rrb.TextLogView(name="failure log", contents=[f"+ {u}/failures/log" for u in units]),
-            rrb.TextDocumentView(name="config", contents="+ /config"),
-            rrb.TextDocumentView(name="summary", contents="+ /summary"),
-            rrb.TextDocumentView(name="plan", contents="+ /plan"),
-            name="run",
+        action = self._action
+        return blueprint(
+            Layout(
+                units=[f"/units/{u}" for u in self._index],
+                roles=sorted(self._roles),
+                state=(*state, self._parts(state[0])),
+                action=None if action is None else (*action, self._parts(action[0])),
+                spatial=self._position is not None,
+                arm=self.arm_links is not None,
+                plans=self._plans,
+                metrics=list(self._per_unit.get("metrics", {})),
+            )
         )
-        return rrb.Blueprint(rrb.Tabs(*tabs, run), rrb.TimePanel(timeline="step"))
 
-    def _plans_tab(self, units: Sequence[str], state: tuple[tuple[str, ...], tuple]) -> Any:
-        """The planning tab: the candidates and the executed path, 3-D and per dimension."""
-        import rerun.blueprint as rrb
-
-        views: list[Any] = []
-        if self._position is not None:
-            contents = [f"+ {u}/plans/3d/**" for u in units]
-            views.append(rrb.Spatial3DView(name="plans: 3-D", contents=contents))
-        series = []
-        for name, unit, part in zip(*state, self._parts(state[0]), strict=True):
-            title = name if unit is None else f"{name} ({unit})"
-            contents = [f"+ {u}/plans/series/{part}/**" for u in units]
-            series.append(rrb.Spatial2DView(name=f"plans: {title}", contents=contents))
-        if series:
-            views.append(rrb.Grid(*series, name="plans: per dimension"))
-        return rrb.Horizontal(*views, name="plans")
+    def _log_per_unit(self) -> None:
+        """The units' counts and metrics as static bar charts, x = the unit's index in the plan."""
+        rr = self._rr()
+        for group, values in self._per_unit.items():
+            for name, by_index in values.items():
+                if not by_index:
+                    continue
+                index = np.array(sorted(by_index), dtype=float)
+                chart = rr.BarChart(
+                    np.array([by_index[int(i)] for i in index]),
+                    abscissa=index,
+                    color=_COLORS["failures" if name == "failures" else "executed"],
+                )
+                self.recording.log(f"{group}/{name}", chart, static=True)
 
     def close(self, *, publish: bool = True) -> None:
         """Flush and close the recording, then move the file into place; idempotent.
@@ -719,6 +804,7 @@ class RerunSink:
         self._state = self._action = self._position = None
         self._roles = set()
         self._blueprint_sent = False
+        self._per_unit = {}
         dumped = config.model_dump(mode="json") if hasattr(config, "model_dump") else config
         experiment = (dumped or {}).get("experiment") or {}
         self._plans = int(experiment.get("record_plans") or 0) > 0  # a planning run keeps plans
@@ -982,7 +1068,7 @@ class RerunSink:
         The failures of a unit are logged when it finishes: a text log entry
         each under ``units/<unit>/failures/log`` (timeline ``step``: the step
         that failed), the state per dimension under
-        ``units/<unit>/failures/series/<dim>``, and, in 3-D, labelled points
+        ``units/<unit>/failures/series/<dim>``, and, in 3-D, markers
         under ``units/<unit>/failures``.  Does nothing outside a run.  See
         :func:`casml.hooks.specs.casml_prediction_failure`.
 
@@ -1037,10 +1123,10 @@ class RerunSink:
 
     @hookimpl
     def casml_unit_finished(self, unit: str, record: dict[str, Any]) -> None:
-        """Log the unit's buffered trajectories and failures, its counts, metrics and record.
+        """Log the unit's buffered trajectories and failures and its record; keep its results.
 
         After the first unit, the blueprint is sent (it needs the
-        dimensions and the roles the run has).  Does nothing outside a run.
+        dimensions, the roles and the metrics the run has).  Does nothing outside a run.
         See :func:`casml.hooks.specs.casml_unit_finished`.
 
         Parameters
@@ -1049,10 +1135,10 @@ class RerunSink:
             The finished work unit; its buffered trajectories and failures
             are logged and dropped.
         record : dict
-            The unit's JSON-able results: ``n_cases`` and ``failures`` become
-            ``stats/*`` scalars, each non-None entry of ``metrics`` (state
-            units) a ``metrics/<name>`` scalar, and the whole record a JSON
-            text document.
+            The unit's JSON-able results: ``n_cases``, ``failures`` and each
+            non-None entry of ``metrics`` (state units) are kept for the bar
+            charts ``stats/*`` and ``metrics/<name>`` that the run's end logs;
+            the whole record is a JSON text document.
         """
         if self.recording is None:
             return
@@ -1062,7 +1148,8 @@ class RerunSink:
         for role in ("sampled", "reference"):
             batch = pending.get(role)
             if batch:
-                batch = batch[: self.max_trajectories]  # None: all
+                if self.rollouts == "lines":
+                    batch = batch[: self.max_trajectories]  # None: all; a band takes all
                 self._log_role(unit, role, [s for s, _ in batch], [a for _, a in batch])
         failures = pending.get("failures")
         if failures:
@@ -1070,19 +1157,25 @@ class RerunSink:
         self._at_unit(unit)
         text = json.dumps(record, indent=2)
         rec.log(self._entity(unit, "record"), rr.TextDocument(text, media_type="text/plain"))
-        self._at_unit(unit, step=False)
-        rec.log("stats/n_cases", rr.Scalars(float(record.get("n_cases", 0))))
-        rec.log("stats/failures", rr.Scalars(float(record.get("failures", 0))))
+        index = self._index.get(unit, 0)
+        stats = self._per_unit.setdefault("stats", {})
+        for name in ("n_cases", "failures"):
+            stats.setdefault(name, {})[index] = float(record.get(name, 0))
+        metrics = self._per_unit.setdefault("metrics", {})
         for name, value in (record.get("metrics") or {}).items():
+            metrics.setdefault(name, {})  # a unit without the value still names the metric
             if value is not None:
-                rec.log(f"metrics/{name}", rr.Scalars(float(value)))
+                metrics[name][index] = float(value)
         self._send_blueprint()
 
     @hookimpl
     def casml_run_end(self, result: Any) -> None:
-        """Log the run's summary table and close the recording.
+        """Log the per-unit bar charts and the summary table, and close the recording.
 
-        Sends the blueprint if no unit did.  Closing never fails because of
+        The bar charts ``stats/n_cases``, ``stats/failures`` and
+        ``metrics/<name>`` (x: the units' indices in the plan) are static, so
+        the run tab shows them on any timeline.  Sends the blueprint if no
+        unit did.  Closing never fails because of
         the viewer: see :meth:`close`.  Does nothing outside a run.  See
         :func:`casml.hooks.specs.casml_run_end`.
 
@@ -1116,5 +1209,6 @@ class RerunSink:
             rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
             static=True,
         )
+        self._log_per_unit()
         self._send_blueprint()
         self.close()
