@@ -1,8 +1,8 @@
 # Two commands on a fresh machine with Python 3.11 and make:
 #   make run    set up, then run the paper's Figure-4 experiment on MuJoCo
 #   make test   set up, then lint and run the test suite
-# The other targets (test-fast, lint, docs, paper, bench, benchmarks, lock, clean) and the
-# set-up's stamp files are described in docs/development.md.
+# The other targets (test-fast, lint, docs, paper, bench, benchmarks, viewer-check, lock,
+# clean) and the set-up's stamp files are described in docs/development.md.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -32,7 +32,7 @@ PIP := $(BIN)/python -m pip --disable-pip-version-check
 INSTALL := PYTHONWARNINGS="$${PYTHONWARNINGS:+$$PYTHONWARNINGS,}ignore:Editable installation" \
 	$(PIP) install --no-build-isolation --config-settings editable_mode=strict
 
-.PHONY: setup run paper test test-fast lint docs docs-fast bench benchmarks lock clean FORCE
+.PHONY: setup run paper test test-fast lint docs docs-fast bench benchmarks viewer-check lock clean FORCE
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -104,6 +104,22 @@ bench: $(TESTENV)
 BENCHMARKS ?= $(sort $(wildcard configs/benchmarks/*.yaml))
 benchmarks: $(TESTENV)
 	for c in $(BENCHMARKS); do nice -n 10 $(BIN)/casml run $$c || exit 1; done
+
+# A recording as a person sees it (tools/viewer_check.py, docs/figures.md): a small fig4
+# run's recording served to Rerun's web viewer on 127.0.0.1, a headless-Chromium screenshot
+# of each tab, checked for the views it should show.  Needs Debian's chromium package; the
+# `viewer` extra (Playwright, driving that browser) is installed for it alone.  Minutes on a
+# loaded machine (software WebGL), so not part of `make test`.
+VIEWER_CHECK ?= results/viewer-check
+VIEWERENV := $(VIEWER_CHECK)/.viewer-extra.stamp
+$(VIEWERENV): $(TESTENV)
+	$(INSTALL) -c requirements.lock -e ".[$(TEST_EXTRAS),viewer]"
+	@mkdir -p $(@D) && touch $@
+viewer-check: $(VIEWERENV)
+	@command -v chromium >/dev/null || { echo "viewer-check needs chromium: apt-get install chromium"; exit 1; }
+	$(BIN)/casml run $(CONFIG) --set experiment.n_instances=3 --set experiment.n_train=10 \
+		--out $(VIEWER_CHECK)/run --overwrite -q
+	$(BIN)/python tools/viewer_check.py $(VIEWER_CHECK)/run/recording.rrd $(VIEWER_CHECK)
 
 # Pins what pyproject.toml newly needs and keeps the other pins;
 # `make lock UPGRADE=1` moves every pin to the newest release allowed.
