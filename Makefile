@@ -122,12 +122,13 @@ viewer-check: $(VIEWERENV)
 	$(BIN)/python tools/viewer_check.py $(VIEWER_CHECK)/run/recording.rrd $(VIEWER_CHECK)
 
 # Pins what pyproject.toml newly needs and keeps the other pins;
-# `make lock UPGRADE=1` moves every pin to the newest release allowed.
+# `make lock UPGRADE=1` moves every pin to the newest release allowed.  The lock covers the
+# viewer extra too (make viewer-check installs it from the lock).
 UPGRADE ?=
 LOCK_FLAGS := $(if $(UPGRADE),--upgrade --upgrade-strategy eager)
 lock: $(BUILD)
 	$(PIP) install $(LOCK_FLAGS) pip setuptools wheel
-	$(INSTALL) $(LOCK_FLAGS) -e ".[$(TEST_EXTRAS)]"
+	$(INSTALL) $(LOCK_FLAGS) -e ".[$(TEST_EXTRAS),viewer]"
 	$(PIP) freeze --all --exclude-editable --exclude casml > requirements.lock.new
 	mv requirements.lock.new requirements.lock
 
