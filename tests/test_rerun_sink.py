@@ -334,10 +334,12 @@ def test_every_state_and_action_dimension_is_a_time_series(recorded: tuple) -> N
                 path = f"{base}/approximated/series/{name}"
                 values = np.array(column(entities, path, "Scalars:scalars"))
                 np.testing.assert_allclose(values[:, 0], arrays["approximated"][:, k], atol=1e-12)
-                candidates = column(entities, f"{base}/candidates/series/{name}", "Scalars:scalars")
-                np.testing.assert_allclose(
-                    np.concatenate(candidates), arrays["cand_states"][:, k], atol=1e-12
-                )
+                rows = column(entities, f"{base}/candidates/series/{name}", "Scalars:scalars")
+                counts = np.diff(arrays["cand_offsets"])
+                split = np.split(arrays["cand_states"][:, k], np.cumsum(counts)[:-1])
+                for row, step in zip(rows, split, strict=True):  # the step's, then its last again
+                    np.testing.assert_allclose(row[: len(step)], step, atol=1e-12)
+                    np.testing.assert_allclose(row[len(step) :], step[-1], atol=1e-12)
         if record["complete"]:
             for k, name in enumerate(("dx", "dy", "dz")):
                 path = f"{base}/approximated/actions/{name}"
@@ -444,15 +446,16 @@ def test_a_seven_dimensional_state_is_seven_time_series(tmp_path: Path, rng) -> 
         values = column(entities, f"/units/u0/approximated/series/{name}", "Scalars:scalars")
         np.testing.assert_allclose(np.ravel(values), states[0, :, k])
         path = f"/units/u0/candidates/series/{name}"
-        rows = column(entities, path, "Scalars:scalars")  # a row per candidate, at its step
-        assert column(entities, path, "step") == np.repeat(np.arange(8), counts).tolist()
-        assert all(len(v) == 1 for v in rows)
-        np.testing.assert_allclose(np.concatenate(rows), cand[:, k])
+        rows = column(entities, path, "Scalars:scalars")  # a row per step, 3 wide
+        assert column(entities, path, "step") == list(range(8))
+        for row, step in zip(rows, np.split(cand[:, k], np.cumsum(counts)[:-1]), strict=True):
+            expected = np.concatenate([step, np.repeat(step[-1], 3 - len(step))])
+            np.testing.assert_array_equal(row, expected)  # shorter: the last one again
         path = f"/units/u0/failures/series/{name}"
-        assert column(entities, path, "step") == [0, 2, 2]  # the steps that failed
+        assert column(entities, path, "step") == [0, 2]  # the steps that failed
         np.testing.assert_allclose(
-            np.concatenate(column(entities, path, "Scalars:scalars")),
-            [failed[2][1][k], failed[0][1][k], failed[1][1][k]],
+            column(entities, path, "Scalars:scalars"),
+            [[failed[2][1][k]] * 2, [failed[0][1][k], failed[1][1][k]]],
         )
     assert {f"/units/u0/approximated/actions/{a}" for a in "uv"} <= entities.keys()
     assert not spatial_entities(entities)  # no position dimensions, no 3-D
@@ -955,10 +958,8 @@ def test_no_time_series_row_is_empty_padded_or_zero(any_run: tuple, banded: tupl
                 assert rows and all(len(r) for r in rows), path
                 values = np.concatenate(rows)
                 assert np.isfinite(values).all(), path
-                if path.endswith(
-                    ("/candidates/series/" + "xyz"[k], "/failures/series/" + "xyz"[k])
-                ):
-                    assert all(len(r) == 1 for r in rows), path  # one point per row
+                if "/candidates/" in path or "/failures/" in path:
+                    assert len({len(r) for r in rows}) == 1, path  # one width
                 if "variances" not in path and "/band" not in path:
                     assert low[k] - 1e-9 <= values.min() and values.max() <= high[k] + 1e-9, path
 

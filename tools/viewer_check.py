@@ -6,13 +6,15 @@ starts Rerun's web viewer on 127.0.0.1 (``python -m rerun --serve-web``),
 opens it in headless Chromium through Playwright, with WebGL on SwiftShader
 (``--use-gl=angle --use-angle=swiftshader --enable-unsafe-swiftshader``: without a
 GPU and without these flags the viewer draws a blank page), waits until the
-picture is still, then clicks each tab of the tab bar and saves a screenshot of
-each, ``tab-<k>.png``.  It checks each screenshot for the views the recording
+picture is still and the tab bar shows as many tabs as the recording's
+blueprint has (the viewer draws a layout of its own until the blueprint
+arrives), then clicks each tab and saves a screenshot of each,
+``tab-<k>.png``.  It checks each screenshot for the views the recording
 should show, by their colours (the sink's, :data:`EXPECTED`): the first tab
-(sampled) its rollouts' blue, the second (approximated) the approximation's red
-and the candidates' orange, the last (run) the bar charts of the cases and the
-metrics (blue) and of the failures (grey); and no tab may show Rerun's orange
-warning badge.
+(sampled) its rollouts' blue, the second (approximated) the approximation's
+red and the candidates' orange, the last (run) the bar charts of the cases
+and the metrics (blue) and of the failures (grey); and no tab may show
+Rerun's orange warning badge.
 
 Usage::
 
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import functools
 import http.server
+import io
 import shutil
 import socket
 import subprocess
@@ -46,6 +49,8 @@ TAB_BAR = (40, 60)
 """Rows of the tab bar, CSS pixels at this viewport (the viewer's top panel is above)."""
 VIEWPORT_X = (200, 1300)
 """Columns between the viewer's side panels at this viewport."""
+TABS = 1
+"""Rerun's ``ContainerKind`` of a tab container."""
 TOLERANCE = 12
 """Largest per-channel difference of a pixel counted as a colour."""
 BADGE = (223, 119, 0)
@@ -113,15 +118,45 @@ def start_viewer(timeout: float) -> tuple[subprocess.Popen, int]:
     raise RuntimeError(f"the Rerun web viewer did not answer on 127.0.0.1:{web} in {timeout} s")
 
 
-def still_screenshot(page: object, timeout: float, interval: float = 6.0) -> bytes:
-    """A screenshot once two taken ``interval`` seconds apart are identical (the data is in)."""
+def expected_tabs(recording: Path) -> int:
+    """How many tabs the recording's blueprint opens with (its largest ``Tabs`` container)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(recording)
+    counts = [0]
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            if "ContainerBlueprint:container_kind" not in batch.schema.names:
+                continue
+            kinds = batch.column("ContainerBlueprint:container_kind").to_pylist()
+            contents = batch.column("ContainerBlueprint:contents").to_pylist()
+            counts += [len(c or ()) for k, c in zip(kinds, contents, strict=True) if k == [TABS]]
+    return max(counts)
+
+
+def still_screenshot(
+    page: object, timeout: float, interval: float = 6.0, tabs: int | None = None
+) -> bytes:
+    """A screenshot once two taken ``interval`` seconds apart are identical.
+
+    With ``tabs``, also only once the tab bar shows that many tabs: the
+    viewer draws its own layout until the recording's blueprint arrives, and
+    loading can pause for longer than ``interval`` on a loaded machine.
+    """
     deadline = time.monotonic() + timeout
     previous = None
     while True:
         time.sleep(interval)
         image = page.screenshot(timeout=timeout * 1000)  # type: ignore[attr-defined]
-        if image == previous or time.monotonic() > deadline:
+        if time.monotonic() > deadline:
             return bytes(image)
+        if image == previous:
+            found = tab_centres(
+                np.asarray(Image.open(io.BytesIO(image)).convert("RGB")).astype(int)
+            )
+            if tabs is None or len(found) == tabs:
+                return bytes(image)
         previous = image
 
 
@@ -153,6 +188,7 @@ def check(recording: Path, out: Path, chromium: str, timeout: float) -> list[str
     viewer, web_port = start_viewer(timeout)
     data = urllib.parse.quote(f"http://127.0.0.1:{http_port}/{recording.name}", safe="")
     problems: list[str] = []
+    tabs = expected_tabs(recording)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(
@@ -161,10 +197,12 @@ def check(recording: Path, out: Path, chromium: str, timeout: float) -> list[str
             page = browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
             started = time.monotonic()
             page.goto(f"http://127.0.0.1:{web_port}/?url={data}")
-            shots = [still_screenshot(page, timeout)]
+            shots = [still_screenshot(page, timeout, tabs=tabs)]
             print(f"viewer-check: the recording is drawn after {time.monotonic() - started:.0f} s")
             first = np.asarray(Image.open(_save(out / "tab-0.png", shots[0])).convert("RGB"))
             centres = tab_centres(first.astype(int))
+            if len(centres) != tabs:
+                problems.append(f"the tab bar shows {len(centres)} tabs, the blueprint has {tabs}")
             for k, (x, y) in enumerate(centres[1:], start=1):
                 page.mouse.click(x, y)
                 shots.append(still_screenshot(page, timeout, interval=4.0))
@@ -174,8 +212,8 @@ def check(recording: Path, out: Path, chromium: str, timeout: float) -> list[str
         viewer.terminate()
         viewer.wait(timeout=10)
         server.shutdown()
-    if len(shots) < 3:
-        return [f"found {len(shots)} tabs in the tab bar, expected at least 3 (see {out})"]
+    if problems or len(shots) < 3:
+        return [*problems, f"screenshots of {len(shots)} tabs, expected at least 3 (see {out})"]
     for which, index in (("first", 0), ("second", 1), ("last", len(shots) - 1)):
         image = np.asarray(Image.open(out / f"tab-{index}.png").convert("RGB")).astype(int)
         for what, rgb, fewest in EXPECTED[which]:

@@ -31,8 +31,8 @@ entity path                                       content
 ``units/<unit>/candidates``                       the candidate successors at each step,
                                                   points whose radius grows with
                                                   probability (3-D)
-``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points, one
-                                                  per row, rows repeating the step)
+``units/<unit>/candidates/series/<dim>``          the candidates, per dimension (points; a
+                                                  step with fewer repeats its last one)
 ``units/<unit>/plans/3d/e<k>/candidates``         planning: at each control step of a kept
                                                   episode ``k``, the planner's candidate
                                                   rollouts (3-D line strips; the best one
@@ -65,12 +65,14 @@ one seed gives one recording whatever the executor; ``plan`` maps one to the
 other.  Timeline ``step`` is the step within a trajectory; a unit's whole
 trajectories are logged at step 0, so they show on both timelines.
 
-No time series row has padding: Rerun's time series take their number of
-series from an entity's first row and draw the missing values of a shorter
-row at 0 (a row of points on the axis, and a warning on the view, in the 0.41
-viewer), so a point series holds one value per row (several rows at one
-step), and the lines of trajectories of different lengths are ordered
-longest first, a row ending with the trajectories that have ended.
+No time series row is short or NaN-padded: Rerun's time series take their
+number of series from an entity's first row and draw the missing values of a
+shorter row at 0 (a row of points on the axis, and a warning on the view, in
+the 0.41 viewer).  So a point series' rows (candidates, failures) all have
+the width of its longest, a shorter one repeating its step's last point; and
+the lines of trajectories of different lengths are ordered longest first, a
+row ending with the trajectories that have ended (a line's last series may
+end, a point series' first row must be the widest).
 
 A blueprint (:mod:`casml.plugins.sinks.rerun_blueprint`) goes with the
 recording, sent once the first unit is logged: a tab per role, the plans,
@@ -265,12 +267,17 @@ def _band(arrays: Sequence[NDArray]) -> tuple[NDArray, NDArray, NDArray]:
         always is): the mean, the 5th and the 95th percentile (linear
         interpolation between order statistics, numpy's default).
     """
-    longest = max(len(a) for a in arrays)
-    stacked = np.full((len(arrays), longest, arrays[0].shape[1]), np.nan)
-    for i, a in enumerate(arrays):
-        stacked[i, : len(a)] = a
-    low, high = np.nanpercentile(stacked, BAND, axis=0)
-    return np.nanmean(stacked, axis=0), low, high
+    arrays = sorted(arrays, key=len, reverse=True)  # those at step t: a prefix
+    data, mask = _stacked(arrays)  # (longest, n_arrays, d)
+    present = mask.sum(axis=1)
+    mean = np.empty((len(data), data.shape[2]))
+    low, high = np.empty_like(mean), np.empty_like(mean)
+    for n in np.unique(present):  # np.nanpercentile is ~100x slower than this
+        steps = present == n
+        values = data[steps, :n]
+        mean[steps] = values.mean(axis=1)
+        low[steps], high[steps] = np.percentile(values, BAND, axis=1)
+    return mean, low, high
 
 
 def _plot_scales(states: NDArray, candidates: NDArray, width: int) -> NDArray:
@@ -554,19 +561,31 @@ class RerunSink:
         color: tuple[int, ...],
         label: str,
     ) -> None:
-        """Per-dimension scatter series: ``counts[i]`` states at ``steps[i]``, a row each.
+        """Per-dimension scatter series: ``counts[i]`` states at ``steps[i]``, rows of one width.
 
-        One scalar per row, ``counts[i]`` rows at step ``steps[i]``: Rerun's
-        point series takes its number of series from the first row and draws
-        the missing ones of a shorter row at 0, so varying-length rows put a
-        row of points on the axis (and a warning on the view).
+        Rerun's point series takes its number of series from an entity's
+        first row and draws the missing values of a shorter row at 0 (a row
+        of points on the axis, and a warning on the view), so every row has
+        the width of the longest: a shorter one repeats its step's last
+        state, a point drawn on itself.  (A row per state would do too, at
+        2.5 times the size: fig5's candidates took 50 MB so, against 20 MB.)
         """
         rr = self._rr()
-        times = self._times(unit, np.repeat(np.asarray(steps), counts))
-        style = rr.SeriesPoints(colors=[color], names=[label], marker_sizes=[2.0])
+        counts = np.asarray(counts, dtype=np.int64)
+        keep = counts > 0
+        width = int(counts.max()) if keep.any() else 0
+        if not width:
+            return
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])[keep]
+        slots = first[:, None] + np.minimum(np.arange(width)[None, :], counts[keep, None] - 1)
+        padded = states[slots]  # (n_rows, width, state_dim)
+        times = self._times(unit, np.asarray(steps)[keep])
+        style = rr.SeriesPoints(
+            colors=[color] * width, names=[label] * width, marker_sizes=[2.0] * width
+        )
         for k, part in enumerate(self._parts(self._state_names())):
             path = f"{base}/{part}"
-            columns = rr.Scalars.columns(scalars=states[:, k])
+            columns = rr.Scalars.columns(scalars=padded[:, :, k])
             self.recording.send_columns(path, indexes=times, columns=columns)
             self.recording.log(path, style, static=True)
 
@@ -631,15 +650,17 @@ class RerunSink:
         if not links:
             return
         longest = max(len(p) for p in links)
-        strips = [p[t] for t in range(longest) for p in links if t < len(p)]
+        strips: Any = [p[t] for t in range(longest) for p in links if t < len(p)]
+        if len({len(p) for p in strips}) == 1:
+            strips = np.stack(strips)  # rerun converts an array 100x faster than a list
         counts = [sum(t < len(p) for p in links) for t in range(longest)]
-        columns = rr.LineStrips3D.columns(
-            strips=strips, colors=[_ARM_COLORS[role]] * len(strips)
-        ).partition(counts)
+        path = self._entity(unit, role, "arm")
+        columns = rr.LineStrips3D.columns(strips=strips).partition(counts)
         self.recording.send_columns(
-            self._entity(unit, role, "arm"),
-            indexes=self._times(unit, range(longest)),
-            columns=columns,
+            path, indexes=self._times(unit, range(longest)), columns=columns
+        )
+        self.recording.log(
+            path, rr.LineStrips3D.from_fields(colors=[_ARM_COLORS[role]]), static=True
         )
 
     def _send_blueprint(self) -> None:
