@@ -31,7 +31,9 @@ import argparse
 import functools
 import http.server
 import io
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -106,7 +108,10 @@ def start_viewer(timeout: float) -> tuple[subprocess.Popen, int]:
     web, grpc = free_port(), free_port()
     command = [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1"]
     command += ["--web-viewer-port", str(web), "--port", str(grpc), "--hide-welcome-screen"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # its own session: `python -m rerun` runs the rerun binary as a child, and both must stop
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
@@ -114,7 +119,7 @@ def start_viewer(timeout: float) -> tuple[subprocess.Popen, int]:
             return process, web
         except OSError:
             time.sleep(0.5)
-    process.terminate()
+    stop(process)
     raise RuntimeError(f"the Rerun web viewer did not answer on 127.0.0.1:{web} in {timeout} s")
 
 
@@ -133,6 +138,15 @@ def expected_tabs(recording: Path) -> int:
             contents = batch.column("ContainerBlueprint:contents").to_pylist()
             counts += [len(c or ()) for k, c in zip(kinds, contents, strict=True) if k == [TABS]]
     return max(counts)
+
+
+def stop(process: subprocess.Popen) -> None:
+    """End the viewer's process group (the Python wrapper and the rerun binary it runs)."""
+    try:
+        os.killpg(process.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    process.wait(timeout=10)
 
 
 def still_screenshot(
@@ -209,8 +223,7 @@ def check(recording: Path, out: Path, chromium: str, timeout: float) -> list[str
                 _save(out / f"tab-{k}.png", shots[-1])
             browser.close()
     finally:
-        viewer.terminate()
-        viewer.wait(timeout=10)
+        stop(viewer)
         server.shutdown()
     if problems or len(shots) < 3:
         return [*problems, f"screenshots of {len(shots)} tabs, expected at least 3 (see {out})"]
