@@ -7,7 +7,7 @@ from numpy.typing import NDArray
 
 from casml.learner.neighbors import NeighborIndex
 
-__all__ = ["CaseBase"]
+__all__ = ["CaseBase", "action_norms"]
 
 # CaseBase.take gathers whole rows for up to this many cases (less overhead), and
 # only the column's values for more (less memory: a batch gathers millions).
@@ -331,6 +331,56 @@ class CaseBase:
         self.index.add(state)
         return i
 
+    def extend(
+        self,
+        states: NDArray,
+        actions: NDArray,
+        deltas: NDArray,
+        norms: NDArray | None = None,
+    ) -> None:
+        """Add many cases at once, as :meth:`append` of each in turn would.
+
+        The same rows, bit for bit (each ``‖a‖`` is computed as
+        :meth:`append` computes it), and one vectorised insert into the
+        neighbour index (:meth:`NeighborIndex.extend
+        <casml.learner.neighbors.NeighborIndex.extend>`).
+
+        Parameters
+        ----------
+        states : ndarray of shape (m, state_dim)
+            The cases' states ``s``, trusted finite (as the next two).
+        actions : ndarray of shape (m, action_dim)
+            Their actions ``a``.
+        deltas : ndarray of shape (m, state_dim)
+            Their state changes ``Δs``.
+        norms : ndarray of shape (m,), optional
+            ``action_norms(actions)`` if already computed.
+        """
+        m = len(states)
+        if m == 0:
+            return
+        n = self._n
+        if n + m > len(self._rows):
+            capacity = max(2 * len(self._rows), n + m)
+            for name in ("_rows", "_action_norms", "_action_units"):
+                old = getattr(self, name)
+                new = np.empty((capacity, *old.shape[1:]))
+                new[:n] = old[:n]
+                setattr(self, name, new)
+            self._make_readonly_views()
+        d = self.state_dim
+        rows = self._rows[n : n + m]
+        rows[:, :d] = states
+        rows[:, d : 2 * d] = deltas
+        rows[:, 2 * d :] = actions
+        column = self._action_norms[n : n + m]
+        column[:] = action_norms(actions) if norms is None else norms
+        units = self._action_units[n : n + m]
+        units[:] = 0.0
+        np.divide(actions, column[:, None], out=units, where=column[:, None] > 0)
+        self._n = n + m
+        self.index.extend(states)
+
     def edit(
         self,
         keep: NDArray | None = None,
@@ -441,3 +491,23 @@ class CaseBase:
             Their new state changes.
         """
         self.edit(rows=rows, states=states, actions=actions, deltas=deltas)
+
+
+def action_norms(actions: NDArray) -> NDArray:
+    """``‖a‖`` of each row, computed as :meth:`CaseBase.append` computes one.
+
+    ``sqrt(a @ a)`` for every row at once: a stack of (1, action_dim) by
+    (action_dim, 1) products, which numpy computes row by row with the same
+    dot-product kernel as ``a @ a`` (einsum's sums round differently), so a
+    case's cached norm does not depend on whether it was appended alone or
+    with others.
+
+    Parameters
+    ----------
+    actions : ndarray of shape (m, action_dim)
+
+    Returns
+    -------
+    ndarray of shape (m,)
+    """
+    return np.sqrt(np.matmul(actions[:, None, :], actions[:, :, None])[:, 0, 0])

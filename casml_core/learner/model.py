@@ -20,6 +20,7 @@ from casml.learner.case_base import CaseBase
 from casml.learner.distances import FitData, is_relative
 from casml.learner.episodes import ObservedEpisodes
 from casml.learner.presets import DEFAULT_PRESET, apply_preset, preset_sections
+from casml.learner.retention_batch import batch_rule, retain_batch
 from casml.learner.strategies import (
     ALL_STRATEGY_KINDS,
     STRATEGY_KINDS,
@@ -41,6 +42,8 @@ __all__ = ["CASML"]
 _EMPTY_INDEX = np.empty(0, dtype=np.intp)
 # (query, case) pairs retrieved at once by successors_batch above the scan (KD-tree)
 _BATCH_PAIRS = 1 << 20
+# Experiences retained per call of retain_batch (its distance matrix is this squared).
+_RETAIN_BATCH = 256
 
 
 class CASML(BaseEstimator):
@@ -431,6 +434,19 @@ class CASML(BaseEstimator):
             # a scale estimated from the data ("standardize") is fixed from every state
             # of the fit before any is learned, so retention sees the final distances
             self._update_state_scale(final=True, states=every)
+        if self._pending is None and self._batch_rule() is not None:
+            # no revision between episodes: every experience in one ordered stream
+            for episode in episodes:
+                self.episodes_.start(episode.states[0])
+                self.episodes_.extend(episode.states[1:])
+                self.n_observations_ += len(episode.actions)
+            self._retain_all(
+                np.concatenate([episode.states[:-1] for episode in episodes]),
+                np.concatenate([episode.actions for episode in episodes]),
+                np.concatenate([np.diff(episode.states, axis=0) for episode in episodes]),
+            )
+            self._scorer_stale = True
+            return self
         for episode in episodes:
             self._learn_episode(episode.states, episode.actions)
         return self
@@ -514,8 +530,11 @@ class CASML(BaseEstimator):
         self.episodes_.start(states[0])
         self.episodes_.extend(states[1:])
         deltas = np.diff(states, axis=0)
-        for t in range(len(actions)):  # sequential: each retention decision sees the last
-            self._retain(states[t], actions[t], deltas[t])
+        if self._batch_rule() is not None:
+            self._retain_all(states[:-1], actions, deltas)
+        else:
+            for t in range(len(actions)):  # sequential: each retention decision sees the last
+                self._retain(states[t], actions[t], deltas[t])
         self.n_observations_ += len(actions)
         self._scorer_stale = True
         if self._pending is not None:
@@ -526,6 +545,38 @@ class CASML(BaseEstimator):
         self._retain(s, a, s_next - s)
         self.n_observations_ += 1
         self._scorer_stale = True
+
+    def _batch_rule(self) -> Any:
+        """The strategies' batch retention form (:mod:`casml.learner.retention_batch`), or None."""
+        if self.case_base_.state_scale_pending:
+            return None
+        return batch_rule(self.retrieval_, self.reuse_, self.retention_)
+
+    def _retain_all(self, S: NDArray, A: NDArray, D: NDArray) -> None:
+        """:meth:`_retain` of every experience in order, ``_RETAIN_BATCH`` at a time."""
+        rule = self._batch_rule()
+        pending = self._pending
+        for start in range(0, len(S), _RETAIN_BATCH):
+            stop = start + _RETAIN_BATCH
+            s, a, d = S[start:stop], A[start:stop], D[start:stop]
+            done = retain_batch(
+                self.case_base_,
+                rule,
+                self.reuse_,
+                self._case_predictions,
+                s,
+                a,
+                d,
+                pairs=pending is not None,
+            )
+            if pending is not None:
+                pending.add_batch(s, a, d, done, len(self.case_base_))
+
+    def _case_predictions(
+        self, case_base: CaseBase, cases: NDArray, actions: NDArray, states: NDArray
+    ) -> NDArray:
+        """:meth:`_predicted_deltas` of cases of ``case_base`` (one action and state per case)."""
+        return self._predicted_deltas(cases, actions, states, case_base=case_base)
 
     def _retain(self, s: NDArray, a: NDArray, delta: NDArray) -> None:
         cb = self.case_base_
@@ -601,7 +652,12 @@ class CASML(BaseEstimator):
         return retrieved[self.reuse_.similar(cb, retrieved, a)]
 
     def _predicted_deltas(
-        self, cases: NDArray, actions: NDArray, states: NDArray | None = None
+        self,
+        cases: NDArray,
+        actions: NDArray,
+        states: NDArray | None = None,
+        *,
+        case_base: CaseBase | None = None,
     ) -> NDArray:
         """The state changes the reused ``cases`` predict for ``actions`` (at ``states``).
 
@@ -609,16 +665,18 @@ class CASML(BaseEstimator):
         them: ``adapt_at(case_base, cases, states, actions)`` when it has it
         and the query states are given, else ``adapt(case_base, cases,
         actions)``; ``actions`` and ``states`` are one row or one row per case.
+        ``case_base`` defaults to the model's.
         """
         reuse = self.reuse_
+        cb = self.case_base_ if case_base is None else case_base
         if states is not None:
             adapt_at = getattr(reuse, "adapt_at", None)
             if adapt_at is not None:
-                return adapt_at(self.case_base_, cases, states, actions)
+                return adapt_at(cb, cases, states, actions)
         adapt = getattr(reuse, "adapt", None)
         if adapt is None:
-            return self.case_base_.take("deltas", cases)
-        return adapt(self.case_base_, cases, actions)
+            return cb.take("deltas", cases)
+        return adapt(cb, cases, actions)
 
     def _reused_batch(self, S: NDArray, A: NDArray) -> tuple[NDArray, NDArray]:
         """C_A of many queries as (query, case) pairs sorted by query.
@@ -1004,6 +1062,29 @@ class _PendingBatch:
         self.actions.append(np.array(action, dtype=float))
         self.deltas.append(np.array(delta, dtype=float))
         self.retained.append(int(row))
+
+    def add_batch(
+        self, states: NDArray, actions: NDArray, deltas: NDArray, done: Any, n_cases: int
+    ) -> None:
+        """Record experiences retained at once (:func:`retain_batch`'s ``done``).
+
+        ``n_cases`` is the case base's size after them: the retained ones
+        are its last rows, in order.
+        """
+        m = len(states)
+        counts = np.bincount(done.pair_experience, minlength=m)
+        bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        rows = np.full(m, -1, dtype=np.intp)
+        rows[done.retained] = np.arange(n_cases - int(done.retained.sum()), n_cases)
+        for i in range(m):
+            lo, hi = bounds[i], bounds[i + 1]
+            self.pair_cases.append(done.pair_case[lo:hi])
+            self.pair_errors.append(done.pair_error[lo:hi])
+            self.pair_counts.append(hi - lo)
+        self.states.extend(np.array(states, dtype=float))
+        self.actions.extend(np.array(actions, dtype=float))
+        self.deltas.extend(np.array(deltas, dtype=float))
+        self.retained.extend(rows.tolist())
 
     def take(self) -> Experiences:
         """The batch as arrays; the pending list is emptied."""

@@ -77,7 +77,7 @@ from scipy.spatial import cKDTree
 
 from casml.learner.trajectory import MAX_MAGNITUDE
 
-__all__ = ["NeighborIndex"]
+__all__ = ["NeighborIndex", "sq_norms"]
 
 _EMPTY = np.empty(0, dtype=np.intp)
 # Upper bound on the number of float64 entries in one block of a batch distance matrix.
@@ -118,6 +118,9 @@ _BALL_MAX_WAIT = 31
 # Above the brute-force threshold, the buffer of unindexed points holds at most this many
 # (and at most the threshold): it is scanned by every query the ball does not answer.
 _BUFFER = 1024
+# Points per leaf of the KD-trees: 32 builds faster and answers 256-query batches faster
+# than scipy's 16, at 3-D and 11-D alike (bench/bench_neighbors.py).
+_LEAF_SIZE = 32
 
 
 class NeighborIndex:
@@ -200,6 +203,66 @@ class NeighborIndex:
         if not self._blocks or n - self._n_indexed >= min(self.brute_force_threshold, _BUFFER):
             self._flush()
 
+    def extend(self, points: NDArray) -> None:
+        """Insert many points at once, as :meth:`add` of each in turn would.
+
+        The same stored points, the same answers to every later query; the
+        blocks may be cut differently (a buffer past its size becomes one
+        block), which changes the speed of a query, never its answer.
+        Vectorised: O(m) array work plus the merges of the logarithmic
+        method, with no per-point Python work.
+
+        Parameters
+        ----------
+        points : ndarray of shape (m, dim)
+            The points, finite (not checked), in the original coordinates.
+        """
+        m = len(points)
+        if m == 0:
+            return
+        if self._scale is not None:
+            points = self._divide(points, "one of the case states")
+        n = self._n
+        if n + m > len(self._points):
+            capacity = max(2 * len(self._points), n + m)
+            grown = np.empty((capacity, self.dim))
+            grown[:n] = self._points[:n]
+            aug = np.empty((self.dim + 1, capacity))
+            aug[:, :n] = self._aug[:, :n]
+            self._points, self._aug = grown, aug
+        self._points[n : n + m] = points
+        self._aug[: self.dim, n : n + m] = points.T
+        self._aug[: self.dim, n : n + m] *= -2.0
+        self._aug[self.dim, n : n + m] = sq_norms(self._points[n : n + m])
+        self._ball = None  # single k-nearest queries build a new one
+        self._n = n = n + m
+        if n >= self.brute_force_threshold and (
+            not self._blocks or n - self._n_indexed >= min(self.brute_force_threshold, _BUFFER)
+        ):
+            self._flush()
+
+    @property
+    def points(self) -> NDArray:
+        """The stored points, divided by :attr:`scale` if set, shape (n_points, dim), read-only."""
+        view = self._points[: self._n]
+        view.flags.writeable = False
+        return view
+
+    def scaled(self, x: NDArray) -> NDArray:
+        """``x`` as queries see it: floats, divided by :attr:`scale` if set.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n, dim)
+            Points in the original coordinates.
+
+        Returns
+        -------
+        ndarray of shape (n, dim)
+            What :attr:`points` holds for these points once added, bit for bit.
+        """
+        return self._scaled_queries(x)
+
     def _flush(self) -> None:
         """Turn the buffer into the newest block and merge it like a binary counter.
 
@@ -260,7 +323,7 @@ class NeighborIndex:
         self._points[:n] = scaled
         self._aug[: self.dim, :n] = scaled.T
         self._aug[: self.dim, :n] *= -2.0
-        self._aug[self.dim, :n] = _sq_norms(scaled)
+        self._aug[self.dim, :n] = sq_norms(scaled)
         self._blocks = []
         self._n_indexed = 0
         self._tail_tree = None
@@ -300,7 +363,7 @@ class NeighborIndex:
 
     def _exact_within(self, cand: NDArray, q: NDArray, radius: float) -> NDArray:
         """The ``cand`` whose distance to ``q`` is at most ``radius``."""
-        return cand[np.sqrt(_sq_norms(self._points[cand] - q)) <= radius]
+        return cand[np.sqrt(sq_norms(self._points[cand] - q)) <= radius]
 
     @property
     def uses_tree(self) -> bool:
@@ -417,7 +480,7 @@ class NeighborIndex:
 
     def _order(self, q: NDArray, cand: NDArray, k: int) -> NDArray:
         """Positions in ``cand`` (distinct) of its first ``k`` by (distance, index)."""
-        d2 = _sq_norms(self._points.take(cand, axis=0) - q)
+        d2 = sq_norms(self._points.take(cand, axis=0) - q)
         return np.lexsort((cand, d2))[:k]
 
     def _order_expanded(
@@ -557,7 +620,7 @@ class NeighborIndex:
                 result = ball.nearest(self, q, query, k, qq, bound, ball.expanded(self, q))
         if result is None:
             result = self._rank(q, self._blocks_knn(q, k), k)
-            kth = float(np.sqrt(_sq_norms(self._points[result[-1:]] - q))[0])
+            kth = float(np.sqrt(sq_norms(self._points[result[-1:]] - q))[0])
             self._last_kth = kth = kth * (1 + _SLACK) + _TINY
             if build and self._ball is None:
                 self._ball = self._ball_around(q, query, kth, self._walk)
@@ -678,7 +741,7 @@ class NeighborIndex:
         Point indices relative to ``lo``, sorted by query then point.
         """
         d2 = self._expanded_block(queries, lo)
-        qq = _sq_norms(queries)
+        qq = sq_norms(queries)
         r2 = radius * radius
         slack = _SLACK * (qq + r2) + _TINY
         flat = np.flatnonzero(d2 <= ((r2 - qq) + slack)[:, None])
@@ -687,7 +750,7 @@ class NeighborIndex:
         if len(border) == 0:
             return qi, pi
         bq, bp = qi[border], pi[border]
-        outside = np.sqrt(_sq_norms(self._points[bp + lo] - queries[bq])) > radius
+        outside = np.sqrt(sq_norms(self._points[bp + lo] - queries[bq])) > radius
         if not outside.any():
             return qi, pi
         keep = np.ones(len(qi), dtype=bool)
@@ -792,7 +855,7 @@ class NeighborIndex:
         balls = tree.query_ball_point(queries, radius * (1 + _SLACK) + _TINY, return_sorted=True)
         qi, pi = _flatten(balls)
         pi += lo
-        keep = np.sqrt(_sq_norms(self._points[pi] - queries[qi])) <= radius
+        keep = np.sqrt(sq_norms(self._points[pi] - queries[qi])) <= radius
         return qi[keep], pi[keep]
 
     def _scan_knn_pairs(self, queries: NDArray, k: int, lo: int) -> tuple[NDArray, NDArray]:
@@ -806,40 +869,58 @@ class NeighborIndex:
         for start in range(0, n_queries, rows):
             qb = queries[start : start + rows]
             d2 = self._expanded_block(qb, lo)
-            bound = _kth_bound(np.partition(d2, k - 1, axis=1)[:, k - 1], _sq_norms(qb))
+            bound = _kth_bound(np.partition(d2, k - 1, axis=1)[:, k - 1], sq_norms(qb))
             qi, pi = np.divmod(np.flatnonzero(d2 <= bound[:, None]), m)
             qi_parts.append(qi + start)
             pi_parts.append(pi + lo)
         return np.concatenate(qi_parts), np.concatenate(pi_parts)
 
     def _tree_knn_pairs(
-        self, tree: cKDTree, lo: int, size: int, queries: NDArray, k: int
-    ) -> tuple[NDArray, NDArray]:
+        self,
+        tree: cKDTree,
+        lo: int,
+        size: int,
+        queries: NDArray,
+        k: int,
+        bound: float = math.inf,
+    ) -> tuple[NDArray, NDArray, NDArray | None]:
         """Pairs that may be among each query's k nearest of the ``size`` points of ``tree``.
 
         The tree holds points ``lo..lo+size-1``; ties with the k-th are included.
+        Points farther than ``bound`` are left out (it must exceed the k-th
+        distance of every query among all points, ties included: the tree
+        search is pruned there).  Also returns the k-th distances found
+        (an upper bound of each query's k-th distance; inf where fewer than
+        k points are within ``bound``), or None when the tree has at most
+        k points.
         """
         n_queries = len(queries)
         if k >= size:
-            return np.repeat(np.arange(n_queries), size), np.tile(
-                np.arange(lo, lo + size), n_queries
+            return (
+                np.repeat(np.arange(n_queries), size),
+                np.tile(np.arange(lo, lo + size), n_queries),
+                None,
             )
-        dist, idx = tree.query(queries, k=k + 1)
+        dist, idx = tree.query(queries, k=k + 1, distance_upper_bound=bound)
         qi = np.repeat(np.arange(n_queries), k)
         pi = np.asarray(idx[:, :k], dtype=np.intp).ravel()
-        radius = dist[:, k - 1] * (1 + 2 * _SLACK) + _TINY
-        tied = np.flatnonzero(dist[:, k] <= radius)  # a point tied with the k-th
+        if bound < math.inf:  # points beyond the bound are reported as index `size`
+            found = pi < size
+            qi, pi = qi[found], pi[found]
+        kth = dist[:, k - 1]
+        radius = kth * (1 + 2 * _SLACK) + _TINY
+        tied = np.flatnonzero((dist[:, k] <= radius) & (kth < math.inf))  # tied with the k-th
         if len(tied):
             ball_qi, ball_pi = _flatten(tree.query_ball_point(queries[tied], radius[tied]))
             qi = np.concatenate([qi, tied[ball_qi]])
             pi = np.concatenate([pi, ball_pi])
-        return qi, pi + lo
+        return qi, pi + lo, kth
 
     def _rank_pairs(
         self, queries: NDArray, qi: NDArray, pi: NDArray, k: int
     ) -> tuple[NDArray, NDArray]:
         """Each query's first ``k`` distinct candidates by (distance, index), as pairs."""
-        d2 = _sq_norms(self._points[pi] - queries[qi])
+        d2 = sq_norms(self._points[pi] - queries[qi])
         order = np.lexsort((pi, d2, qi))
         qi, pi = qi[order], pi[order]
         if len(qi) > 1:  # a candidate found twice is adjacent to itself
@@ -850,7 +931,9 @@ class NeighborIndex:
         keep = np.arange(len(qi)) - starts[qi] < k
         return qi[keep], pi[keep]
 
-    def nearest_batch(self, queries: NDArray, k: int) -> tuple[NDArray, NDArray]:
+    def nearest_batch(
+        self, queries: NDArray, k: int, within: float = math.inf
+    ) -> tuple[NDArray, NDArray]:
         """The ``k`` nearest points of every query as pairs sorted by query, nearest first.
 
         With KD-tree blocks (:attr:`uses_tree`), one vectorised tree query per
@@ -866,11 +949,18 @@ class NeighborIndex:
             The query points.
         k : int
             Number of neighbours per query, >= 1.
+        within : float, default=inf
+            A distance (scaled units) beyond which points need not be found,
+            which prunes the tree searches: each query's pairs are then the
+            first ``k`` by (distance, index) of a set of points that holds
+            every one of its ``k`` nearest within ``within`` (so exactly its
+            ``k`` nearest when they are all that near; maybe fewer than ``k``).
 
         Returns
         -------
-        query_index, point_index : ndarray of intp, each of shape (n_queries * min(k, n_points),)
-            The pairs; the points of query ``i`` are exactly
+        query_index, point_index : ndarray of intp, each of shape (n_pairs,)
+            The pairs; without ``within`` (``n_queries * min(k, n_points)`` of
+            them), the points of query ``i`` are exactly
             ``nearest(queries[i], k)``, ties in distance broken by the lower index.
         """
         queries = self._scaled_queries(queries)
@@ -884,21 +974,27 @@ class NeighborIndex:
             if whole is None:
                 qi, pi = self._scan_knn_pairs(queries, k, 0)
             else:
-                qi, pi = self._tree_knn_pairs(whole, 0, n, queries, k)
+                qi, pi, _ = self._tree_knn_pairs(whole, 0, n, queries, k)
         else:
-            parts = [
-                self._tree_knn_pairs(tree, lo, tree.n, queries, k) for lo, tree in self._blocks
-            ]
+            # the oldest (largest) block first: its k-th distances (once every query has k
+            # points in it) bound every query's, which prunes the search of the other blocks
+            # (one bound for all: scipy takes a scalar), as `within` does
+            bound = within * (1 + 4 * _SLACK) + _TINY
+            parts = []
+            for lo, tree in self._blocks:
+                qi, pi, kth = self._tree_knn_pairs(tree, lo, tree.n, queries, k, bound)
+                parts.append((qi, pi))
+                if kth is not None:
+                    bound = min(bound, float(kth.max()) * (1 + 4 * _SLACK) + _TINY)
             if n > self._n_indexed:
                 tail_tree = self._tail_tree_for(len(queries))
                 if tail_tree is None:
                     parts.append(self._scan_knn_pairs(queries, k, self._n_indexed))
                 else:
-                    parts.append(
-                        self._tree_knn_pairs(
-                            tail_tree, self._n_indexed, n - self._n_indexed, queries, k
-                        )
+                    qi, pi, _ = self._tree_knn_pairs(
+                        tail_tree, self._n_indexed, n - self._n_indexed, queries, k, bound
                     )
+                    parts.append((qi, pi))
             qi = np.concatenate([part[0] for part in parts])
             pi = np.concatenate([part[1] for part in parts])
         return self._rank_pairs(queries, qi, pi, min(k, n))
@@ -1022,7 +1118,7 @@ def _tree(points: NDArray) -> cKDTree:
     (the index grows and rescales its storage in place); the split rule
     changes the speed of a query, never its answer.
     """
-    return cKDTree(points.copy(), balanced_tree=False)
+    return cKDTree(points.copy(), leafsize=_LEAF_SIZE, balanced_tree=False)
 
 
 def _kth_bound(kth: Any, qq: Any) -> Any:
@@ -1045,12 +1141,22 @@ def _kth_distance(kth: float, qq: float) -> float:
     return math.sqrt(max(_kth_bound_scalar(kth, qq) + qq, 0.0))
 
 
-def _sq_norms(diff: NDArray) -> NDArray:
+def sq_norms(diff: NDArray) -> NDArray:
     """Squared norms of the rows of ``diff``, summed in dimension order.
 
     Elementwise products and sums only (no BLAS, no pairwise reduction), so
     the value for a row does not depend on how many rows come with it: every
     query path ranks and re-checks with bit-identical distances.
+
+    Parameters
+    ----------
+    diff : ndarray of shape (n, dim)
+        Rows, e.g. differences of points.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``sum_j diff[:, j] ** 2``, summed for ``j = 0, 1, ...`` in turn.
     """
     squares = diff * diff
     if diff.shape[1] == 1:

@@ -75,6 +75,11 @@ class CASMLRetention(Strategy):
 
     params: Params  # the model above, so that type checkers know its fields
 
+    @property
+    def thresholds(self) -> tuple[float, float]:
+        """``(tau, sigma)``: a tag (:mod:`casml.learner.retention_batch`) for this rule."""
+        return (self.params.tau, self.params.sigma)
+
     def should_retain(
         self,
         case_base: CaseBase,

@@ -258,6 +258,17 @@ class RadiusRetrieval(_ScaledRetrieval):
 
     params: Params  # the model above, so that type checkers know its fields
 
+    @property
+    def neighbourhood(self) -> tuple[str, float] | None:
+        """``("radius", radius)``, the form batch retention knows; None with a ``fallback_k``.
+
+        A tag (:mod:`casml.learner.retention_batch`): the cases retrieved are
+        exactly the index's cases within the radius, ascending.
+        """
+        if self.params.fallback_k is not None:
+            return None
+        return ("radius", float(self.params.radius))
+
     def fallback_queries(self, case_base: CaseBase, states: NDArray) -> NDArray | None:
         """Which queries have no case within ``radius`` (and so get the fallback).
 
@@ -401,6 +412,15 @@ class KNNRetrieval(_ScaledRetrieval):
         state_scale: StateScale = Field(None, description=_STATE_SCALE_DESCRIPTION)
 
     params: Params  # the model above, so that type checkers know its fields
+
+    @property
+    def neighbourhood(self) -> tuple[str, float]:
+        """``("knn", k)``, the form batch retention knows.
+
+        A tag (:mod:`casml.learner.retention_batch`): the cases retrieved are
+        exactly the index's ``k`` nearest, ranked by (distance, index).
+        """
+        return ("knn", float(self.params.k))
 
     def retrieve(self, case_base: CaseBase, state: NDArray) -> NDArray:
         """Indices of the ``k`` cases nearest one query state, nearest first.

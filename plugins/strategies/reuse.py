@@ -59,6 +59,9 @@ class CosineReuse(Strategy):
 
     kind = "reuse"
     name = "cosine"
+    # a tag (casml.learner.retention_batch): whether a case is similar and what it predicts
+    # depend on that case and the query alone
+    pairwise = True
 
     class Params(strategies.Params):
         rho: float = Field(
