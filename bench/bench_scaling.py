@@ -18,12 +18,18 @@ case base grows to N cases.  For every N and dimension, in a fresh process:
   best of 3;
 * ``sklearn``: scikit-learn's ``KNeighborsRegressor(5)`` on the same
   experiences (``[s, a]`` to ``Δs``), fit plus predict of the same 10,000
-  queries, best of 3;
+  queries, best of 3 (wall clock, and the CPU time of that best run);
+* ``observe``: then ``model.observe`` of the 10,000 held-out experiences one
+  at a time, µs per experience (flat in N when learning online is);
 * peak memory: the process's peak resident set (``ru_maxrss``) after the
   casml part, and before the fit (the data and the imports), so the
   difference is what learning and querying added.
 
-It prints a markdown table (with the load average: on a shared machine the
+Every process runs one BLAS thread (``OPENBLAS_NUM_THREADS=1``, as the
+experiment kinds run their units and the test suite runs): casml's matrix
+products are small, and a second thread only spins against the first,
+which costs CPU time and, on a loaded machine, wall time.  It prints a
+markdown table (with the load average: on a shared machine the
 wall clock measures the neighbours too, the CPU time less so), writes
 ``--json`` and draws the log-log figure ``--figure``
 (``docs/figures/scaling.png``, shown in docs/performance.md).
@@ -108,14 +114,16 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _best(run: Any, repeats: int = 3) -> float:
-    """Best wall time of ``repeats`` calls of ``run()``, seconds."""
-    best = np.inf
+def _best(run: Any, repeats: int = 3) -> tuple[float, float]:
+    """Best wall time of ``repeats`` calls of ``run()`` and that call's CPU time, seconds."""
+    best, cpu = np.inf, np.inf
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         run()
-        best = min(best, time.perf_counter() - start)
-    return float(best)
+        wall = time.perf_counter() - start
+        if wall < best:
+            best, cpu = wall, time.process_time() - start_cpu
+    return float(best), float(cpu)
 
 
 def measure(n: int, state_dim: int, starts: str = "box", seed: int = 0) -> dict[str, Any]:
@@ -159,14 +167,19 @@ def measure(n: int, state_dim: int, starts: str = "box", seed: int = 0) -> dict[
         start = time.perf_counter()
         model.successors_batch(S[:10], A[:10])
         hmm_s = time.perf_counter() - start
-        batch_s = _best(lambda: model.successors_batch(S, A))
+        batch_s = _best(lambda: model.successors_batch(S, A))[0]
     rss_peak = _peak_rss_mb()
     n_cases = len(model.case_base)
 
     X = np.concatenate([np.hstack([e.states[:-1], e.actions]) for e in train])
     y = np.concatenate([np.diff(e.states, axis=0) for e in train])
     queries = np.hstack([S, A])
-    sklearn_s = _best(lambda: KNeighborsRegressor(5).fit(X, y).predict(queries))
+    sklearn_s, sklearn_cpu_s = _best(lambda: KNeighborsRegressor(5).fit(X, y).predict(queries))
+    cpu = time.process_time()
+    for episode in held_out:
+        for t in range(STEPS):
+            model.observe(episode.states[t], episode.actions[t], episode.states[t + 1])
+    observe_us = (time.process_time() - cpu) / N_QUERIES * 1e6
     return {
         "n": n,
         "state_dim": state_dim,
@@ -177,6 +190,8 @@ def measure(n: int, state_dim: int, starts: str = "box", seed: int = 0) -> dict[
         "hmm_s": hmm_s,
         "batch_s": batch_s,
         "sklearn_fit_predict_s": sklearn_s,
+        "sklearn_cpu_s": sklearn_cpu_s,
+        "observe_cpu_us": observe_us,
         "rss_data_mb": rss_data,
         "rss_peak_mb": rss_peak,
     }
@@ -257,11 +272,12 @@ def main() -> int:
         return 0
     rows = []
     print(
-        "| state dim | N | cases | fit (s) | fit CPU (s) | µs / experience | HMM fit (s) "
-        "| 10k queries (s) | sklearn fit+predict (s) | fit / sklearn | peak RSS (MB) "
-        "| data RSS (MB) | load |"
+        "| state dim | N | cases | fit (s) | fit CPU (s) | CPU µs / experience | HMM fit (s) "
+        "| 10k queries (s) | sklearn fit+predict (s) | sklearn CPU (s) | fit / sklearn (CPU) "
+        "| observe CPU µs / experience | peak RSS (MB) | data RSS (MB) | load |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     for dim in args.dims:
         for n in args.sizes:
             out = subprocess.run(
@@ -269,22 +285,28 @@ def main() -> int:
                 check=True,
                 capture_output=True,
                 text=True,
+                env=env,
             ).stdout
             row = json.loads(out.strip().splitlines()[-1])
             row["load"] = os.getloadavg()[0]
             rows.append(row)
             print(
                 f"| {dim} | {n:,} | {row['n_cases']:,} | {row['fit_s']:.2f} "
-                f"| {row['fit_cpu_s']:.2f} | {row['fit_s'] / n * 1e6:.1f} | {row['hmm_s']:.2f} "
+                f"| {row['fit_cpu_s']:.2f} | {row['fit_cpu_s'] / n * 1e6:.1f} | {row['hmm_s']:.2f} "
                 f"| {row['batch_s']:.3f} | {row['sklearn_fit_predict_s']:.3f} "
-                f"| {row['fit_s'] / row['sklearn_fit_predict_s']:.1f} | {row['rss_peak_mb']:.0f} "
+                f"| {row['sklearn_cpu_s']:.3f} | {row['fit_cpu_s'] / row['sklearn_cpu_s']:.1f} "
+                f"| {row['observe_cpu_us']:.0f} | {row['rss_peak_mb']:.0f} "
                 f"| {row['rss_data_mb']:.0f} | {row['load']:.1f} |",
                 flush=True,
             )
     for dim in args.dims:
-        fits = {r["n"]: r["fit_s"] for r in rows if r["state_dim"] == dim}
-        if 100_000 in fits and 1_000_000 in fits:
-            print(f"\n{dim}-D: fit(10^6) / fit(10^5) = {fits[1_000_000] / fits[100_000]:.2f}")
+        mine = {r["n"]: r for r in rows if r["state_dim"] == dim}
+        if 100_000 in mine and 1_000_000 in mine:
+            big, small = mine[1_000_000], mine[100_000]
+            print(
+                f"\n{dim}-D: fit(10^6) / fit(10^5) = {big['fit_s'] / small['fit_s']:.2f} wall, "
+                f"{big['fit_cpu_s'] / small['fit_cpu_s']:.2f} CPU"
+            )
     if args.json is not None:
         from casml.utils.files import atomic_write_json
 
