@@ -6,9 +6,11 @@ This script measures both paths on the same points, so the default can be
 checked on a new machine: the median time of one radius query (about 30
 neighbours) and of one 5-nearest query, for case bases of 1,000 to 262,144
 points.  Points are uniform in a 0.3 m cube (an arm's workspace), queries are
-other uniform points; one core, best of 5 medians.  A last column times
+other uniform points; one core, best of 5 medians.  A column times
 5-nearest queries of the scan along a walk (steps of 3 mm, as a rollout's
-states move), which the scan answers from its ball of nearby points.
+states move), which the scan answers from its ball of nearby points; the
+last one a ``nearest_batch`` of 256 walk states (what ``fit`` asks of the
+case base for each 256 experiences), µs per query, best of 5.
 
 Run ``taskset -c 0 python bench/bench_neighbors.py``; prints a markdown table.
 """
@@ -76,13 +78,36 @@ def median_us(query, queries: np.ndarray) -> float:
     return best * 1e6
 
 
+def batch_us(index: NeighborIndex, queries: np.ndarray) -> float:
+    """Best-of-``REPEATS`` time of one ``nearest_batch(queries, 5)``, µs per query.
+
+    Parameters
+    ----------
+    index : NeighborIndex
+        The filled index.
+    queries : ndarray of shape (n_queries, 3)
+        The query points.
+
+    Returns
+    -------
+    float
+        Microseconds per query.
+    """
+    best = np.inf
+    for _ in range(REPEATS):
+        start = time.perf_counter()
+        index.nearest_batch(queries, 5)
+        best = min(best, time.perf_counter() - start)
+    return best / len(queries) * 1e6
+
+
 def main() -> None:
     """Print the scan-versus-tree table."""
     rng = np.random.default_rng(0)
     print("| points | radius (mm) | radius: scan (µs) | radius: tree (µs) "
           "| 5-nearest: scan (µs) | 5-nearest: tree (µs) "
-          "| 5-nearest: scan, walk (µs) |")  # fmt: skip
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+          "| 5-nearest: scan, walk (µs) | 5-nearest: batch of 256, walk (µs each) |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in SIZES:
         points = rng.uniform(0.0, SIDE, size=(n, 3))
         queries = rng.uniform(0.05, SIDE - 0.05, size=(N_QUERIES, 3))
@@ -97,6 +122,7 @@ def main() -> None:
             median_us(lambda q, i=scan: i.nearest(q, 5), queries),
             median_us(lambda q, i=tree: i.nearest(q, 5), queries),
             median_us(lambda q, i=scan: i.nearest(q, 5), walk),
+            batch_us(tree if tree.uses_tree else scan, walk[:256]),
         ]
         cells = " | ".join(f"{t:.1f}" for t in row)
         print(f"| {n:,} | {radius * 1e3:.1f} | {cells} |", flush=True)

@@ -35,7 +35,8 @@ wall clock measures the neighbours too, the CPU time less so), writes
 (``docs/figures/scaling.png``, shown in docs/performance.md).
 
 Run ``python bench/bench_scaling.py [--sizes 1000 10000 ...] [--dims 3 11]``;
-the default sizes, 10³ to 10⁶, took half an hour on the shared development VM.
+the default sizes, 10³ to 10⁶ at 3-D, took about 10 minutes on the shared development VM at a
+load of 15 (11-D: about as long again to 3 × 10⁵, and its 10⁶ alone as long again).
 """
 
 from __future__ import annotations

@@ -21,10 +21,14 @@ behave like the digits of a binary counter, so there are at most
 O(log n) times, an amortised O(log² n) per insert whatever n.  A query visits
 every block and the buffer: O(log n) tree queries, never a scan of O(n)
 points.  Batch queries use the blocks too: one vectorised
-``query_ball_point`` or ``query`` call per block for all queries; the buffer
+``query_ball_point`` or ``query`` call per block for all queries (k-nearest:
+the oldest, largest block first, whose k-th distances then bound, and so
+prune, the search of the others); the buffer
 is scanned block by block, or, for a batch of 64 queries or more, served by a
 KD-tree built over it and kept until the next insert (building it costs
-about what 70 scans of it cost).
+about what 70 scans of it cost).  :meth:`NeighborIndex.extend` inserts many
+points at once (what the learner's batch retention appends), with the
+answers of :meth:`NeighborIndex.add` of each in turn.
 
 Single k-nearest queries from 1,024 points keep a *ball* (:class:`_Ball`,
 a Verlet list): the points within a radius of a recent query, a few hundred
@@ -119,7 +123,7 @@ _BALL_MAX_WAIT = 31
 # (and at most the threshold): it is scanned by every query the ball does not answer.
 _BUFFER = 1024
 # Points per leaf of the KD-trees: 32 builds faster and answers 256-query batches faster
-# than scipy's 16, at 3-D and 11-D alike (bench/bench_neighbors.py).
+# than scipy's 16, at 3-D and 11-D alike (measured in docs/performance.md).
 _LEAF_SIZE = 32
 
 
