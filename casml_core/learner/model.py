@@ -559,6 +559,10 @@ class CASML(BaseEstimator):
         for start in range(0, len(S), _RETAIN_BATCH):
             stop = start + _RETAIN_BATCH
             s, a, d = S[start:stop], A[start:stop], D[start:stop]
+            if not self.case_base_.index.scales_within_bounds(s):
+                for t in range(len(s)):  # refused where one at a time refuses, as it does
+                    self._retain(s[t], a[t], d[t])
+                continue
             done = retain_batch(
                 self.case_base_,
                 rule,

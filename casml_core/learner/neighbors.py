@@ -267,6 +267,25 @@ class NeighborIndex:
         """
         return self._scaled_queries(x)
 
+    def scales_within_bounds(self, x: NDArray) -> bool:
+        """Whether every point of ``x`` divided by :attr:`scale` stays within the bound.
+
+        The check :meth:`add` and the queries make (and refuse, naming
+        ``retrieval.state_scale``), asked in advance without raising.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n, dim)
+            Points in the original coordinates, each within ``MAX_MAGNITUDE``.
+
+        Returns
+        -------
+        bool
+        """
+        if not self._shrinks:
+            return True
+        return bool((np.abs(x / self._scale) <= MAX_MAGNITUDE).all())
+
     def _flush(self) -> None:
         """Turn the buffer into the newest block and merge it like a binary counter.
 
