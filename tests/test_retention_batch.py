@@ -56,6 +56,8 @@ def _assert_same(batch: CASML, single: CASML) -> None:
     assert batch.n_revisions_ == single.n_revisions_
 
 
+COSINE = {"name": "cosine", "rho": 0.97}
+
 MODELS = st.fixed_dictionaries(
     {
         "retrieval": st.one_of(
@@ -106,6 +108,7 @@ def test_long_stream_against_one_at_a_time(dim: int, retention: tuple) -> None:
     tau, sigma = retention
     config = {
         "retrieval": {"name": "knn", "k": 5},
+        "reuse": COSINE,
         "retention": {"name": "casml", "tau": tau, "sigma": sigma},
         "brute_force_threshold": 64,
     }
@@ -118,7 +121,12 @@ def test_pairs_match_the_pending_batch_of_one_at_a_time() -> None:
     """The reused pairs handed to a revision, in C_A's order, with their errors."""
     rng = np.random.default_rng(7)
     episodes = _episodes(rng, [2 * _RETAIN_BATCH + 9], 2, grid=True)
-    config = {"retrieval": {"name": "knn", "k": 3}, "revision": {"name": "replace"}}
+    config = {
+        "retrieval": {"name": "knn", "k": 3},
+        "reuse": COSINE,
+        "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
+        "revision": {"name": "replace"},
+    }
     batch, single = CASML(**config), CASML(**config)
     states, actions = episodes[0].states, episodes[0].actions
     for model in (batch, single):
@@ -135,11 +143,17 @@ def test_pairs_match_the_pending_batch_of_one_at_a_time() -> None:
 
 
 def test_batch_rule_only_for_the_forms_it_knows() -> None:
-    model = CASML(retrieval={"name": "radius", "radius": 0.1, "fallback_k": 3})
+    model = CASML(
+        retrieval={"name": "radius", "radius": 0.1, "fallback_k": 3},
+        reuse=COSINE,
+        retention={"name": "casml", "tau": 0.005, "sigma": 0.001},
+    )
     model._initialize(3, 3)
     assert model._batch_rule() is None  # a fallback may ask the k nearest instead
     model = CASML(
-        retrieval={"name": "knn", "k": 5}, retention={"name": "casml", "tau": 0.5, "sigma": 0.25}
+        retrieval={"name": "knn", "k": 5},
+        reuse=COSINE,
+        retention={"name": "casml", "tau": 0.5, "sigma": 0.25},
     )
     model._initialize(3, 3)
     rule = batch_rule(model.retrieval_, model.reuse_, model.retention_)

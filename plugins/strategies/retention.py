@@ -78,7 +78,7 @@ class CASMLRetention(Strategy):
     @property
     def thresholds(self) -> tuple[float, float]:
         """``(tau, sigma)``: a tag (:mod:`casml.learner.retention_batch`) for this rule."""
-        return (self.params.tau, self.params.sigma)
+        return (self.distance("tau"), self.distance("sigma"))
 
     def should_retain(
         self,

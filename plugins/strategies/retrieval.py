@@ -267,7 +267,7 @@ class RadiusRetrieval(_ScaledRetrieval):
         """
         if self.params.fallback_k is not None:
             return None
-        return ("radius", float(self.params.radius))
+        return ("radius", self.distance("radius"))
 
     def fallback_queries(self, case_base: CaseBase, states: NDArray) -> NDArray | None:
         """Which queries have no case within ``radius`` (and so get the fallback).
