@@ -51,8 +51,9 @@ class CASML(BaseEstimator):
 
     A case base keeps the experiences it cannot yet predict (retention); a
     query ``(s, a)`` retrieves the cases near ``s``, reuses those whose action
-    is similar to ``a``, and proposes ``s + Δs_c`` for each; a scorer (by
-    default a Gaussian HMM over states) weighs the candidates.
+    is similar to ``a``, and proposes ``s + Δs_c`` for each; a scorer (the
+    paper's Gaussian HMM over states, or equal weights in the default preset)
+    weighs the candidates.
 
     Each strategy is given as a registered name (``"radius"``), a config
     section (``{"name": "radius", "radius": 0.001}``) or a strategy object;
@@ -63,8 +64,8 @@ class CASML(BaseEstimator):
 
     The default preset works on any robot with no number in the robot's
     units: the 12 nearest cases in standardised states, each adapted to the
-    query by a local regression and widened into a Gaussian kernel by the case
-    base's leave-one-out residuals, every experience kept, equal weights
+    query by local regressions and widened into a Gaussian kernel by the case
+    base's residuals with each case's episode left out, every experience kept, equal weights
     (``casml_plus`` in docs/comparison.md).  The paper's Figure-4 model, in
     metres for the Nao arm, is :meth:`paper` (``preset="paper"``).  A distance
     parameter may be relative to the data (``radius="2 nn"``,
