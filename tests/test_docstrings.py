@@ -67,3 +67,22 @@ def test_docstring(name):
         codes |= ENFORCED_STRICT
     errors = [f"{code}: {message}" for code, message in result["errors"] if code in codes]
     assert not errors, "\n".join([name, *errors])
+
+
+@pytest.mark.parametrize("module_name", _modules())
+def test_docstring_examples_run(module_name):
+    """Every ``Examples`` block of every module runs and prints what it shows.
+
+    The numpydoc check above sees only the docstrings' form; this runs them, as
+    ``pytest --doctest-modules`` would, so an example cannot go stale when a
+    default changes (the CASML class's did, with the presets).
+    """
+    import doctest
+
+    module = importlib.import_module(module_name)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    report: list[str] = []
+    for test in finder.find(module, module_name):
+        runner.run(test, out=report.append)
+    assert runner.failures == 0, "".join(report)

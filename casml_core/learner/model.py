@@ -136,8 +136,9 @@ class CASML(BaseEstimator):
     >>> states = np.vstack([np.zeros(3), np.cumsum(actions, axis=0)])
     >>> model = casml.CASML.paper(retrieval={"name": "radius", "radius": 0.05}).fit(
     ...     [casml.Trajectory(states, actions)])
-    >>> model.successors(states[3], actions[3]).states.round(3)
-    array([[0.008, 0.008, 0.008]])
+    >>> successors = model.successors(states[3], actions[3])
+    >>> successors.states.shape, successors.states.round(3)[0]
+    ((9, 3), array([0.008, 0.008, 0.008]))
     """
 
     revision: Any = None  # the default of the parameter of that name (see __init__)

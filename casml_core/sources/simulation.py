@@ -303,7 +303,8 @@ class BackendSource:
     >>> with casml.BackendSource(functools.partial(casml.make_backend, "mujoco"),
     ...                          scripted("lift")) as source:
     ...     episodes = source.sample(2, seed=0)
-    >>> [e.n_steps for e in episodes], source.metadata.state_names
+    ...     names = source.metadata.state_names
+    >>> [e.n_steps for e in episodes], names
     ([74, 74], ('x', 'y', 'z'))
     """
 

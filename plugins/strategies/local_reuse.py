@@ -111,7 +111,7 @@ class LocalLinearReuse(Strategy):
     >>> model = casml.CASML(retrieval={"name": "knn", "k": 5}, reuse=LocalLinearReuse(),
     ...                     retention={"name": "casml", "tau": 0.0, "sigma": 0.0}).fit(episodes)
     >>> succ = model.successors(np.zeros(2), np.array([0.5]))
-    >>> np.allclose(succ.states, 0.05, atol=1e-6)
+    >>> np.allclose(succ.states, 0.05, atol=2e-4)  # Δs = 0.1 a; the ridge (1e-3) shrinks a little
     True
     """
 
