@@ -268,6 +268,75 @@ def test_warm_start_shifts_the_plan():
     np.testing.assert_array_equal(planner._initial_mean(*_box(dynamics)), np.zeros((5, 2)))
 
 
+class _RecordingIntegrator(IntegratorDynamics):
+    """The integrator, keeping every batch of candidate sequences it unrolls."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.batches: list[np.ndarray] = []
+
+    def unroll(self, state, actions, rng, successor, terminated=None):
+        self.batches.append(actions.copy())
+        return super().unroll(state, actions, rng, successor, terminated)
+
+
+def _ranked(batch, state, task):
+    returns, _, _ = unroll_returns(
+        IntegratorDynamics(), task, state, batch, np.random.default_rng(0)
+    )
+    return batch[np.argsort(-returns, kind="stable")]
+
+
+def test_cem_carries_its_elites_over_iterations_and_steps():
+    planner = CEMPlanner(n_candidates=12, horizon=4, iterations=2, n_elites=4, keep_elites=3)
+    dynamics, task = _RecordingIntegrator(), TargetTask(target=(0.3, -0.2))
+    rng, state = np.random.default_rng(SEED), np.zeros(2)
+    first = planner.plan(state, dynamics, task, rng)
+    one, two = dynamics.batches
+    # iteration 2's last three samples are iteration 1's three best, ranked by hand
+    np.testing.assert_array_equal(two[-3:], _ranked(one, state, task)[:3])
+    planner.plan(state + first.action, dynamics, task, rng)
+    three = dynamics.batches[2]
+    best = _ranked(two, state, task)[:3]
+    shifted = np.concatenate([best[:, 1:], best[:, -1:]], axis=1)  # last action repeated
+    np.testing.assert_array_equal(three[-3:], shifted)
+    planner.reset()
+    planner.plan(state, dynamics, task, rng)
+    assert not np.isin(dynamics.batches[4][-3:], dynamics.batches[3]).all()
+
+
+def test_cem_keep_elites_must_leave_the_mean_plan():
+    with pytest.raises(ValueError, match=r"keep_elites \(8\) must be below n_candidates \(8\)"):
+        CEMPlanner(n_candidates=8, n_elites=4, keep_elites=8)
+
+
+def test_colored_noise_has_the_hand_computed_variance_and_spectrum():
+    from casml.planning.noise import colored_noise, colored_variance
+
+    # h = 4, beta = 2: f = (0.25, 0.25, 0.5), s = 1/f = (4, 4, 2); (2*16 + 4*16 + 2*4) / 16
+    assert colored_variance(4, 2.0) == pytest.approx(6.5)
+    assert colored_variance(5, 0.0) == pytest.approx(0.4)  # (2 + 4 * 2) / 25: white
+    rng = np.random.default_rng(SEED)
+    white = colored_noise(rng, 20_000, 5, 2, 0.0)
+    assert white.shape == (20_000, 5, 2)
+    np.testing.assert_allclose(np.cov(white[:, :, 0].T), np.eye(5), atol=0.05)
+    smooth = colored_noise(rng, 20_000, 16, 1, 2.0)[:, :, 0]
+    np.testing.assert_allclose(smooth.var(axis=0), 1.0, atol=0.05)
+    power = np.mean(np.abs(np.fft.rfft(smooth, axis=1)) ** 2, axis=0)
+    assert power[1] / power[2] == pytest.approx(4.0, rel=0.1)  # (f_2 / f_1)^beta = 2^2
+    assert np.corrcoef(smooth[:, 0], smooth[:, 1])[0, 1] > 0.7
+
+
+def test_colored_noise_planner_is_seeded_and_differs_from_white():
+    def first_action(beta):
+        planner = CEMPlanner(n_elites=8, noise_beta=beta, **SMALL)
+        rng = np.random.default_rng(1)
+        return planner.plan(np.zeros(2), IntegratorDynamics(), TargetTask(), rng).action
+
+    np.testing.assert_array_equal(first_action(2.0), first_action(2.0))
+    assert not np.array_equal(first_action(2.0), first_action(0.0))
+
+
 def _box(dynamics):
     from casml.planning.base import action_box
 
@@ -358,6 +427,26 @@ def test_gym_task_refuses_an_environment_without_a_numpy_reward():
         backend.params = backend.params.model_copy(update={"id": "CartPole-v1"})
         with pytest.raises(ValueError, match="no numpy reward"):
             GymTask().bind(backend)
+
+
+def test_gym_task_state_cost_shapes_only_the_planned_reward():
+    with casml.make_backend("gymnasium", id="Pendulum-v1") as backend:
+        plain, shaped = GymTask(), GymTask(state_cost=[0.0, 2.0, 0.5])
+        plain.bind(backend)
+        shaped.bind(backend)
+        s0 = np.array([[1.0, 0.0, 0.0]])
+        s1 = np.array([[0.6, 0.8, -2.0]])  # cos, sin, speed
+        u = np.array([[1.0]])
+        # 2 * 0.8^2 + 0.5 * (-2)^2 = 1.28 + 2.0, by hand
+        expected = plain.reward(s0, u, s1) - 3.28
+        np.testing.assert_allclose(shaped.reward(s0, u, s1), expected)
+        backend.reset(seed=SEED)
+        nxt = backend.step([0.5])
+        assert shaped.step_reward(backend, s0[0], u[0], nxt) == backend.last_reward
+        with pytest.raises(ValueError, match=r"task.state_cost has 2 weights.*3 dimensions"):
+            GymTask(state_cost=[1.0, 1.0]).bind(backend)
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        GymTask(state_cost=[1.0, -1.0, 0.0])
 
 
 @pytest.mark.parametrize("control", ["cartesian", "joint"])

@@ -18,11 +18,19 @@ iteration, ``n_candidates × (horizon + 1) × state_dim`` floats.
     box; the ``n_elites`` best sequences refit the mean and the standard
     deviation (smoothed by ``momentum``); the standard deviation starts at
     ``init_std`` of the half-range and never falls below ``min_std`` of it.
+    ``keep_elites`` of the best sequences of an iteration replace the last
+    samples of the next one, and, shifted by one step, of the next control
+    step's first iteration (iCEM's elite carry-over).
 ``mppi`` (model-predictive path integral)
     Gaussian perturbations of fixed ``noise_std`` (of the half-range); the new
     mean is the average of the candidates weighted by
     ``exp((R - max R) / (temperature · std R))``, the returns normalised by
     their spread so that ``temperature`` is unitless.
+
+Both sample white noise by default; ``noise_beta > 0`` samples colored
+noise, correlated along the horizon (:mod:`casml.planning.noise`; iCEM,
+Pinneri et al. 2020), whose smoother sequences a small population covers
+better.
 
 Baselines that ignore the dynamics, for the same loop:
 
@@ -54,6 +62,7 @@ from casml.planning.base import (
     unroll_returns,
 )
 from casml.planning.base import Planner as _Planner
+from casml.planning.noise import colored_noise
 
 if TYPE_CHECKING:
     from casml.planning.tasks import Task
@@ -85,6 +94,14 @@ class _MPCParams(_CommonParams):
         description="Start each step from the previous plan shifted by one step (else from "
         "the middle of the action box).",
     )
+    noise_beta: float = Field(
+        0.0,
+        ge=0,
+        le=4,
+        allow_inf_nan=False,
+        description="Spectral exponent of the sampling noise along the horizon, 0 to 4 "
+        "(casml.planning.noise): 0 white, 2 smooth sequences (iCEM's colored noise).",
+    )
 
 
 class _SamplingMPC(_Planner):
@@ -95,10 +112,12 @@ class _SamplingMPC(_Planner):
     def __init__(self, params: Any = None, /, **kwargs: Any) -> None:
         super().__init__(params, **kwargs)
         self._mean: NDArray | None = None
+        self._kept: NDArray | None = None
 
     def reset(self) -> None:
         """Forget the warm start: the next plan starts from the middle of the action box."""
         self._mean = None
+        self._kept = None
 
     def planned_memory(self, state_dim: int, action_dim: int) -> tuple[int, tuple[str, ...]]:
         """One iteration's arrays: ``n_candidates × (horizon + 1) × (state_dim + action_dim)``.
@@ -172,10 +191,16 @@ class _SamplingMPC(_Planner):
         best_return, best_plan, best_states = -np.inf, mean, None
         failed_fraction = 0.0
         states = None
+        kept = self._shifted_kept()
         for _ in range(p.iterations):
-            noise = rng.standard_normal((p.n_candidates, p.horizon, len(low)))
+            if p.noise_beta == 0.0:
+                noise = rng.standard_normal((p.n_candidates, p.horizon, len(low)))
+            else:
+                noise = colored_noise(rng, p.n_candidates, p.horizon, len(low), p.noise_beta)
             noise[0] = 0.0  # the mean plan itself
             candidates = np.clip(mean + std * noise, low, high)
+            if kept is not None:  # carried-over elites replace the last samples
+                candidates[len(candidates) - len(kept) :] = kept
             returns, states, ok = unroll_returns(
                 dynamics,
                 task,
@@ -190,9 +215,11 @@ class _SamplingMPC(_Planner):
             if returns[i] > best_return:
                 best_return, best_plan, best_states = float(returns[i]), candidates[i], states[i]
             failed_fraction = float(np.mean(~ok[:, -1]))
+            kept = self._keep(candidates, returns)
             mean, std = self._update(mean, std, candidates, returns, half)
         chosen = self._chosen(mean, best_plan)
         self._mean = chosen.copy()
+        self._kept = kept
         shown = shown_returns = None
         if states is not None:
             top = np.argsort(-returns, kind="stable")[:_SHOWN]
@@ -208,6 +235,19 @@ class _SamplingMPC(_Planner):
             best=None if shown is None else 0,
             extras={"failed_fraction": failed_fraction, "iterations": p.iterations},
         )
+
+    def _shifted_kept(self) -> NDArray | None:
+        """The last step's kept sequences shifted by one step (last action repeated)."""
+        if self._kept is None or not self.params.warm_start:
+            return None
+        shifted = np.empty_like(self._kept)
+        shifted[:, :-1] = self._kept[:, 1:]
+        shifted[:, -1] = self._kept[:, -1]
+        return shifted
+
+    def _keep(self, candidates: NDArray, returns: NDArray) -> NDArray | None:
+        """Sequences carried into the next iteration (none: only :class:`CEMPlanner` keeps)."""
+        return None
 
     def _chosen(self, mean: NDArray, best: NDArray) -> NDArray:
         return mean
@@ -230,7 +270,8 @@ class CEMPlanner(_SamplingMPC):
         Or keywords (the fields of ``CEMPlanner.Params``): ``n_candidates``
         (300), ``horizon`` (15), ``iterations`` (3), ``n_elites`` (30),
         ``init_std`` (0.5), ``min_std`` (0.05), ``momentum`` (0.1),
-        ``execute`` ("mean"), ``warm_start``, ``successor`` ("mean"),
+        ``keep_elites`` (0), ``execute`` ("mean"), ``warm_start``,
+        ``noise_beta`` (0.0), ``successor`` ("mean"),
         ``gamma`` (1.0), ``failure_penalty`` (100.0).
 
     Examples
@@ -274,6 +315,13 @@ class CEMPlanner(_SamplingMPC):
             allow_inf_nan=False,
             description="Weight of the old mean and standard deviation in each refit, in [0, 1).",
         )
+        keep_elites: int = Field(
+            0,
+            ge=0,
+            description="Best sequences of each iteration carried into the next one in place "
+            "of the last samples, and (shifted by one step) into the next control step's "
+            "first iteration (iCEM's elite carry-over); < n_candidates.",
+        )
         execute: Literal["mean", "best"] = Field(
             "mean",
             description="Which plan's first action is executed (and warm-starts the next step): "
@@ -285,6 +333,11 @@ class CEMPlanner(_SamplingMPC):
             if self.n_elites > self.n_candidates:
                 raise ValueError(
                     f"n_elites ({self.n_elites}) must not exceed n_candidates ({self.n_candidates})"
+                )
+            if self.keep_elites >= self.n_candidates:
+                raise ValueError(
+                    f"keep_elites ({self.keep_elites}) must be below n_candidates "
+                    f"({self.n_candidates}): the mean plan is always sampled"
                 )
             return self
 
@@ -302,6 +355,12 @@ class CEMPlanner(_SamplingMPC):
         new_std = p.momentum * std + (1.0 - p.momentum) * elites.std(axis=0)
         return new_mean, np.maximum(new_std, p.min_std * half)
 
+    def _keep(self, candidates: NDArray, returns: NDArray) -> NDArray | None:
+        k = self.params.keep_elites
+        if k == 0:
+            return None
+        return candidates[np.argsort(-returns, kind="stable")[:k]].copy()
+
     def _chosen(self, mean: NDArray, best: NDArray) -> NDArray:
         return best if self.params.execute == "best" else mean
 
@@ -314,7 +373,7 @@ class MPPIPlanner(_SamplingMPC):
     params : MPPIPlanner.Params, optional
         Or keywords: ``n_candidates`` (300), ``horizon`` (15), ``iterations``
         (3), ``noise_std`` (0.3), ``temperature`` (0.5), ``warm_start``,
-        ``successor``, ``gamma``, ``failure_penalty``.
+        ``noise_beta`` (0.0), ``successor``, ``gamma``, ``failure_penalty``.
     """
 
     name = "mppi"

@@ -15,7 +15,9 @@ the planning experiment the episode's own reward, end, cap and outcome.
     and the same reward computed in numpy from the state for planning
     (:data:`GYM_REWARDS`: Pendulum-v1's ``-(θ² + 0.1 θ̇² + 0.001 u²)``, θ
     from cos θ and sin θ; MountainCarContinuous-v0's; the MuJoCo
-    InvertedPendulum-v5's and Reacher-v5's).
+    InvertedPendulum-v5's and Reacher-v5's).  An optional, declared
+    ``state_cost`` shapes what the planners score (never the episode's
+    return): ``Σ_i w_i s'_i²`` of the next state is subtracted.
 
 A task is bound to a backend once (:meth:`Task.bind`: where the hand is in
 the state, which environment) and reset at each episode with a generator
@@ -600,6 +602,11 @@ class GymTask(Task):
 
         max_steps : int or None, default=None
             Episode cap, steps; None: the environment's time limit.
+        state_cost : list of float or None, default=None
+            Cost shaping for the planners only: weights ``w`` (one per state
+            dimension, ``>= 0``); ``Σ_i w_i s'_i²`` of each next state is
+            subtracted from the reward the planners score.  The episode's
+            return is always the environment's own reward.  None: no shaping.
     """
 
     name = "gym"
@@ -612,6 +619,23 @@ class GymTask(Task):
             description="Episode cap, steps (1 to 100,000); null: the environment's time limit "
             "(Pendulum-v1: 200).",
         )
+        state_cost: list[float] | None = Field(
+            None,
+            max_length=10_000,
+            description="Cost shaping for planning only: one weight >= 0 per state dimension; "
+            "sum_i w_i s'_i^2 of the next state is subtracted from the reward the planners "
+            "score (the episode's return stays the environment's reward); null: none.",
+        )
+
+        @model_validator(mode="after")
+        def _costs_are_weights(self) -> GymTask.Params:
+            if self.state_cost is not None and not all(
+                math.isfinite(w) and w >= 0 for w in self.state_cost
+            ):
+                raise ValueError(
+                    f"state_cost weights must be finite and >= 0, got {self.state_cost}"
+                )
+            return self
 
     params: Params
 
@@ -644,6 +668,13 @@ class GymTask(Task):
                 f"no numpy reward for {env_id!r}: the planners need one "
                 f"(casml.planning.tasks.GYM_REWARDS has {', '.join(GYM_REWARDS)})"
             )
+        cost = self.params.state_cost
+        state_dim = getattr(getattr(backend, "metadata", None), "state_dim", None)
+        if cost is not None and state_dim is not None and len(cost) != state_dim:
+            raise ValueError(
+                f"task.state_cost has {len(cost)} weights, but {env_id}'s state has "
+                f"{state_dim} dimensions: give one weight per dimension"
+            )
         self._numpy = numpy_reward
         self._limit = getattr(backend, "max_episode_steps", None)
 
@@ -673,9 +704,14 @@ class GymTask(Task):
         Returns
         -------
         ndarray of shape (n,)
-            The environment's reward of each step, computed in numpy.
+            The environment's reward of each step, computed in numpy, less
+            ``Σ_i w_i s'_i²`` when ``state_cost`` is set.
         """
-        return self._bound().reward(states, actions, next_states)
+        reward = self._bound().reward(states, actions, next_states)
+        cost = self.params.state_cost
+        if cost is None:
+            return reward
+        return reward - np.square(next_states) @ np.asarray(cost, dtype=float)
 
     def terminated(self, next_states: NDArray) -> NDArray:
         """The environment's termination, in numpy.
