@@ -1,19 +1,25 @@
 # Benchmark: Gymnasium MuJoCo InvertedPendulum-v5 (docs/benchmarks.md). One
-# planner (CEM 60 x 15 x 2 on the environment's own reward: 1 per step the pole
-# stays within 0.2 rad) through every model, beside CEM on the simulator (the
-# MuJoCo oracle, a clone restored by set_state(qpos, qvel)) and random forces,
-# 3 seeds: 10 random episodes (a few steps each), then 2 planned episodes of at
-# most 1,000 steps.
+# planner (CEM 30 x 30 x 4 with iCEM's colored noise and elite carry-over, on
+# the environment's reward -- 1 per step the pole stays within 0.2 rad -- shaped
+# for planning by a declared quadratic state cost) through every model, beside
+# CEM on the simulator (the MuJoCo oracle, a clone restored by set_state(qpos,
+# qvel)) and random forces, 3 seeds: 10 random episodes (a few steps each), then
+# 4 planned episodes of at most 1,000 steps.
 #
 #   casml run configs/benchmarks/inverted_pendulum.yaml
 #
 # Target: return 1,000 (the maximum) within 2,000 environment steps ("env steps
-# to threshold"), mean over 3 seeds. PETS (mbrl-lib): 20,000 steps.
+# to threshold"), mean over 3 seeds. PETS (mbrl-lib): 20,000 steps. Every
+# return here is the environment's own (unshaped) reward.
 experiment:
   kind: benchmark
-  task: {name: gym}
+  # Cost shaping, planning only (docs/benchmarks.md): the planners score the
+  # reward less 0.5 x^2 + theta^2 + 0.1 xdot^2 + 0.02 thetadot^2 of the next
+  # state, so the cart stays near the middle of its rail; the episode's return
+  # (and every number in the tables) is the environment's own reward.
+  task: {name: gym, state_cost: [0.5, 1.0, 0.1, 0.02]}
   explore_episodes: 10
-  episodes: 2
+  episodes: 4
   n_seeds: 3
   observe: episode
   kd_tree_from: 256
@@ -24,10 +30,14 @@ experiment:
   planners:
     - planner:
         name: cem
-        n_candidates: 60
-        horizon: 15
-        iterations: 2
-        n_elites: 6
+        n_candidates: 30
+        horizon: 30
+        iterations: 4
+        n_elites: 5
+        init_std: 0.2
+        min_std: 0.02
+        keep_elites: 3      # iCEM's elite carry-over
+        noise_beta: 2.0     # iCEM's colored noise: smooth force sequences
         successor: mean
         failure_penalty: 1.0   # per unpredicted step: the reward of surviving it
       dynamics: [model, oracle]

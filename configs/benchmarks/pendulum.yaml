@@ -1,5 +1,6 @@
 # Benchmark: Gymnasium's Pendulum-v1 swing-up at PILCO's budget (docs/benchmarks.md).
-# One planner (CEM 150 x 25 x 2) through every model, beside CEM on the true
+# One planner (CEM 100 x 25 x 2, iCEM colored noise and elite carry-over)
+# through every model, beside CEM on the true
 # dynamics (the oracle) and random torques, 3 seeds: 1 random episode, then 5
 # planned ones, each learned after it ends (1,200 transitions in all).
 #
@@ -23,10 +24,12 @@ experiment:
   planners:
     - planner:
         name: cem
-        n_candidates: 150
+        n_candidates: 100
         horizon: 25            # 1.25 s ahead (at 15 the swing-up is often out of sight)
         iterations: 2
-        n_elites: 15
+        n_elites: 10
+        keep_elites: 5         # iCEM's elite carry-over
+        noise_beta: 2.0        # iCEM's colored noise: smooth torque sequences
         successor: mean
       dynamics: [model, oracle]
     - planner: {name: random}
