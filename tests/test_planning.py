@@ -706,7 +706,7 @@ def test_planning_sections_are_typed_and_documented(tmp_path):
     assert type(task).__name__ == "TaskGymSection" and task.name == "gym"
     dumped = config.model_dump(mode="json")["experiment"]
     assert dumped["planners"][0]["planner"]["n_elites"] == 4
-    assert dumped["task"] == {"name": "gym", "max_steps": None}
+    assert dumped["task"] == {"name": "gym", "max_steps": None, "state_cost": None}
     reference = config_reference()
     for heading in ("PlannerCemSection", "PlannerValueIterationSection", "TaskReachSection"):
         assert f"## {heading}" in reference
