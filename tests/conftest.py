@@ -22,7 +22,9 @@ import os
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")  # before numpy loads its BLAS; subprocesses inherit
 
+from collections.abc import Callable  # noqa: E402
 from importlib import metadata  # noqa: E402
+from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -122,3 +124,35 @@ def seed() -> int:
 def rng() -> np.random.Generator:
     """A fresh generator from the test seed."""
     return np.random.default_rng(SEED)
+
+
+def _record_random_minari(
+    root: Path, env_id: str, dataset_id: str, n_episodes: int, max_episode_steps: int | None = None
+) -> Any:
+    """Record ``n_episodes`` uniform-random episodes of ``env_id`` with minari.DataCollector.
+
+    Episode ``e`` resets with seed ``e`` and draws its actions from the action
+    space seeded with ``e``; the dataset is written under ``root`` (nothing is
+    downloaded) and returned.
+    """
+    minari = pytest.importorskip("minari")  # the optional extra casml[minari]
+    gym = pytest.importorskip("gymnasium")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MINARI_DATASETS_PATH", str(root))
+        env = minari.DataCollector(gym.make(env_id, max_episode_steps=max_episode_steps))
+        for episode in range(n_episodes):
+            env.reset(seed=episode)
+            env.action_space.seed(episode)
+            done = False
+            while not done:
+                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+                done = terminated or truncated
+        dataset = env.create_dataset(dataset_id, algorithm_name="random policy")
+        env.close()
+    return dataset
+
+
+@pytest.fixture(scope="session")
+def record_random_minari() -> Callable[..., Any]:
+    """A recorder of small local random-policy Minari datasets (:func:`_record_random_minari`)."""
+    return _record_random_minari

@@ -13,7 +13,7 @@ Also: the paper's preset on the same data predicts nothing (its radius is
 
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,31 +25,20 @@ N_TRAIN, N_TEST = 50, 10
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # minari's and gymnasium's
 
 
-def record(root: Path, env_id: str) -> list[casml.Trajectory]:
-    """60 random-policy episodes of ``env_id``, recorded with minari.DataCollector."""
-    minari = pytest.importorskip("minari")
-    gym = pytest.importorskip("gymnasium")
-    pytest.importorskip("mujoco")
-    dataset_id = f"casml/{env_id.lower()}/random-v0"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MINARI_DATASETS_PATH", str(root))
-        env = minari.DataCollector(gym.make(env_id))
-        for episode in range(N_TRAIN + N_TEST):
-            env.reset(seed=episode)
-            env.action_space.seed(episode)
-            done = False
-            while not done:
-                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-                done = terminated or truncated
-        env.create_dataset(dataset_id, algorithm_name="random policy")
-        env.close()
-    return list(casml.datasets.load(f"minari:{dataset_id}", minari_root=root))
-
-
 @pytest.fixture(scope="module", params=["Hopper-v5", "Reacher-v5"])
-def recorded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple:
-    episodes = record(tmp_path_factory.mktemp("minari"), request.param)
-    return request.param, episodes[:N_TRAIN], episodes[N_TRAIN:]
+def recorded(
+    request: pytest.FixtureRequest,
+    tmp_path_factory: pytest.TempPathFactory,
+    record_random_minari: Any,
+) -> tuple:
+    """60 random-policy episodes of the robot, recorded with minari.DataCollector."""
+    pytest.importorskip("mujoco")
+    env_id = request.param
+    root = tmp_path_factory.mktemp("minari")
+    dataset_id = f"casml/{env_id.lower()}/random-v0"
+    record_random_minari(root, env_id, dataset_id, N_TRAIN + N_TEST)
+    episodes = list(casml.datasets.load(f"minari:{dataset_id}", minari_root=root))
+    return env_id, episodes[:N_TRAIN], episodes[N_TRAIN:]
 
 
 def knn_rmse(train: list[casml.Trajectory], test: tuple[np.ndarray, ...]) -> float:

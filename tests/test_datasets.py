@@ -628,29 +628,11 @@ def test_the_dataset_source_is_registered() -> None:
 MINARI_ID = "casml/pendulum/random-v0"
 
 
-def record_minari(root: Path, env_id: str, dataset_id: str, n_episodes: int, steps: int) -> Any:
-    """A small local Minari dataset, recorded with minari.DataCollector (nothing downloaded)."""
-    minari = pytest.importorskip("minari")  # the optional extra casml[minari]
-    gym = pytest.importorskip("gymnasium")
-    with pytest.MonkeyPatch.context() as mp, pytest.warns(UserWarning):
-        mp.setenv("MINARI_DATASETS_PATH", str(root))
-        env = minari.DataCollector(gym.make(env_id, max_episode_steps=steps))
-        for episode in range(n_episodes):
-            env.reset(seed=episode)
-            env.action_space.seed(episode)
-            done = False
-            while not done:
-                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-                done = terminated or truncated
-        dataset = env.create_dataset(dataset_id, algorithm_name="random policy")
-        env.close()
-    return dataset
-
-
 @pytest.fixture(scope="module")
-def minari_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def minari_root(tmp_path_factory: pytest.TempPathFactory, record_random_minari: Any) -> Path:
     root = tmp_path_factory.mktemp("minari")
-    record_minari(root, "Pendulum-v1", MINARI_ID, n_episodes=6, steps=40)
+    with pytest.warns(UserWarning):
+        record_random_minari(root, "Pendulum-v1", MINARI_ID, n_episodes=6, max_episode_steps=40)
     return root
 
 
@@ -720,8 +702,13 @@ def test_a_minari_dataset_there_lists_the_local_ones(minari_root: Path) -> None:
         datasets.load("minari:casml/pendulum/random-v1", minari_root=minari_root)
 
 
-def test_minari_spaces_other_than_box_are_refused(tmp_path: Path) -> None:
-    record_minari(tmp_path, "CartPole-v1", "casml/cartpole-v0", n_episodes=1, steps=5)
+def test_minari_spaces_other_than_box_are_refused(
+    tmp_path: Path, record_random_minari: Any
+) -> None:
+    with pytest.warns(UserWarning):
+        record_random_minari(
+            tmp_path, "CartPole-v1", "casml/cartpole-v0", n_episodes=1, max_episode_steps=5
+        )
     with pytest.raises(
         DatasetError, match=r"action_space: Discrete.2. is a Discrete space; casml reads Box"
     ):
