@@ -44,18 +44,9 @@ FIT_TARGET_S = 1.0
 QUERY_TARGET = 0.2  # of the GP's query time
 
 MODELS: dict[str, dict[str, Any]] = {
-    "casml_plus": {
-        "retrieval": {"name": "knn", "k": 12, "state_scale": "standardize"},
-        "reuse": {"name": "local_regression"},
-        "retention": {"name": "all"},
-        "scoring": {"name": "uniform"},
-    },
-    "casml (paper, Figure 4)": {
-        "retrieval": {"name": "radius", "radius": 0.001},
-        "reuse": {"name": "cosine", "rho": 0.97},
-        "retention": {"name": "casml", "tau": 0.005, "sigma": 0.001},
-        "scoring": {"name": "hmm", "n_states": 2},
-    },
+    # the two presets (casml.learner.presets): casml.CASML() and casml.CASML.paper()
+    "casml_plus": {"preset": "default"},
+    "casml (paper, Figure 4)": {"preset": "paper"},
     "knn_gaussian": {"name": "knn_gaussian", "k": 10, "n_candidates": 32},
     "gp": {"name": "gp", "max_train": 300, "n_candidates": 32},
 }
