@@ -64,8 +64,8 @@ class BenchmarkSection(PlanningSection):
     labels: list[str] | None = Field(
         None,
         description="Names of the models in units, tables and figures, one per model "
-        "(letters, digits, _ . + -; at most 40 characters); null: their names, a repeated "
-        "one numbered (casml, casml-2).",
+        "(letters, digits, _ . + -, not starting with .; at most 40 characters); null: their "
+        "names, a repeated one numbered (casml, casml-2).",
     )
     threshold: ConfigFloat = Field(
         description="The return an episode must reach for the table's 'steps to threshold' "
